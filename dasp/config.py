@@ -1,0 +1,109 @@
+"""The method's own configuration: one pydantic tree, every field with the paper's default.
+
+A wrong key or value fails at once (``extra="forbid"``), and pydantic's error names the
+field's path. The pipeline's job config (``pipeline/config.py``) nests this tree under ``method``.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+
+class StrictModel(BaseModel):
+    """Base for every config model: unknown keys are errors, and values are re-validated on set."""
+
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+class ModelConfig(StrictModel):
+    """Depth net and pose net (Monodepth2 shape, Sec. III-A)."""
+
+    num_layers: Literal[18, 50] = Field(18, description="ResNet depth of both encoders.")
+    imagenet_weights: str | None = Field(
+        None,
+        description="Local path of torchvision ImageNet weights for the encoders; None starts "
+        "from random weights. Nothing is downloaded at run time.",
+    )
+    height: int = Field(192, description="Training image height (pixels); divisible by 32.")
+    width: int = Field(640, description="Training image width (pixels); divisible by 32.")
+    min_depth: float = Field(0.1, description="Depth of disparity 1 (metres, Monodepth2).")
+    max_depth: float = Field(100.0, description="Depth of disparity 0 (metres, Monodepth2).")
+    frame_ids: list[int] = Field(
+        [-1, 0, 1], description="Frames of a training window relative to the target 0."
+    )
+    num_scales: int = Field(4, description="Decoder output scales used by the losses.")
+
+    @field_validator("height", "width")
+    @classmethod
+    def _divisible_by_32(cls, v: int) -> int:
+        if v <= 0 or v % 32:
+            raise ValueError(f"must be a positive multiple of 32, got {v}")
+        return v
+
+    @field_validator("frame_ids")
+    @classmethod
+    def _has_target(cls, v: list[int]) -> list[int]:
+        if 0 not in v or len(v) < 2 or sorted(v) != v or len(set(v)) != len(v):
+            raise ValueError(f"must be sorted, unique, contain 0 and a source frame, got {v}")
+        return v
+
+
+class LossConfig(StrictModel):
+    """L_self (Eq. 6) and the adversarial terms (Eqs. 19-21)."""
+
+    lambda_photo: float = Field(0.7, ge=0, description="lambda_1: photometric loss x M_s.")
+    lambda_smooth: float = Field(0.1, ge=0, description="lambda_2: edge-aware smoothness.")
+    lambda_geom: float = Field(0.5, ge=0, description="lambda_3: geometric consistency.")
+    lambda_proj: float = Field(0.5, ge=0, description="lambda_4: 3D projection consistency.")
+    use_proj: bool = Field(True, description="Switch of the 3D projection loss (Table III 'Proj').")
+    use_geom: bool = Field(True, description="Geometric consistency loss and its mask M_s.")
+    use_automask: bool = Field(True, description="Monodepth2 auto-mask of static pixels.")
+    ssim_alpha: float = Field(0.85, ge=0, le=1, description="alpha of the photometric loss.")
+    weight_g: float = Field(1.0, ge=0, description="Weight of L_G (Eq. 20) in the G step.")
+    weight_d: float = Field(1.0, ge=0, description="Weight of L_D (Eq. 19) in the D step.")
+
+
+class DiscriminatorConfig(StrictModel):
+    """The SPLB discriminator (Sec. III-B) and its ablation switches (Tables II and III)."""
+
+    enabled: bool = Field(True, description="Adversarial branch on (stage dasp) or off.")
+    use_stlm: bool = Field(True, description="Temporal branch STLM (Eqs. 7-12).")
+    use_aslm: bool = Field(True, description="Spatial branch ASLM (Eqs. 13-16).")
+    num_frames: Literal[1, 2, 3, 5] = Field(3, description="T: depth maps per sequence (Table II).")
+    base_channels: int = Field(32, ge=4, description="Channels after the stem.")
+    num_blocks: int = Field(4, ge=1, description="SPLB blocks (the paper stacks 4).")
+    reduction: int = Field(2, ge=1, description="r: STLM channel compression.")
+    num_heads: int = Field(4, ge=1, description="Heads of every axial attention.")
+
+    @model_validator(mode="after")
+    def _one_branch(self) -> "DiscriminatorConfig":
+        if self.enabled and not (self.use_stlm or self.use_aslm):
+            raise ValueError("an enabled discriminator needs use_stlm or use_aslm")
+        return self
+
+
+class OptimConfig(StrictModel):
+    """Adam with the paper's schedule: warm-up 3e-5 -> 1e-4 over 500 iterations, halved at epoch 15."""
+
+    batch_size: int = Field(8, ge=1, description="Windows per step per worker.")
+    epochs: int = Field(50, ge=1, description="Training epochs.")
+    lr_start: float = Field(3e-5, gt=0, description="Learning rate at step 0.")
+    lr_peak: float = Field(1e-4, gt=0, description="Learning rate after warm-up.")
+    warmup_steps: int = Field(500, ge=0, description="Linear warm-up length (iterations).")
+    decay_epochs: list[int] = Field([15], description="Epochs at which the lr is multiplied by decay_factor.")
+    decay_factor: float = Field(0.5, gt=0, le=1, description="Step-decay factor.")
+    lr_d: float = Field(1e-4, gt=0, description="Discriminator Adam learning rate (constant).")
+    beta1: float = Field(0.9, ge=0, lt=1, description="Adam beta1 (G and D).")
+    beta2: float = Field(0.999, ge=0, lt=1, description="Adam beta2 (G and D).")
+    grad_clip: float | None = Field(None, description="Max gradient norm; None disables clipping.")
+
+
+class MethodConfig(StrictModel):
+    """The whole DASP method."""
+
+    model: ModelConfig = ModelConfig()
+    loss: LossConfig = LossConfig()
+    discriminator: DiscriminatorConfig = DiscriminatorConfig()
+    optim: OptimConfig = OptimConfig()
