@@ -60,6 +60,9 @@ class LossConfig(StrictModel):
     use_proj: bool = Field(True, description="Switch of the 3D projection loss (Table III 'Proj').")
     use_geom: bool = Field(True, description="Geometric consistency loss and its mask M_s.")
     use_automask: bool = Field(True, description="Monodepth2 auto-mask of static pixels.")
+    proj_normalize: bool = Field(
+        True, description="Divide L_proj by the mean target depth (see ProjectionConsistencyLoss)."
+    )
     ssim_alpha: float = Field(0.85, ge=0, le=1, description="alpha of the photometric loss.")
     weight_g: float = Field(1.0, ge=0, description="Weight of L_G (Eq. 20) in the G step.")
     weight_d: float = Field(1.0, ge=0, description="Weight of L_D (Eq. 19) in the D step.")

@@ -1,0 +1,65 @@
+"""ResNet encoder (Monodepth2's ``ResnetEncoder``), built from torchvision.
+
+The wrapped torchvision model is the attribute ``encoder``, so that ``state_dict()`` keys are
+Monodepth2's (``encoder.conv1.weight``, ..., ``encoder.fc.bias``) and its release files load.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn as nn
+from torchvision import models
+
+_RESNETS = {18: models.resnet18, 50: models.resnet50}
+
+
+class ResnetEncoder(nn.Module):
+    """ResNet-18/50 feature pyramid: 5 maps at 1/2, 1/4, 1/8, 1/16, 1/32 of the input.
+
+    ``num_input_images`` > 1 stacks images along channels (the pose net takes 2); conv1 then
+    has ``3 * num_input_images`` input channels. ``weights_path`` is a local torchvision
+    ImageNet state dict; for several input images its conv1 weight is repeated and divided by
+    their number, as Monodepth2 does. Nothing is downloaded.
+    """
+
+    def __init__(self, num_layers: int = 18, num_input_images: int = 1, weights_path: str | None = None):
+        super().__init__()
+        if num_layers not in _RESNETS:
+            raise ValueError(f"num_layers must be one of {sorted(_RESNETS)}, got {num_layers}")
+        if num_input_images < 1:
+            raise ValueError(f"num_input_images must be >= 1, got {num_input_images}")
+        self.num_layers = num_layers
+        self.num_input_images = num_input_images
+        self.encoder = _RESNETS[num_layers](weights=None)
+        if num_input_images > 1:
+            conv1 = nn.Conv2d(3 * num_input_images, 64, kernel_size=7, stride=2, padding=3, bias=False)
+            # The same init torchvision (and Monodepth2's ResNetMultiImageInput) gives conv layers.
+            nn.init.kaiming_normal_(conv1.weight, mode="fan_out", nonlinearity="relu")
+            self.encoder.conv1 = conv1
+        expansion = 4 if num_layers > 34 else 1
+        self.num_ch_enc = [64, 64 * expansion, 128 * expansion, 256 * expansion, 512 * expansion]
+        if weights_path is not None:
+            self.load_imagenet(weights_path)
+
+    def load_imagenet(self, weights_path: str) -> None:
+        """Load a local torchvision ImageNet state dict (strict), adapting conv1 to N images."""
+        state = torch.load(weights_path, map_location="cpu", weights_only=True)
+        n = self.num_input_images
+        if n > 1:
+            state = dict(state)
+            state["conv1.weight"] = torch.cat([state["conv1.weight"]] * n, 1) / n
+        from dasp.monodepth2 import check_state_dict
+
+        check_state_dict(self.encoder, state, weights_path)
+        self.encoder.load_state_dict(state)
+
+    def forward(self, images: torch.Tensor) -> list[torch.Tensor]:
+        """``images`` B x 3N x H x W in [0, 1]; normalised by (x - 0.45) / 0.225 as Monodepth2."""
+        x = (images - 0.45) / 0.225
+        e = self.encoder
+        f0 = e.relu(e.bn1(e.conv1(x)))
+        f1 = e.layer1(e.maxpool(f0))
+        f2 = e.layer2(f1)
+        f3 = e.layer3(f2)
+        f4 = e.layer4(f3)
+        return [f0, f1, f2, f3, f4]

@@ -1,0 +1,33 @@
+"""The paper's learning-rate schedule (Sec. IV-A) as a pure function of the step.
+
+Linear warm-up from ``lr_start`` to ``lr_peak`` over ``warmup_steps`` iterations, then
+``lr_peak`` multiplied by ``decay_factor`` at every epoch listed in ``decay_epochs``
+(the paper: 3e-5 -> 1e-4 over 500 iterations, halved at epoch 15).
+"""
+
+from __future__ import annotations
+
+import torch
+
+from dasp.config import OptimConfig
+
+
+def lr_at(step: int, steps_per_epoch: int, cfg: OptimConfig) -> float:
+    """Learning rate of the generator at optimisation step ``step`` (0-based)."""
+    if step < cfg.warmup_steps:
+        return cfg.lr_start + (cfg.lr_peak - cfg.lr_start) * step / cfg.warmup_steps
+    epoch = step // max(1, steps_per_epoch)
+    decays = sum(1 for e in cfg.decay_epochs if epoch >= e)
+    return cfg.lr_peak * cfg.decay_factor**decays
+
+
+def make_scheduler(
+    optimizer: torch.optim.Optimizer, steps_per_epoch: int, cfg: OptimConfig
+) -> torch.optim.lr_scheduler.LambdaLR:
+    """A LambdaLR stepping once per iteration; the optimiser's base lr must be ``lr_peak``."""
+    for group in optimizer.param_groups:
+        group["lr"] = cfg.lr_peak
+        group["initial_lr"] = cfg.lr_peak
+    return torch.optim.lr_scheduler.LambdaLR(
+        optimizer, lambda step: lr_at(step, steps_per_epoch, cfg) / cfg.lr_peak
+    )

@@ -1,0 +1,204 @@
+"""One DASP training iteration: the G step, then the D step (Sec. III-C, Eqs. 6, 19-21).
+
+The generator is the depth net plus the pose net. Depth is predicted for every frame of the
+window in one batched forward pass, and pose for every source in one batched pass, so that a
+DDP-wrapped net runs exactly one forward per step.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from dasp import geometry
+from dasp.config import MethodConfig
+from dasp.losses import SelfSupervisedLoss, ViewInputs, lsgan_d_loss, lsgan_g_loss
+from dasp.nets.discriminator import Discriminator, normalize_depth_sequence
+
+
+def unwrap(module: nn.Module | None) -> nn.Module | None:
+    """The module inside a DDP (or similar) wrapper."""
+    return getattr(module, "module", module)
+
+
+def temporal_indices(frame_ids: list[int], num_frames: int) -> list[int]:
+    """Indices into ``frame_ids`` of the ``num_frames`` frames nearest the target, in time order.
+
+    Ties prefer the past, so T=2 on [-1, 0, 1] takes [-1, 0]. The prior reader uses the same rule.
+    """
+    if num_frames > len(frame_ids):
+        raise ValueError(
+            f"discriminator.num_frames={num_frames} needs at least that many frame_ids, got {frame_ids}"
+        )
+    order = sorted(range(len(frame_ids)), key=lambda i: (abs(frame_ids[i]), frame_ids[i]))
+    return sorted(order[:num_frames])
+
+
+@dataclass
+class Generator:
+    """The nets the G step trains (possibly DDP-wrapped)."""
+
+    depth_net: nn.Module
+    pose_net: nn.Module
+
+
+def build_models(cfg: MethodConfig, with_discriminator: bool | None = None):
+    """(depth_net, pose_net, discriminator or None) for the method config."""
+    from dasp.nets.depth_net import DepthNet, PoseNet
+
+    depth_net = DepthNet.create(cfg.model.num_layers, weights_path=cfg.model.imagenet_weights)
+    pose_net = PoseNet.create(cfg.model.num_layers, weights_path=cfg.model.imagenet_weights)
+    use_d = cfg.discriminator.enabled if with_discriminator is None else with_discriminator
+    discriminator = Discriminator(cfg.discriminator) if use_d else None
+    return depth_net, pose_net, discriminator
+
+
+def build_optimizers(depth_net, pose_net, discriminator, cfg: MethodConfig):
+    """Two Adam optimisers, G (depth + pose) and D, as DESIGN.md prescribes."""
+    betas = (cfg.optim.beta1, cfg.optim.beta2)
+    params_g = list(depth_net.parameters()) + list(pose_net.parameters())
+    opt_g = torch.optim.Adam(params_g, lr=cfg.optim.lr_peak, betas=betas)
+    opt_d = None
+    if discriminator is not None:
+        opt_d = torch.optim.Adam(discriminator.parameters(), lr=cfg.optim.lr_d, betas=betas)
+    return opt_g, opt_d
+
+
+def predict_window(depth_net, pose_net, frames: torch.Tensor, K3: torch.Tensor, frame_ids: list[int]):
+    """Disparities for all frames and T_t->s for every source, batched.
+
+    frames: B x F x 3 x H x W. Returns (disps[frame][scale], poses[source], source_indices).
+    """
+    b, f = frames.shape[:2]
+    target = frame_ids.index(0)
+    flat = frames.flatten(0, 1)
+    disps_flat = depth_net(flat)
+    disps = [[d.unflatten(0, (b, f))[:, i] for d in disps_flat] for i in range(f)]
+    sources = [i for i in range(f) if i != target]
+    # Monodepth2 order: the pose net always sees the temporally earlier frame first.
+    first = torch.cat([frames[:, min(i, target)] for i in sources])
+    second = torch.cat([frames[:, max(i, target)] for i in sources])
+    axisangle, translation = pose_net(first, second)
+    poses = []
+    for k, i in enumerate(sources):
+        sl = slice(k * b, (k + 1) * b)
+        poses.append(
+            geometry.pose_vec_to_mat(axisangle[sl], translation[sl], invert=frame_ids[i] < 0)
+        )
+    return disps, poses, sources
+
+
+def self_supervised_losses(disps, poses, sources, frames, K3, frame_ids, loss_fn):
+    target = frame_ids.index(0)
+    K = geometry.K_to_4x4(K3)
+    views = ViewInputs(
+        target=frames[:, target],
+        sources=[frames[:, i] for i in sources],
+        target_disps=disps[target],
+        source_disps=[disps[i] for i in sources],
+        poses=poses,
+        K=K,
+        inv_K=torch.linalg.inv(K),
+    )
+    return loss_fn(views)
+
+
+def depth_sequence(disps, indices, cfg: MethodConfig) -> torch.Tensor:
+    """B x T x 1 x H x W full-resolution depth for the discriminator's frames."""
+    seq = [
+        geometry.disp_to_depth(disps[i][0], cfg.model.min_depth, cfg.model.max_depth)[1]
+        for i in indices
+    ]
+    return torch.stack(seq, 1)
+
+
+def _clip(params, max_norm):
+    if max_norm is not None:
+        torch.nn.utils.clip_grad_norm_(params, max_norm)
+
+
+def training_step(
+    depth_net: nn.Module,
+    pose_net: nn.Module,
+    discriminator: nn.Module | None,
+    opt_g: torch.optim.Optimizer,
+    opt_d: torch.optim.Optimizer | None,
+    batch: dict,
+    prior: torch.Tensor | None,
+    cfg: MethodConfig,
+    loss_fn: SelfSupervisedLoss | None = None,
+    autocast: contextlib.AbstractContextManager | None = None,
+    scaler: torch.amp.GradScaler | None = None,
+) -> dict[str, float]:
+    """G step (L_self + weight_g * L_G), then D step (weight_d * L_D) on detached fakes.
+
+    batch: {"frames": B x F x 3 x H x W in [0, 1], "K": B x 3 x 3}; prior: B x T x 1 x H x W
+    teacher depth, or None when there is no adversarial branch (stages day, night_baseline).
+    During the G step D's parameters do not require grad and D is called unwrapped, so D
+    receives no gradient and DDP sees no D forward without a backward.
+    """
+    loss_fn = loss_fn or SelfSupervisedLoss(cfg.loss, cfg.model.min_depth, cfg.model.max_depth)
+    autocast = autocast or contextlib.nullcontext()
+    frames, K3 = batch["frames"], batch["K"]
+    frame_ids = cfg.model.frame_ids
+    adversarial = discriminator is not None and prior is not None
+    d_inner = unwrap(discriminator)
+
+    with autocast:
+        disps, poses, sources = predict_window(depth_net, pose_net, frames, K3, frame_ids)
+    # Geometry (matrix inverse, warping) in float32 regardless of AMP.
+    disps32 = [[d.float() for d in per_frame] for per_frame in disps]
+    poses32 = [p.float() for p in poses]
+    losses = self_supervised_losses(disps32, poses32, sources, frames, K3, frame_ids, loss_fn)
+    total_g = losses["loss_self"]
+    fake = None
+    if adversarial:
+        indices = temporal_indices(frame_ids, cfg.discriminator.num_frames)
+        fake = normalize_depth_sequence(depth_sequence(disps32, indices, cfg))
+        d_inner.requires_grad_(False)
+        with autocast:
+            loss_g = lsgan_g_loss(d_inner(fake).float())
+        d_inner.requires_grad_(True)
+        losses["loss_g"] = loss_g
+        total_g = total_g + cfg.loss.weight_g * loss_g
+    losses["loss_total_g"] = total_g
+
+    opt_g.zero_grad(set_to_none=True)
+    g_params = [p for group in opt_g.param_groups for p in group["params"]]
+    if scaler is not None:
+        scaler.scale(total_g).backward()
+        scaler.unscale_(opt_g)
+        _clip(g_params, cfg.optim.grad_clip)
+        scaler.step(opt_g)
+    else:
+        total_g.backward()
+        _clip(g_params, cfg.optim.grad_clip)
+        opt_g.step()
+
+    if adversarial and opt_d is not None:
+        real = normalize_depth_sequence(prior.float())
+        # One forward over real and fake together: one DDP forward per backward.
+        with autocast:
+            logits = discriminator(torch.cat([real, fake.detach()])).float()
+        real_logits, fake_logits = logits.split([real.shape[0], fake.shape[0]])
+        loss_d = cfg.loss.weight_d * lsgan_d_loss(real_logits, fake_logits)
+        opt_d.zero_grad(set_to_none=True)
+        d_params = list(discriminator.parameters())
+        if scaler is not None:
+            scaler.scale(loss_d).backward()
+            scaler.unscale_(opt_d)
+            _clip(d_params, cfg.optim.grad_clip)
+            scaler.step(opt_d)
+        else:
+            loss_d.backward()
+            _clip(d_params, cfg.optim.grad_clip)
+            opt_d.step()
+        losses["loss_d"] = loss_d
+        losses["d_real"] = real_logits.mean()
+        losses["d_fake"] = fake_logits.mean()
+    if scaler is not None:
+        scaler.update()
+    return {k: float(v.detach()) for k, v in losses.items()}

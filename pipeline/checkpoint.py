@@ -1,0 +1,108 @@
+"""Training checkpoints: everything needed to continue a run exactly where it stopped.
+
+One file, ``checkpoint.pt``, in a Ray checkpoint directory. It holds the nets, both
+optimisers, the scheduler, the step, the configs and rank 0's RNG states. It loads with
+``torch.load(weights_only=True)``, so it holds only tensors and plain containers.
+"""
+
+from __future__ import annotations
+
+import random
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dasp.step import unwrap
+
+FORMAT = "dasp-checkpoint-v1"
+FILENAME = "checkpoint.pt"
+
+
+def rng_state() -> dict:
+    np_state = np.random.get_state()
+    state = {
+        "torch": torch.get_rng_state(),
+        "numpy": {"keys": torch.from_numpy(np_state[1].astype(np.int64)), "pos": int(np_state[2]),
+                  "has_gauss": int(np_state[3]), "cached": float(np_state[4])},
+        "python": list(random.getstate()[1]),
+        "python_version": random.getstate()[0],
+    }
+    if torch.cuda.is_available():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def set_rng_state(state: dict) -> None:
+    torch.set_rng_state(state["torch"])
+    n = state["numpy"]
+    np.random.set_state(("MT19937", n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["cached"]))
+    random.setstate((state["python_version"], tuple(state["python"]), None))
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def save(
+    directory: str | Path,
+    *,
+    step: int,
+    job_config: dict,
+    depth_net,
+    pose_net,
+    discriminator=None,
+    opt_g=None,
+    opt_d=None,
+    scheduler=None,
+    extra: dict | None = None,
+) -> Path:
+    """Write ``checkpoint.pt`` into ``directory`` (written to a temp name, then renamed)."""
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    state = {
+        "format": FORMAT,
+        "step": step,
+        "stage": job_config.get("stage"),
+        "method_config": job_config["method"],
+        "job_config": job_config,
+        "depth_net": unwrap(depth_net).state_dict(),
+        "pose_net": unwrap(pose_net).state_dict(),
+        "discriminator": unwrap(discriminator).state_dict() if discriminator is not None else None,
+        "opt_g": opt_g.state_dict() if opt_g is not None else None,
+        "opt_d": opt_d.state_dict() if opt_d is not None else None,
+        "scheduler": scheduler.state_dict() if scheduler is not None else None,
+        "rng": rng_state(),
+        "extra": extra or {},
+    }
+    tmp = directory / (FILENAME + ".partial")
+    torch.save(state, tmp)
+    tmp.replace(directory / FILENAME)
+    return directory / FILENAME
+
+
+def load(path: str | Path, map_location="cpu") -> dict:
+    """Load a checkpoint file, or the ``checkpoint.pt`` inside a directory."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / FILENAME
+    state = torch.load(path, map_location=map_location, weights_only=True)
+    if not isinstance(state, dict) or state.get("format") != FORMAT:
+        raise ValueError(f"{path} is not a {FORMAT} checkpoint (format={state.get('format')!r})")
+    return state
+
+
+def restore(state: dict, depth_net, pose_net, discriminator=None, opt_g=None, opt_d=None,
+            scheduler=None, rng: bool = True) -> int:
+    """Load ``state`` into the (unwrapped) objects; returns the step to continue from."""
+    unwrap(depth_net).load_state_dict(state["depth_net"])
+    unwrap(pose_net).load_state_dict(state["pose_net"])
+    if discriminator is not None and state.get("discriminator") is not None:
+        unwrap(discriminator).load_state_dict(state["discriminator"])
+    if opt_g is not None and state.get("opt_g") is not None:
+        opt_g.load_state_dict(state["opt_g"])
+    if opt_d is not None and state.get("opt_d") is not None:
+        opt_d.load_state_dict(state["opt_d"])
+    if scheduler is not None and state.get("scheduler") is not None:
+        scheduler.load_state_dict(state["scheduler"])
+    if rng:
+        set_rng_state(state["rng"])
+    return int(state["step"])

@@ -1,0 +1,145 @@
+"""Evaluation with the RNW/STEPS protocol (DESIGN.md): single-frame inference on night test
+windows, every sample exactly once across ranks, the 7 metrics per image at each depth cap,
+averaged over images.
+
+Predict at the training size, resize to the ground-truth size with nearest-neighbour sampling,
+keep min_depth < gt < cap, median-scale per image, clip, then compute (``dasp.metrics``).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from dasp.config import MethodConfig
+from dasp.geometry import disp_to_depth
+from dasp.metrics import compute_depth_metrics, format_metrics_table
+from pipeline.config import EvalConfig
+
+METRIC_NAMES = ["abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3"]
+
+
+@dataclass
+class EvalResult:
+    metrics: dict[float, dict[str, float]]  # cap -> metric -> mean over images
+    count: int
+    picture: np.ndarray | None = None  # image | prediction | GT contact sheet (uint8)
+    keys: list[str] = field(default_factory=list)
+
+    def flat_metrics(self, prefix: str = "") -> dict[str, float]:
+        return {f"{prefix}{name}_{cap:g}": value for cap, m in self.metrics.items() for name, value in m.items()}
+
+    def table(self, title: str = "") -> str:
+        return format_metrics_table({f"{cap:g}": m for cap, m in self.metrics.items()}, method=title or "model")
+
+    def to_json(self) -> str:
+        return json.dumps({"count": self.count, "metrics": {f"{c:g}": m for c, m in self.metrics.items()}}, indent=2)
+
+
+def predict_depth(depth_net, images: torch.Tensor, method: MethodConfig) -> torch.Tensor:
+    """Relative depth B x 1 x h x w at the training size for images B x 3 x H x W in [0, 1]."""
+    size = (method.model.height, method.model.width)
+    if images.shape[-2:] != size:
+        images = F.interpolate(images, size, mode="bilinear", align_corners=False)
+    disp = depth_net(images)[0]
+    return disp_to_depth(disp, method.model.min_depth, method.model.max_depth)[1]
+
+
+@torch.no_grad()
+def evaluate_predictions(
+    predict, loader, eval_cfg: EvalConfig, max_samples: int | None = None, num_pictures: int = 0,
+    all_reduce=None, device=None,
+) -> EvalResult:
+    """Score ``predict(images B3HW) -> depth B1hw`` on a loader of test windows with GT depth."""
+    caps = list(eval_cfg.caps)
+    sums = torch.zeros(len(caps), len(METRIC_NAMES), dtype=torch.float64)
+    count = torch.zeros(1, dtype=torch.float64)
+    pictures, keys = [], []
+    for batch in loader:
+        if "depth" not in batch:
+            raise ValueError(f"evaluation needs ground-truth depth; batch of {batch.get('key')} has none")
+        target = batch["frames"][:, batch["frames"].shape[1] // 2] if batch["frames"].dim() == 5 else batch["frames"]
+        images = target.to(device) if device is not None else target
+        pred = predict(images).float().cpu()
+        gt_all = batch["depth"].float()
+        for i in range(pred.shape[0]):
+            if max_samples is not None and count.item() >= max_samples:
+                break
+            gt = gt_all[i, 0]
+            p = F.interpolate(pred[i : i + 1], gt.shape, mode="nearest")[0, 0]
+            for c, cap in enumerate(caps):
+                m = compute_depth_metrics(gt.numpy(), p.numpy(), eval_cfg.min_depth, cap)
+                sums[c] += torch.tensor([m[n] for n in METRIC_NAMES], dtype=torch.float64)
+            count += 1
+            keys.append(batch["key"][i])
+            if len(pictures) < num_pictures:
+                pictures.append((target[i].cpu(), p, gt))
+        if max_samples is not None and count.item() >= max_samples:
+            break
+    if all_reduce is not None:
+        packed = torch.cat([sums.flatten(), count])
+        packed = all_reduce(packed)
+        sums, count = packed[:-1].view_as(sums), packed[-1:]
+    n = max(count.item(), 1.0)
+    metrics = {cap: {name: float(sums[c, j] / n) for j, name in enumerate(METRIC_NAMES)} for c, cap in enumerate(caps)}
+    return EvalResult(metrics, int(count.item()), _picture_sheet(pictures, max(caps)) if pictures else None, keys)
+
+
+def _picture_sheet(pictures, max_depth: float) -> np.ndarray:
+    from pipeline.viz import colorize_depth, contact_sheet
+
+    rows = []
+    for image, pred, gt in pictures:
+        rgb = (image.permute(1, 2, 0).clamp(0, 1).numpy() * 255).astype(np.uint8)
+        gt_np = gt.numpy()
+        valid = gt_np > 0
+        scale = np.median(gt_np[valid]) / max(np.median(pred.numpy()[valid]), 1e-6) if valid.any() else 1.0
+        pred_img = colorize_depth(np.clip(pred.numpy() * scale, 0, max_depth), max_depth=max_depth)
+        rows.append([rgb, _resize_like(pred_img, rgb), _resize_like(colorize_depth(gt_np, max_depth=max_depth), rgb)])
+    return contact_sheet(rows, labels=["image", "prediction (median-scaled)", "ground truth"])
+
+
+def _resize_like(img: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    if img.shape[:2] == ref.shape[:2]:
+        return img
+    t = torch.from_numpy(img).permute(2, 0, 1)[None].float()
+    return F.interpolate(t, ref.shape[:2], mode="nearest")[0].permute(1, 2, 0).byte().numpy()
+
+
+def evaluate_depth_net(
+    depth_net, dataset_url: str, split: str, method: MethodConfig, eval_cfg: EvalConfig,
+    rank: int = 0, world_size: int = 1, device=None, max_samples: int | None = None,
+    num_pictures: int = 0, all_reduce=None, reader_cfg=None,
+) -> EvalResult:
+    """Evaluate a depth net on ``split`` of a window dataset; each rank scores its share."""
+    from pipeline.shards.reader import eval_loader
+
+    device = device or next(depth_net.parameters()).device
+    was_training = depth_net.training
+    depth_net.eval()
+    loader = eval_loader(dataset_url, split=split, rank=rank, world_size=world_size,
+                         batch_size=eval_cfg.batch_size, reader_cfg=reader_cfg)
+    per_rank = None if max_samples is None else max(1, max_samples // world_size)
+    try:
+        return evaluate_predictions(lambda x: predict_depth(depth_net, x, method), loader, eval_cfg,
+                                    per_rank, num_pictures, all_reduce, device)
+    finally:
+        depth_net.train(was_training)
+
+
+def evaluate_checkpoint(checkpoint: str, dataset_url: str, split: str = "test",
+                        eval_cfg: EvalConfig | None = None, device: str | None = None) -> EvalResult:
+    """``dasp eval``: a training checkpoint file/dir or a Monodepth2 folder, on one process."""
+    from dasp.inference import DepthPredictor
+
+    eval_cfg = eval_cfg or EvalConfig()
+    predictor = DepthPredictor.load(checkpoint, device=device)
+    from pipeline.shards.reader import eval_loader
+
+    loader = eval_loader(dataset_url, split=split, rank=0, world_size=1, batch_size=eval_cfg.batch_size)
+    return evaluate_predictions(lambda x: predictor(x)[0], loader, eval_cfg,
+                                num_pictures=eval_cfg.num_pictures, device=predictor.device)

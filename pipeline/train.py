@@ -1,0 +1,406 @@
+"""Distributed training on Ray Train: the three stages share one trainer.
+
+- ``day``: Monodepth2-style L_self on day windows; its final checkpoint is the teacher.
+- ``dasp``: L_self on night windows + the adversarial branch against the day priors.
+- ``night_baseline``: L_self on night windows only (the paper's "Monodepth2" row).
+
+Read top to bottom: ``train`` (driver) builds a ``TorchTrainer`` that runs
+``train_loop_per_worker`` on every rank; the loop builds the nets, restores the latest
+checkpoint if any, streams shards, steps, logs, evaluates and checkpoints.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dasp.config import MethodConfig
+from dasp.losses import SelfSupervisedLoss
+from dasp.schedule import make_scheduler
+from dasp.step import build_models, build_optimizers, training_step, unwrap
+from pipeline import checkpoint as ckpt_io
+from pipeline import tracking
+from pipeline.config import JobConfig, dump_yaml, flatten
+from pipeline.session import LocalSession, RaySession, Session
+
+VAL_METRIC = "val_abs_rel_60"
+
+
+def stage_settings(job: JobConfig) -> tuple[str, bool]:
+    """(training domain, adversarial branch on) for the job's stage."""
+    if job.stage == "day":
+        return "day", False
+    if job.stage == "night_baseline":
+        return "night", False
+    if not job.data.prior_url:
+        raise ValueError("stage dasp needs data.prior_url (run the teacher job first)")
+    return "night", True
+
+
+def method_for_stage(job: JobConfig) -> MethodConfig:
+    _, adversarial = stage_settings(job)
+    method = job.method.model_copy(deep=True)
+    method.discriminator.enabled = adversarial
+    return method
+
+
+def steps_per_epoch(job: JobConfig, world_size: int) -> int:
+    if job.train.steps_per_epoch:
+        return job.train.steps_per_epoch
+    from pipeline.shards.reader import read_manifest
+
+    domain, _ = stage_settings(job)
+    manifest = read_manifest(job.data.windows_url)
+    count = sum(
+        s.num_samples for s in manifest.shards if s.split == job.data.train_split and s.domain == domain
+    )
+    if count == 0:
+        raise ValueError(
+            f"{job.data.windows_url} has no {job.data.train_split}/{domain} windows for stage {job.stage}"
+        )
+    return max(1, count // (job.method.optim.batch_size * max(1, world_size)))
+
+
+def total_steps(job: JobConfig, per_epoch: int) -> int:
+    return job.train.max_steps or job.method.optim.epochs * per_epoch
+
+
+# ---------------------------------------------------------------------------------------------
+# The loop that runs on every rank.
+# ---------------------------------------------------------------------------------------------
+
+
+def _autocast(job: JobConfig, device: torch.device):
+    if job.train.amp == "off" or device.type != "cuda":
+        return contextlib.nullcontext(), None
+    dtype = torch.bfloat16 if job.train.amp == "bf16" else torch.float16
+    scaler = torch.amp.GradScaler("cuda") if dtype == torch.float16 else None
+    return torch.autocast(device_type=device.type, dtype=dtype), scaler
+
+
+def _infinite(make_loader):
+    """Re-create the (epoch-sized) loader forever, so the step counter alone ends training."""
+    epoch = 0
+    while True:
+        yield from make_loader(epoch)
+        epoch += 1
+
+
+def _to_device(batch: dict, device) -> dict:
+    return {k: v.to(device, non_blocking=True) if torch.is_tensor(v) else v for k, v in batch.items()}
+
+
+@dataclass
+class Progress:
+    """Rank 0's progress line: step, losses, lr, samples/s, data-wait share, ETA."""
+
+    total: int
+    batch_size: int
+    world: int
+    start_step: int
+    t_start: float = 0.0
+    data_time: float = 0.0
+    step_time: float = 0.0
+
+    def line(self, stage: str, step: int, losses: dict, lr: float) -> str:
+        elapsed = time.perf_counter() - self.t_start
+        done = step + 1 - self.start_step
+        rate = done * self.batch_size * self.world / max(elapsed, 1e-9)
+        eta = (self.total - step - 1) * elapsed / max(done, 1)
+        wait = 100 * self.data_time / max(self.step_time, 1e-9)
+        terms = " ".join(f"{k.removeprefix('loss_')}={v:.4f}" for k, v in losses.items() if k.startswith("loss_"))
+        return (f"[{stage}] step {step + 1}/{self.total} | {terms} | lr {lr:.2e} | "
+                f"{rate:.1f} samples/s | data wait {wait:.0f}% | ETA {eta:.0f}s")
+
+
+def train_loop_per_worker(loop_config: dict) -> None:
+    """Entry point of every Ray Train worker (and of the in-process run)."""
+    session: Session = loop_config.get("_session") or RaySession()
+    job = JobConfig.model_validate(loop_config["job"])
+    run_id = loop_config.get("run_id")
+    torch.set_num_threads(job.train.torch_threads)
+    from pipeline.shards.reader import prior_train_loader, train_loader
+    from pipeline.storage import register_s3_gopen
+
+    register_s3_gopen()
+    rank, world, device = session.rank, session.world_size, session.device
+    domain, adversarial = stage_settings(job)
+    method = method_for_stage(job)
+    per_epoch = loop_config["steps_per_epoch"]
+    steps = loop_config["total_steps"]
+
+    torch.manual_seed(job.seed)  # identical initial weights on every rank
+    depth_net, pose_net, discriminator = build_models(method)
+    opt_g, opt_d = build_optimizers(depth_net, pose_net, discriminator, method)
+    scheduler = make_scheduler(opt_g, per_epoch, method.optim)
+    start_step = 0
+    restored = session.latest_checkpoint()
+    if restored is not None:
+        state = ckpt_io.load(restored)
+        start_step = ckpt_io.restore(state, depth_net, pose_net, discriminator, opt_g, opt_d, scheduler)
+        if rank == 0:
+            print(f"[{job.stage}] resumed from step {start_step} ({restored})", flush=True)
+    # Each rank draws its own data and noise; the checkpoint restores rank 0's RNG exactly.
+    torch.manual_seed(job.seed * 1000 + rank + 7919 * start_step)
+    np.random.seed((job.seed * 1000 + rank + 7919 * start_step) % 2**32)
+
+    depth_net = session.prepare(depth_net)
+    pose_net = session.prepare(pose_net)
+    if discriminator is not None:
+        discriminator = session.prepare(discriminator)
+    autocast, scaler = _autocast(job, device)
+    loss_fn = SelfSupervisedLoss(method.loss, method.model.min_depth, method.model.max_depth)
+    logger = tracking.RunLogger(job.tracking.tracking_uri, run_id, enabled=(rank == 0 and bool(run_id)))
+
+    bs = method.optim.batch_size
+    shuffle_seed = job.seed + 7919 * start_step
+    windows = _infinite(lambda epoch: train_loader(
+        job.data.windows_url, split=job.data.train_split, domain=domain, batch_size=bs,
+        steps_per_epoch=per_epoch, reader_cfg=job.data.reader, seed=shuffle_seed + epoch,
+        num_workers=job.data.loader_workers, rank=rank, world_size=world))
+    priors = None
+    if adversarial:
+        priors = _infinite(lambda epoch: prior_train_loader(
+            job.data.prior_url, batch_size=bs, steps_per_epoch=per_epoch,
+            num_frames=method.discriminator.num_frames, frame_ids=method.model.frame_ids,
+            reader_cfg=job.data.reader, seed=shuffle_seed + epoch + 1,
+            num_workers=job.data.loader_workers, rank=rank, world_size=world))
+
+    progress = Progress(steps, bs, world, start_step, t_start=time.perf_counter())
+    best = loop_config.get("best", float("inf"))
+    last_val: dict = {}
+    fault_marker = loop_config.get("fault_marker")
+    for step in range(start_step, steps):
+        t0 = time.perf_counter()
+        batch = _to_device(next(windows), device)
+        prior = next(priors).to(device) if priors is not None else None
+        t_data = time.perf_counter() - t0
+
+        depth_net.train()
+        pose_net.train()
+        losses = training_step(depth_net, pose_net, discriminator, opt_g, opt_d, batch, prior,
+                               method, loss_fn=loss_fn, autocast=autocast, scaler=scaler)
+        lr = opt_g.param_groups[0]["lr"]
+        scheduler.step()
+        progress.data_time += t_data
+        progress.step_time += time.perf_counter() - t0
+
+        if job.train.fail_at_step is not None and step == job.train.fail_at_step and fault_marker:
+            if rank == min(1, world - 1) and not os.path.exists(fault_marker):
+                Path(fault_marker).write_text(f"injected at step {step}\n")
+                raise RuntimeError(f"fault injected at step {step} (train.fail_at_step)")
+
+        if (step + 1) % job.train.log_every == 0 or step + 1 == steps:
+            if rank == 0:
+                print(progress.line(job.stage, step, losses, lr), flush=True)
+            logger.metrics({f"train/{k}": v for k, v in losses.items()} | {
+                "train/lr": lr,
+                "train/samples_per_s": progress.total and (step + 1 - start_step) * bs * world
+                / max(time.perf_counter() - progress.t_start, 1e-9),
+                "train/data_wait_frac": progress.data_time / max(progress.step_time, 1e-9),
+            }, step=step + 1)
+
+        is_last = step + 1 == steps
+        metrics = {"step": step + 1, "loss_self": losses["loss_self"]}
+        if (step + 1) % job.train.eval_every == 0 or is_last:
+            last_val = _validate(job, unwrap(depth_net), method, session, logger, step + 1)
+            best = min(best, last_val.get(VAL_METRIC, float("inf")))
+        metrics.update(last_val)
+        metrics["best_" + VAL_METRIC] = best
+        if (step + 1) % job.train.checkpoint_every == 0 or is_last:
+            with tempfile.TemporaryDirectory() as tmp:
+                if rank == 0:
+                    ckpt_io.save(tmp, step=step + 1, job_config=job.model_dump(mode="json"),
+                                 depth_net=depth_net, pose_net=pose_net, discriminator=discriminator,
+                                 opt_g=opt_g, opt_d=opt_d, scheduler=scheduler,
+                                 extra={"mlflow_run_id": run_id or "", "best": best})
+                session.report(metrics, tmp if rank == 0 else None)
+            logger.flush()  # only what a checkpoint covers reaches MLflow: no step twice
+        elif (step + 1) % job.train.eval_every == 0:
+            session.report(metrics, None)
+
+
+def _validate(job: JobConfig, depth_net, method: MethodConfig, session: Session, logger, step: int) -> dict:
+    """Night validation on every rank (each sample once), gathered; pictures from rank 0."""
+    from pipeline.evaluate import evaluate_depth_net
+
+    result = evaluate_depth_net(
+        depth_net, job.data.windows_url, job.data.val_split, method, job.eval,
+        rank=session.rank, world_size=session.world_size, device=session.device,
+        max_samples=job.eval.max_val_samples, num_pictures=job.eval.num_pictures if session.rank == 0 else 0,
+        all_reduce=session.all_reduce,
+    )
+    flat = result.flat_metrics(prefix="val_")
+    if session.rank == 0:
+        logger.metrics({k.replace("val_", "val/", 1): v for k, v in flat.items()}, step=step)
+        if result.picture is not None:
+            logger.image(result.picture, f"depth/val_step_{step:06d}.png")
+        print(f"[{job.stage}] validation at step {step}: abs_rel@60 {flat.get(VAL_METRIC, float('nan')):.4f}"
+              f" a1@60 {flat.get('val_a1_60', float('nan')):.3f} over {result.count} images", flush=True)
+    return flat
+
+
+# ---------------------------------------------------------------------------------------------
+# The driver.
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class TrainResult:
+    checkpoint_path: str | None  # local path of the final checkpoint.pt
+    run_id: str | None
+    metrics: dict
+    run_dir: str
+
+
+def _manifest_hashes(job: JobConfig) -> dict[str, str]:
+    from pipeline.shards.reader import manifest_sha256
+
+    tags = {"windows_manifest_sha256": manifest_sha256(job.data.windows_url)}
+    if job.stage == "dasp" and job.data.prior_url:
+        tags["prior_manifest_sha256"] = manifest_sha256(job.data.prior_url)
+    return tags
+
+
+def train(job: JobConfig, ray_address: str | None = None, parent_run_id: str | None = None) -> TrainResult:
+    """Run one training job on Ray Train (or in-process when ``train.num_workers == 0``)."""
+    job = job.resolved()
+    stage_settings(job)  # fail before any start-up cost
+    world = max(1, job.train.num_workers)
+    per_epoch = steps_per_epoch(job, world)
+    steps = total_steps(job, per_epoch)
+    run_dir = f"{job.train.storage_path.rstrip('/')}/{job.name}"
+    run_id = None
+    if job.tracking.enabled:
+        exp_id = tracking.setup(job.tracking.tracking_uri, job.tracking.experiment, job.tracking.artifact_location)
+        run_id = tracking.start_run(
+            job.tracking.tracking_uri, exp_id, run_name=job.name,
+            run_key=f"{job.tracking.experiment}/{run_dir}",
+            params=flatten(job.model_dump(mode="json")),
+            tags={"stage": job.stage, **_manifest_hashes(job)}, resume=job.train.resume,
+            parent_run_id=parent_run_id,
+        )
+        tracking.RunLogger(job.tracking.tracking_uri, run_id).text(dump_yaml(job), "config.yaml")
+    print(f"[{job.stage}] {job.name}: {steps} steps ({per_epoch}/epoch) on {world} worker(s); "
+          f"storage {run_dir}" + (f"; MLflow run {run_id}" if run_id else ""), flush=True)
+    loop_config = {"job": job.model_dump(mode="json"), "run_id": run_id, "steps_per_epoch": per_epoch,
+                   "total_steps": steps, "fault_marker": _fault_marker(job, run_dir)}
+    status = "FAILED"
+    try:
+        if job.train.num_workers == 0:
+            final_dir, metrics = _run_in_process(job, loop_config, run_dir)
+        else:
+            final_dir, metrics = _run_on_ray(job, loop_config, ray_address)
+        status = "FINISHED"
+    finally:
+        if run_id:
+            tracking.RunLogger(job.tracking.tracking_uri, run_id).finish(status)
+    local_ckpt = _finalise(job, run_id, final_dir)
+    return TrainResult(local_ckpt, run_id, metrics, run_dir)
+
+
+def _fault_marker(job: JobConfig, run_dir: str) -> str | None:
+    if job.train.fail_at_step is None or "://" in run_dir:
+        return None
+    Path(run_dir).mkdir(parents=True, exist_ok=True)
+    return str(Path(run_dir) / ".fault_injected")
+
+
+def _run_in_process(job: JobConfig, loop_config: dict, run_dir: str):
+    session = LocalSession(run_dir, keep=job.train.num_checkpoints_kept)
+    train_loop_per_worker({**loop_config, "_session": session})
+    return session.latest_checkpoint(), session.last_metrics
+
+
+def _run_on_ray(job: JobConfig, loop_config: dict, ray_address: str | None):
+    import ray
+    from ray.train import CheckpointConfig, FailureConfig, RunConfig, ScalingConfig
+    from ray.train.torch import TorchConfig, TorchTrainer
+
+    if not ray.is_initialized():
+        ray.init(address=ray_address, runtime_env={"env_vars": tracking.env_for_workers()},
+                 include_dashboard=False if ray_address is None else None, log_to_driver=True)
+    storage_path, storage_fs = _ray_storage(job.train.storage_path)
+    trainer = TorchTrainer(
+        train_loop_per_worker,
+        train_loop_config=loop_config,
+        scaling_config=ScalingConfig(
+            num_workers=job.train.num_workers, use_gpu=job.train.use_gpu,
+            resources_per_worker={"CPU": job.train.cpus_per_worker},
+        ),
+        torch_config=TorchConfig(backend="nccl" if job.train.use_gpu else "gloo"),
+        run_config=RunConfig(
+            name=job.name, storage_path=storage_path, storage_filesystem=storage_fs,
+            failure_config=FailureConfig(max_failures=job.train.max_failures),
+            checkpoint_config=CheckpointConfig(num_to_keep=job.train.num_checkpoints_kept),
+        ),
+    )
+    result = trainer.fit()
+    if result.error:
+        raise result.error
+    final = result.checkpoint
+    return (final.path if final else None, final.filesystem if final else None), dict(result.metrics or {})
+
+
+def _ray_storage(url: str):
+    """pyarrow ignores AWS_ENDPOINT_URL: hand Ray an explicit filesystem for s3:// storage."""
+    if not url.startswith("s3://"):
+        return url, None
+    import pyarrow.fs as pafs
+
+    endpoint = os.environ.get("AWS_ENDPOINT_URL_S3") or os.environ.get("AWS_ENDPOINT_URL")
+    kwargs = {"region": os.environ.get("AWS_DEFAULT_REGION", os.environ.get("AWS_REGION", "us-east-1"))}
+    if endpoint:
+        scheme, _, host = endpoint.partition("://")
+        kwargs.update(endpoint_override=host, scheme=scheme)
+    return url[len("s3://"):], pafs.S3FileSystem(**kwargs)
+
+
+def _finalise(job: JobConfig, run_id: str | None, final) -> str | None:
+    """Copy the final checkpoint next to the run, and log it (and the MLflow model)."""
+    if final is None:
+        return None
+    local_dir = Path(tempfile.mkdtemp(prefix="dasp-final-"))
+    if isinstance(final, tuple):
+        path, fs = final
+        if fs is None:
+            local_file = Path(path) / ckpt_io.FILENAME
+        else:
+            import pyarrow.fs as pafs
+
+            pafs.copy_files(f"{path}/{ckpt_io.FILENAME}", str(local_dir / ckpt_io.FILENAME),
+                            source_filesystem=fs, destination_filesystem=pafs.LocalFileSystem())
+            local_file = local_dir / ckpt_io.FILENAME
+    else:
+        local_file = Path(final) / ckpt_io.FILENAME
+    if run_id and job.tracking.enabled:
+        logger = tracking.RunLogger(job.tracking.tracking_uri, run_id)
+        logger.artifact(str(local_file), "checkpoints/final")
+        state = ckpt_io.load(local_file)
+        summary = {"step": state["step"], "best_" + VAL_METRIC: state["extra"].get("best")}
+        logger.text(json.dumps(summary, indent=2), "checkpoints/final/summary.json")
+        if job.tracking.log_model:
+            _log_mlflow_model(job, run_id, state)
+    return str(local_file)
+
+
+def _log_mlflow_model(job: JobConfig, run_id: str, state: dict) -> None:
+    import mlflow
+
+    from dasp.inference import DepthPredictor
+
+    method = MethodConfig.model_validate(state["method_config"])
+    predictor = DepthPredictor.from_state(state, device="cpu")
+    example = np.random.default_rng(0).random(
+        (1, 3, method.model.height, method.model.width), dtype=np.float32)
+    mlflow.set_tracking_uri(job.tracking.tracking_uri)
+    with mlflow.start_run(run_id=run_id):
+        mlflow.pytorch.log_model(predictor.as_module(), name="model", input_example=example)

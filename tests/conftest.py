@@ -1,0 +1,24 @@
+"""Shared fixtures. Real services live in tests/fixtures/ as plugins (session-scoped)."""
+
+import os
+
+import pytest
+
+pytest_plugins = [
+    "tests.fixtures.s3",
+    "tests.fixtures.services",
+]
+
+# Ray changes workers' working directory: tests pass absolute paths only.
+REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+@pytest.fixture(autouse=True)
+def _single_thread_torch():
+    """Two cores are shared by the test process and local services; keep torch on one."""
+    import torch
+
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
