@@ -69,7 +69,13 @@ def bench_forward(results: dict, height: int, width: int, repeats: int) -> None:
         with torch.no_grad():
             net(x)
 
-    results["depth_forward"] = {"height": height, "width": width, "batch": 1, "resnet": 18, **median_time(eager, repeats)}
+    results["depth_forward"] = {
+        "height": height,
+        "width": width,
+        "batch": 1,
+        "resnet": 18,
+        **median_time(eager, repeats),
+    }
     try:
         import onnxruntime as ort
     except ImportError:
@@ -91,7 +97,9 @@ def bench_forward(results: dict, height: int, width: int, repeats: int) -> None:
     }
 
 
-def bench_training_steps(results: dict, height: int = 128, width: int = 224, batch: int = 2, repeats: int = 3) -> None:
+def bench_training_steps(
+    results: dict, height: int = 128, width: int = 224, batch: int = 2, repeats: int = 3
+) -> None:
     """One full DASP step (G + D, T = 3) versus a night-only (Monodepth2 + L_self) step."""
     try:
         from dasp.config import MethodConfig, ModelConfig
@@ -104,7 +112,9 @@ def bench_training_steps(results: dict, height: int = 128, width: int = 224, bat
     torch.manual_seed(0)
     model = ModelConfig(height=height, width=width)
     frames = torch.rand(batch, len(model.frame_ids), 3, height, width)
-    K = torch.tensor([[0.58 * width, 0, width / 2], [0, 1.92 * height, height / 2], [0, 0, 1.0]]).expand(batch, 3, 3)
+    K = torch.tensor(
+        [[0.58 * width, 0, width / 2], [0, 1.92 * height, height / 2], [0, 0, 1.0]]
+    ).expand(batch, 3, 3)
     batch_dict = {"frames": frames, "K": K.clone()}
 
     def step_fn(adversarial: bool):
@@ -112,17 +122,34 @@ def bench_training_steps(results: dict, height: int = 128, width: int = 224, bat
         cfg.discriminator.enabled = adversarial
         depth_net, pose_net = DepthNet.from_config(cfg.model), PoseNet.from_config(cfg.model)
         betas = (cfg.optim.beta1, cfg.optim.beta2)
-        opt_g = torch.optim.Adam(list(depth_net.parameters()) + list(pose_net.parameters()), lr=cfg.optim.lr_peak, betas=betas)
+        opt_g = torch.optim.Adam(
+            list(depth_net.parameters()) + list(pose_net.parameters()),
+            lr=cfg.optim.lr_peak,
+            betas=betas,
+        )
         disc = Discriminator(cfg.discriminator) if adversarial else None
-        opt_d = torch.optim.Adam(disc.parameters(), lr=cfg.optim.lr_d, betas=betas) if adversarial else None
-        prior = torch.rand(batch, cfg.discriminator.num_frames, 1, height, width) * 20 + 1 if adversarial else None
+        opt_d = (
+            torch.optim.Adam(disc.parameters(), lr=cfg.optim.lr_d, betas=betas)
+            if adversarial
+            else None
+        )
+        prior = (
+            torch.rand(batch, cfg.discriminator.num_frames, 1, height, width) * 20 + 1
+            if adversarial
+            else None
+        )
         depth_net.train(), pose_net.train()
-        return lambda: training_step(depth_net, pose_net, disc, opt_g, opt_d, batch_dict, prior, cfg)
+        return lambda: training_step(
+            depth_net, pose_net, disc, opt_g, opt_d, batch_dict, prior, cfg
+        )
 
     dasp_t = median_time(step_fn(True), repeats)
     night_t = median_time(step_fn(False), repeats)
     results["training_steps"] = {
-        "height": height, "width": width, "batch": batch, "num_frames": 3,
+        "height": height,
+        "width": width,
+        "batch": batch,
+        "num_frames": 3,
         "dasp_step_median_s": dasp_t["median_s"],
         "night_only_step_median_s": night_t["median_s"],
         "ratio": dasp_t["median_s"] / night_t["median_s"],
@@ -145,7 +172,9 @@ def main(argv=None) -> dict:
 
     results = {"machine": machine()}
     bench_forward(results, args.height, args.width, args.repeats)
-    bench_training_steps(results, args.step_height, args.step_width, args.step_batch, max(1, args.repeats // 2))
+    bench_training_steps(
+        results, args.step_height, args.step_width, args.step_batch, max(1, args.repeats // 2)
+    )
     os.makedirs(os.path.dirname(os.path.abspath(args.output)), exist_ok=True)
     with open(args.output, "w") as f:
         json.dump(results, f, indent=2)

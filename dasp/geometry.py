@@ -47,7 +47,9 @@ def scale_K(K: torch.Tensor, scale_x: float, scale_y: float | None = None) -> to
     return out
 
 
-def pixel_grid(batch: int, height: int, width: int, dtype=torch.float32, device=None) -> torch.Tensor:
+def pixel_grid(
+    batch: int, height: int, width: int, dtype=torch.float32, device=None
+) -> torch.Tensor:
     """Homogeneous pixel coordinates B x 3 x (H*W), row-major: (u, v, 1)."""
     v, u = torch.meshgrid(
         torch.arange(height, dtype=dtype, device=device),
@@ -67,7 +69,9 @@ def backproject(depth: torch.Tensor, inv_K: torch.Tensor) -> torch.Tensor:
     return torch.cat([cam, torch.ones_like(cam[:, :1])], 1)
 
 
-def project(points: torch.Tensor, K: torch.Tensor, T: torch.Tensor, height: int, width: int) -> torch.Tensor:
+def project(
+    points: torch.Tensor, K: torch.Tensor, T: torch.Tensor, height: int, width: int
+) -> torch.Tensor:
     """Project homogeneous B x 4 x N points by ``K T`` to normalised [-1, 1] sampling
     coordinates B x H x W x 2 (x first), as ``grid_sample`` takes them. N must be H*W."""
     pix = pixels_of(points, K, T)
@@ -97,9 +101,15 @@ def rot_from_axisangle(vec: torch.Tensor) -> torch.Tensor:
     c = 1 - ca
     x, y, z = axis[:, 0:1], axis[:, 1:2], axis[:, 2:3]
     rows = [
-        x * x * c + ca, x * y * c - z * sa, z * x * c + y * sa,
-        x * y * c + z * sa, y * y * c + ca, y * z * c - x * sa,
-        z * x * c - y * sa, y * z * c + x * sa, z * z * c + ca,
+        x * x * c + ca,
+        x * y * c - z * sa,
+        z * x * c + y * sa,
+        x * y * c + z * sa,
+        y * y * c + ca,
+        y * z * c - x * sa,
+        z * x * c - y * sa,
+        y * z * c + x * sa,
+        z * z * c + ca,
     ]
     rot3 = torch.cat(rows, 1).reshape(-1, 3, 3)
     rot = torch.zeros(vec.shape[0], 4, 4, dtype=vec.dtype, device=vec.device)
@@ -108,7 +118,9 @@ def rot_from_axisangle(vec: torch.Tensor) -> torch.Tensor:
     return rot
 
 
-def pose_vec_to_mat(axisangle: torch.Tensor, translation: torch.Tensor, invert: bool = False) -> torch.Tensor:
+def pose_vec_to_mat(
+    axisangle: torch.Tensor, translation: torch.Tensor, invert: bool = False
+) -> torch.Tensor:
     """Pose net output (B x 1 x 3 or B x 3 each) to a B x 4 x 4 transform.
 
     Monodepth2's ``transformation_from_parameters``: ``M = [R | t]``; with ``invert`` it
@@ -172,14 +184,18 @@ def warp(
     grid = pixels_to_grid(pix, h, w)
 
     image = F.grid_sample(src_img, grid, mode="bilinear", padding_mode="border", align_corners=True)
-    sampled_depth = F.grid_sample(src_depth, grid, mode="bilinear", padding_mode="border", align_corners=True)
+    sampled_depth = F.grid_sample(
+        src_depth, grid, mode="bilinear", padding_mode="border", align_corners=True
+    )
 
     # Inside the image, with a tolerance of 1e-3 px so that rounding at the border
     # (an identity warp lands exactly on it) does not drop the edge pixels.
     tol = 1e-3
     inside = (
-        (pix[:, 0:1] >= -tol) & (pix[:, 0:1] <= w - 1 + tol)
-        & (pix[:, 1:2] >= -tol) & (pix[:, 1:2] <= h - 1 + tol)
+        (pix[:, 0:1] >= -tol)
+        & (pix[:, 0:1] <= w - 1 + tol)
+        & (pix[:, 1:2] >= -tol)
+        & (pix[:, 1:2] <= h - 1 + tol)
     )
     computed_depth = computed_depth.reshape(b, 1, h, w)
     valid = (inside & (computed_depth > _EPS)).to(tgt_depth.dtype)
@@ -223,7 +239,9 @@ def ssim_dissimilarity(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     return ((1 - ssim(x, y)) / 2).clamp(0, 1)
 
 
-def disp_to_depth(disp: torch.Tensor, min_depth: float, max_depth: float) -> tuple[torch.Tensor, torch.Tensor]:
+def disp_to_depth(
+    disp: torch.Tensor, min_depth: float, max_depth: float
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Sigmoid disparity to (scaled disparity, depth), Monodepth2: disp 0 -> max_depth, 1 -> min_depth."""
     min_disp = 1 / max_depth
     max_disp = 1 / min_depth

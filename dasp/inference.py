@@ -4,6 +4,7 @@ training-only (DESIGN.md), so only the depth net is loaded and exported."""
 from __future__ import annotations
 
 import warnings
+from pathlib import Path
 
 import torch
 import torch.nn as nn
@@ -29,8 +30,15 @@ class DepthPredictor:
     ``test_simple``); depth is ``disp_to_depth`` of that disparity.
     """
 
-    def __init__(self, depth_net: DepthNet, min_depth: float, max_depth: float, device=None,
-                 height: int | None = None, width: int | None = None):
+    def __init__(
+        self,
+        depth_net: DepthNet,
+        min_depth: float,
+        max_depth: float,
+        device=None,
+        height: int | None = None,
+        width: int | None = None,
+    ):
         self.device = torch.device(device) if device is not None else default_device()
         self.depth_net = depth_net.to(self.device).eval()
         self.min_depth = float(min_depth)
@@ -39,14 +47,32 @@ class DepthPredictor:
         self.width = width if width is not None else depth_net.width
 
     @classmethod
-    def from_depth_net(cls, depth_net: DepthNet, min_depth: float, max_depth: float, device=None) -> "DepthPredictor":
+    def from_depth_net(
+        cls, depth_net: DepthNet, min_depth: float, max_depth: float, device=None
+    ) -> "DepthPredictor":
         return cls(depth_net, min_depth, max_depth, device)
+
+    @classmethod
+    def load(cls, path: str, device=None) -> "DepthPredictor":
+        """From a checkpoint file, a folder holding ``checkpoint.pt``, or a Monodepth2 folder."""
+        p = Path(path)
+        if p.is_dir():
+            if (p / "checkpoint.pt").exists():
+                return cls.from_checkpoint(str(p / "checkpoint.pt"), device)
+            return cls.from_monodepth2(str(p), device)
+        return cls.from_checkpoint(str(p), device)
 
     @classmethod
     def from_checkpoint(cls, path: str, device=None) -> "DepthPredictor":
         """From a ``torch.save``d dict with ``format`` = "dasp-checkpoint-v1", ``method_config``
         (a MethodConfig dict) and ``depth_net`` (its state dict); other entries are ignored."""
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
+        return cls.from_state(ckpt, device, source=str(path))
+
+    @classmethod
+    def from_state(cls, ckpt: dict, device=None, source: str = "<checkpoint>") -> "DepthPredictor":
+        """From an already loaded checkpoint dict."""
+        path = source
         if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
             found = ckpt.get("format") if isinstance(ckpt, dict) else type(ckpt).__name__
             raise ValueError(f"{path} is not a {CHECKPOINT_FORMAT} checkpoint (format: {found!r})")
@@ -61,14 +87,22 @@ class DepthPredictor:
         net.load_state_dict(ckpt["depth_net"])
         return cls(net, cfg.model.min_depth, cfg.model.max_depth, device)
 
+    def as_module(self) -> nn.Module:
+        """An ``nn.Module`` images B x 3 x H x W -> relative depth B x 1 x H x W (for MLflow)."""
+        return DepthModule(self.depth_net, self.min_depth, self.max_depth).eval()
+
     @classmethod
-    def from_monodepth2(cls, folder: str, device=None, min_depth: float = 0.1, max_depth: float = 100.0) -> "DepthPredictor":
+    def from_monodepth2(
+        cls, folder: str, device=None, min_depth: float = 0.1, max_depth: float = 100.0
+    ) -> "DepthPredictor":
         """From the four Monodepth2 release files (its depth range is 0.1-100)."""
         depth_net, _ = load_monodepth2(folder)
         return cls(depth_net, min_depth, max_depth, device)
 
     @torch.no_grad()
-    def __call__(self, images: torch.Tensor, at_input_size: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
+    def __call__(
+        self, images: torch.Tensor, at_input_size: bool = True
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """``images`` B x 3 x H x W in [0, 1] -> (depth, disp), each B x 1 x H x W (or at the
         model's size when ``at_input_size`` is False). ``disp`` is the scaled disparity 1/depth."""
         images = images.to(self.device, torch.float32)
@@ -76,12 +110,29 @@ class DepthPredictor:
         size = (self.height, self.width) if self.height and self.width else (h, w)
         if size[0] % 32 or size[1] % 32:
             raise ValueError(f"the depth net needs a size divisible by 32, got {size[0]}x{size[1]}")
-        x = images if size == (h, w) else F.interpolate(images, size=size, mode="bilinear", align_corners=False)
+        x = (
+            images
+            if size == (h, w)
+            else F.interpolate(images, size=size, mode="bilinear", align_corners=False)
+        )
         disp = self.depth_net(x)[0]
         if at_input_size and disp.shape[-2:] != (h, w):
             disp = F.interpolate(disp, size=(h, w), mode="bilinear", align_corners=False)
         scaled_disp, depth = disp_to_depth(disp, self.min_depth, self.max_depth)
         return depth, scaled_disp
+
+
+class DepthModule(nn.Module):
+    """The depth net with its disparity-to-depth conversion, as one servable module."""
+
+    def __init__(self, depth_net: DepthNet, min_depth: float, max_depth: float):
+        super().__init__()
+        self.depth_net = depth_net
+        self.min_depth = min_depth
+        self.max_depth = max_depth
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        return disp_to_depth(self.depth_net(images)[0], self.min_depth, self.max_depth)[1]
 
 
 class _FinestDisparity(nn.Module):
@@ -104,9 +155,14 @@ def export_onnx(depth_net: DepthNet, path: str, height: int, width: int, opset: 
         warnings.simplefilter("ignore", DeprecationWarning)
         warnings.filterwarnings("ignore", message="Constant folding")
         torch.onnx.export(
-            net, (dummy,), path, input_names=["image"], output_names=["disp"],
+            net,
+            (dummy,),
+            path,
+            input_names=["image"],
+            output_names=["disp"],
             dynamic_axes={"image": {0: "batch"}, "disp": {0: "batch"}},
-            opset_version=opset, dynamo=False,
+            opset_version=opset,
+            dynamo=False,
         )
     return path
 

@@ -25,7 +25,9 @@ def _to_numpy_2d(x, name: str) -> np.ndarray:
     while x.ndim > 2 and x.shape[0] == 1:
         x = x[0]
     if x.ndim != 2:
-        raise ValueError(f"{name} must be one H x W map (singleton dims allowed), got shape {x.shape}")
+        raise ValueError(
+            f"{name} must be one H x W map (singleton dims allowed), got shape {x.shape}"
+        )
     return x
 
 
@@ -43,7 +45,9 @@ def resize_nearest(pred, gt_shape: tuple[int, int]):
     return out.to(pred.dtype)
 
 
-def compute_depth_metrics(gt, pred, min_depth: float, max_depth: float, median_scaling: bool = True) -> dict[str, float]:
+def compute_depth_metrics(
+    gt, pred, min_depth: float, max_depth: float, median_scaling: bool = True
+) -> dict[str, float]:
     """The seven metrics of one image. ``gt`` in metres (0 = no measurement), ``pred`` a
     relative depth; both H x W (numpy or torch). A ``pred`` of another size is first resized
     to gt's by nearest neighbour. ``median_scaling`` (the protocol) can be turned off for
@@ -110,14 +114,20 @@ class MetricAccumulator:
 
     def to_tensor(self, device=None) -> torch.Tensor:
         """float64 [count, sum_1, ..., sum_n], for ``torch.distributed.all_reduce`` (SUM)."""
-        return torch.tensor([self.count] + [self.sums[k] for k in self.names], dtype=torch.float64, device=device)
+        return torch.tensor(
+            [self.count] + [self.sums[k] for k in self.names], dtype=torch.float64, device=device
+        )
 
     @classmethod
-    def from_tensor(cls, t: torch.Tensor, names: Iterable[str] = METRIC_NAMES) -> "MetricAccumulator":
+    def from_tensor(
+        cls, t: torch.Tensor, names: Iterable[str] = METRIC_NAMES
+    ) -> "MetricAccumulator":
         acc = cls(names)
         values = t.detach().cpu().tolist()
         acc.count = int(round(values[0]))
-        acc.sums = dict(zip(acc.names, values[1:]))
+        if len(values) != len(acc.names) + 1:
+            raise ValueError(f"expected {len(acc.names) + 1} values, got {len(values)}")
+        acc.sums = dict(zip(acc.names, values[1:], strict=True))
         return acc
 
     def mean(self) -> dict[str, float]:

@@ -45,20 +45,26 @@ def check_state_dict(module: nn.Module, state_dict: dict, source_name: str) -> N
             parts.append(f"unexpected keys {unexpected}")
         if wrong_shape:
             parts.append(f"wrong shapes {wrong_shape}")
-        raise ValueError(f"{source_name} does not match {type(module).__name__}: " + "; ".join(parts))
+        raise ValueError(
+            f"{source_name} does not match {type(module).__name__}: " + "; ".join(parts)
+        )
 
 
 def _load_file(folder: str, name: str) -> dict:
     path = os.path.join(folder, name)
     if not os.path.isfile(path):
-        raise FileNotFoundError(f"Monodepth2 folder {folder!r} has no {name} (needs {', '.join(FILES)})")
+        raise FileNotFoundError(
+            f"Monodepth2 folder {folder!r} has no {name} (needs {', '.join(FILES)})"
+        )
     return torch.load(path, map_location="cpu", weights_only=True)
 
 
 def _num_layers(state: dict, source_name: str) -> int:
     """ResNet-50 blocks are bottlenecks (conv3); ResNet-18's are not."""
     if "encoder.conv1.weight" not in state:
-        raise ValueError(f"{source_name} has no encoder.conv1.weight: not a Monodepth2 ResNet encoder")
+        raise ValueError(
+            f"{source_name} has no encoder.conv1.weight: not a Monodepth2 ResNet encoder"
+        )
     return 50 if "encoder.layer1.0.conv3.weight" in state else 18
 
 
@@ -87,13 +93,17 @@ def load_monodepth2(folder: str) -> tuple[DepthNet, PoseNet]:
     pose_enc_state = _load_file(folder, "pose_encoder.pth")
     pose_encoder = ResnetEncoder(_num_layers(pose_enc_state, pose_enc_path), 2)
     _load_strict(pose_encoder, pose_enc_state, pose_enc_path)
-    pose_decoder = PoseDecoder(pose_encoder.num_ch_enc, num_input_features=1, num_frames_to_predict_for=2)
+    pose_decoder = PoseDecoder(
+        pose_encoder.num_ch_enc, num_input_features=1, num_frames_to_predict_for=2
+    )
     _load_strict(pose_decoder, _load_file(folder, "pose.pth"), os.path.join(folder, "pose.pth"))
     pose_net = PoseNet(pose_encoder, pose_decoder)
     return depth_net.eval(), pose_net.eval()
 
 
-def save_monodepth2(folder: str, depth_net: DepthNet, pose_net: PoseNet, height: int, width: int) -> None:
+def save_monodepth2(
+    folder: str, depth_net: DepthNet, pose_net: PoseNet, height: int, width: int
+) -> None:
     """Write the four Monodepth2 files; ``use_stereo`` is False (a monocular model)."""
     os.makedirs(folder, exist_ok=True)
     enc_state = dict(depth_net.encoder.state_dict())

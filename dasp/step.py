@@ -59,7 +59,7 @@ def build_models(cfg: MethodConfig, with_discriminator: bool | None = None):
 def build_optimizers(depth_net, pose_net, discriminator, cfg: MethodConfig):
     """Two Adam optimisers, G (depth + pose) and D, as DESIGN.md prescribes."""
     betas = (cfg.optim.beta1, cfg.optim.beta2)
-    params_g = list(depth_net.parameters()) + list(pose_net.parameters())
+    params_g = [p for p in list(depth_net.parameters()) + list(pose_net.parameters()) if p.requires_grad]
     opt_g = torch.optim.Adam(params_g, lr=cfg.optim.lr_peak, betas=betas)
     opt_d = None
     if discriminator is not None:

@@ -16,6 +16,8 @@ from typing import Any, Iterable, Mapping
 
 import yaml
 
+# YAML 1.1 (PyYAML) reads "1e-4" as a string; read plain scientific notation as a float.
+_SCI = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+$")
 _KEY = re.compile(r"^[A-Za-z_][A-Za-z0-9_\-]*(\.[A-Za-z_0-9][A-Za-z0-9_\-]*)*$")
 
 
@@ -26,6 +28,8 @@ class OverrideError(ValueError):
 def parse_value(text: str, key: str = "") -> Any:
     if text.strip() == "":
         return None
+    if _SCI.match(text.strip()):
+        return float(text)
     try:
         return yaml.safe_load(text)
     except yaml.YAMLError as err:

@@ -53,6 +53,13 @@ ENTRYPOINTS: dict[str, str] = {
     "data": "jobs/data.py",
 }
 
+# Entry-point options besides --config, per kind: flag -> required.
+ENTRY_OPTIONS: dict[str, dict[str, bool]] = {
+    "data": {"--out": True},
+    "eval": {"--checkpoint": True, "--data": True, "--split": False},
+}
+LOCATION_OPTIONS = ("--out", "--checkpoint", "--data")
+
 # Never uploaded, whether or not .gitignore lists them (gitignore-style globs, matched
 # against the path relative to the project root and against each path component).
 DEFAULT_EXCLUDES: tuple[str, ...] = (
@@ -333,6 +340,28 @@ def build_package(
     return zip_path, config_arc, total
 
 
+def entry_arguments(kind: str, options: dict[str, str | None]) -> tuple[list[str], list[str]]:
+    """The entry point's own options (``--out`` of data, ``--checkpoint``/``--data`` of eval),
+    checked against ``ENTRY_OPTIONS``; returns (arguments, warnings)."""
+    allowed = ENTRY_OPTIONS.get(kind, {})
+    args: list[str] = []
+    notes: list[str] = []
+    for flag, value in options.items():
+        if value is None:
+            continue
+        if flag not in allowed:
+            raise SubmitError(f"{flag} does not apply to {kind} jobs")
+        _refuse_url_credentials(value, flag)
+        if flag in LOCATION_OPTIONS and "://" not in value:
+            notes.append(f"{flag} {value} is a local path: it is read or written on the cluster's "
+                         "node, relative to the job's temporary working dir")
+        args += [flag, value]
+    missing = [f for f, required in allowed.items() if required and options.get(f) is None]
+    if missing:
+        raise SubmitError(f"{kind} jobs need {' and '.join(missing)}")
+    return args, notes
+
+
 def build_entrypoint(kind: str, config_arc: str, overrides: list[str], extra_args: list[str]) -> str:
     """``python jobs/<kind>.py --config <config inside the working dir> [extra] [overrides]``."""
     return shlex.join(["python", ENTRYPOINTS[kind], "--config", config_arc, *extra_args, *overrides])
@@ -365,7 +394,7 @@ def submit(
     config_path: str | os.PathLike,
     overrides: list[str] | None = None,
     *,
-    out: str | None = None,
+    entry_options: dict[str, str | None] | None = None,
     env: dict[str, str] | None = None,
     pip: list[str] | None = None,
     image: str | None = None,
@@ -383,17 +412,9 @@ def submit(
         raise SubmitError(f"unknown job kind {kind!r}; expected one of {', '.join(ENTRYPOINTS)}")
     if not (root / ENTRYPOINTS[kind]).is_file():
         raise SubmitError(f"{ENTRYPOINTS[kind]} does not exist in {root.name}/: cannot submit {kind}")
-    if out is not None and kind != "data":
-        raise SubmitError("--out applies to data jobs only (set the output in the config)")
-
+    extra_args, notes = entry_arguments(kind, entry_options or {})
     validation = validate_config(kind, config_path, overrides)
-    notes = list(validation.warnings)
-    extra_args: list[str] = []
-    if out is not None:
-        _refuse_url_credentials(out, "--out")
-        if "://" not in out and not os.path.isabs(out):
-            notes.append(f"--out {out} is relative: it lands in the job's temporary working dir")
-        extra_args += ["--out", out]
+    notes += validation.warnings
     tracking = getattr(getattr(validation.config, "tracking", None), "tracking_uri", None)
     if tracking and tracking.startswith("sqlite:") and not (env or {}).get("MLFLOW_TRACKING_URI"):
         notes.append(

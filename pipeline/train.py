@@ -170,8 +170,7 @@ def train_loop_per_worker(loop_config: dict) -> None:
     if adversarial:
         priors = _infinite(lambda epoch: prior_train_loader(
             job.data.prior_url, batch_size=bs, steps_per_epoch=per_epoch,
-            num_frames=method.discriminator.num_frames, frame_ids=method.model.frame_ids,
-            reader_cfg=job.data.reader, seed=shuffle_seed + epoch + 1,
+            num_frames=method.discriminator.num_frames, reader_cfg=job.data.reader, seed=shuffle_seed + epoch + 1,
             num_workers=job.data.loader_workers, rank=rank, world_size=world))
 
     progress = Progress(steps, bs, world, start_step, t_start=time.perf_counter())
@@ -262,7 +261,7 @@ class TrainResult:
 
 
 def _manifest_hashes(job: JobConfig) -> dict[str, str]:
-    from pipeline.shards.reader import manifest_sha256
+    from pipeline.shards.manifest_hash import manifest_sha256
 
     tags = {"windows_manifest_sha256": manifest_sha256(job.data.windows_url)}
     if job.stage == "dasp" and job.data.prior_url:
@@ -371,11 +370,11 @@ def _finalise(job: JobConfig, run_id: str | None, final) -> str | None:
     local_dir = Path(tempfile.mkdtemp(prefix="dasp-final-"))
     if isinstance(final, tuple):
         path, fs = final
-        if fs is None:
+        import pyarrow.fs as pafs
+
+        if fs is None or isinstance(fs, pafs.LocalFileSystem):
             local_file = Path(path) / ckpt_io.FILENAME
         else:
-            import pyarrow.fs as pafs
-
             pafs.copy_files(f"{path}/{ckpt_io.FILENAME}", str(local_dir / ckpt_io.FILENAME),
                             source_filesystem=fs, destination_filesystem=pafs.LocalFileSystem())
             local_file = local_dir / ckpt_io.FILENAME

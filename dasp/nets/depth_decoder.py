@@ -47,7 +47,12 @@ class DepthDecoder(nn.Module):
     Scale s has 1/2**s of the encoder input's resolution.
     """
 
-    def __init__(self, num_ch_enc: Iterable[int], scales: Iterable[int] = range(4), num_output_channels: int = 1):
+    def __init__(
+        self,
+        num_ch_enc: Iterable[int],
+        scales: Iterable[int] = range(4),
+        num_output_channels: int = 1,
+    ):
         super().__init__()
         self.num_ch_enc = [int(c) for c in num_ch_enc]
         self.scales = sorted(int(s) for s in scales)

@@ -27,7 +27,9 @@ class DepthNet(nn.Module):
         self.width: int | None = None
 
     @classmethod
-    def create(cls, num_layers: int = 18, weights_path: str | None = None, scales: Iterable[int] = range(4)) -> "DepthNet":
+    def create(
+        cls, num_layers: int = 18, weights_path: str | None = None, scales: Iterable[int] = range(4)
+    ) -> "DepthNet":
         """A fresh depth net; ``weights_path`` is a local torchvision ImageNet file for the encoder."""
         encoder = ResnetEncoder(num_layers, 1, weights_path)
         return cls(encoder, DepthDecoder(encoder.num_ch_enc, scales))
@@ -35,7 +37,9 @@ class DepthNet(nn.Module):
     @classmethod
     def from_config(cls, model_cfg) -> "DepthNet":
         """From a :class:`dasp.config.ModelConfig`: its ResNet depth, ImageNet file, scales and size."""
-        net = cls.create(model_cfg.num_layers, model_cfg.imagenet_weights, range(model_cfg.num_scales))
+        net = cls.create(
+            model_cfg.num_layers, model_cfg.imagenet_weights, range(model_cfg.num_scales)
+        )
         net.height, net.width = model_cfg.height, model_cfg.width
         return net
 
@@ -56,20 +60,27 @@ class PoseNet(nn.Module):
     def __init__(self, encoder: ResnetEncoder, decoder: PoseDecoder):
         super().__init__()
         if encoder.num_input_images != 2:
-            raise ValueError(f"the pose encoder takes 2 stacked images, got {encoder.num_input_images}")
+            raise ValueError(
+                f"the pose encoder takes 2 stacked images, got {encoder.num_input_images}"
+            )
         self.encoder = encoder
         self.decoder = decoder
 
     @classmethod
     def create(cls, num_layers: int = 18, weights_path: str | None = None) -> "PoseNet":
         encoder = ResnetEncoder(num_layers, 2, weights_path)
-        return cls(encoder, PoseDecoder(encoder.num_ch_enc, num_input_features=1, num_frames_to_predict_for=2))
+        return cls(
+            encoder,
+            PoseDecoder(encoder.num_ch_enc, num_input_features=1, num_frames_to_predict_for=2),
+        )
 
     @classmethod
     def from_config(cls, model_cfg) -> "PoseNet":
         return cls.create(model_cfg.num_layers, model_cfg.imagenet_weights)
 
-    def forward(self, img_a: torch.Tensor, img_b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(
+        self, img_a: torch.Tensor, img_b: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Two B x 3 x H x W images in [0, 1] -> (axisangle, translation), each B x 1 x 3.
 
         Monodepth2 decodes 2 frames and uses the first; we return the first likewise.

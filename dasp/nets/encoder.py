@@ -22,7 +22,9 @@ class ResnetEncoder(nn.Module):
     their number, as Monodepth2 does. Nothing is downloaded.
     """
 
-    def __init__(self, num_layers: int = 18, num_input_images: int = 1, weights_path: str | None = None):
+    def __init__(
+        self, num_layers: int = 18, num_input_images: int = 1, weights_path: str | None = None
+    ):
         super().__init__()
         if num_layers not in _RESNETS:
             raise ValueError(f"num_layers must be one of {sorted(_RESNETS)}, got {num_layers}")
@@ -32,10 +34,15 @@ class ResnetEncoder(nn.Module):
         self.num_input_images = num_input_images
         self.encoder = _RESNETS[num_layers](weights=None)
         if num_input_images > 1:
-            conv1 = nn.Conv2d(3 * num_input_images, 64, kernel_size=7, stride=2, padding=3, bias=False)
+            conv1 = nn.Conv2d(
+                3 * num_input_images, 64, kernel_size=7, stride=2, padding=3, bias=False
+            )
             # The same init torchvision (and Monodepth2's ResNetMultiImageInput) gives conv layers.
             nn.init.kaiming_normal_(conv1.weight, mode="fan_out", nonlinearity="relu")
             self.encoder.conv1 = conv1
+        # The classifier head never runs, but its keys are in Monodepth2's encoder.pth; keep
+        # it for loading and freeze it, so DDP does not wait for gradients that never come.
+        self.encoder.fc.requires_grad_(False)
         expansion = 4 if num_layers > 34 else 1
         self.num_ch_enc = [64, 64 * expansion, 128 * expansion, 256 * expansion, 512 * expansion]
         if weights_path is not None:

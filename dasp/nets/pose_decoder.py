@@ -15,7 +15,13 @@ class PoseDecoder(nn.Module):
     separate pose encoder that sees the stacked pair); only their coarsest maps are used.
     """
 
-    def __init__(self, num_ch_enc: Iterable[int], num_input_features: int = 1, num_frames_to_predict_for: int = 2, stride: int = 1):
+    def __init__(
+        self,
+        num_ch_enc: Iterable[int],
+        num_input_features: int = 1,
+        num_frames_to_predict_for: int = 2,
+        stride: int = 1,
+    ):
         super().__init__()
         self.num_ch_enc = [int(c) for c in num_ch_enc]
         self.num_input_features = num_input_features
@@ -30,7 +36,9 @@ class PoseDecoder(nn.Module):
         )
         self.relu = nn.ReLU()
 
-    def forward(self, input_features: list[list[torch.Tensor]]) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(
+        self, input_features: list[list[torch.Tensor]]
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         squeezed = [self.relu(self.net[0](f[-1])) for f in input_features]
         out = torch.cat(squeezed, 1)
         for i in (1, 2, 3):

@@ -27,20 +27,12 @@ def _add_address(p) -> None:
     )
 
 
-def register(sub) -> None:
-    p = sub.add_parser(
-        "submit",
-        help="Validate a job config locally, then submit the job to a Ray cluster.",
-        description="Validate the config, upload the project as the job's working dir, and run "
-        "python jobs/<kind>.py --config <file> [overrides] on the cluster.",
-    )
-    p.add_argument("kind", choices=list(sub_mod.ENTRYPOINTS), help="Which job to run.")
+def _common_submit_options(p) -> None:
     _add_address(p)
     p.add_argument("--config", required=True, help="The job's YAML config (validated locally).")
     p.add_argument("overrides", nargs="*", metavar="key.sub=value", help="Config overrides.")
     p.add_argument("--follow", action="store_true",
                    help="Stream the logs until the job ends; exit 0 only if it SUCCEEDED.")
-    p.add_argument("--out", default=None, help="data jobs: the output dataset URL (s3://...).")
     deps = p.add_mutually_exclusive_group()
     deps.add_argument("--pip", action="append", default=None, metavar="REQ",
                       help="A requirements file or a requirement to pip-install for the job "
@@ -59,7 +51,36 @@ def register(sub) -> None:
                    help="CPUs reserved for the driver process (default 0).")
     p.add_argument("--entrypoint-num-gpus", type=float, default=None,
                    help="GPUs reserved for the driver process (default 0).")
-    p.set_defaults(func=run_submit)
+
+
+KIND_HELP = {
+    "train": "Ray Train: a training stage (day | dasp | night_baseline).",
+    "tune": "Ray Tune: a hyperparameter search.",
+    "teacher": "Ray Data: the teacher's prior depth sequences.",
+    "eval": "Evaluate a checkpoint on night test shards.",
+    "data": "Generate a synthetic window dataset (to s3://...).",
+}
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "submit",
+        help="Validate a job config locally, then submit the job to a Ray cluster.",
+        description="Validate the config, upload the project as the job's working dir, and run "
+        "python jobs/<kind>.py --config <file> [overrides] on the cluster.",
+    )
+    kinds = p.add_subparsers(dest="kind", metavar="KIND", required=True)
+    for kind in sub_mod.ENTRYPOINTS:
+        k = kinds.add_parser(kind, help=KIND_HELP[kind],
+                             description=f"{KIND_HELP[kind]} Runs {sub_mod.ENTRYPOINTS[kind]}.")
+        _common_submit_options(k)
+        if kind == "data":
+            k.add_argument("--out", required=True, help="The output dataset URL (s3://...).")
+        if kind == "eval":
+            k.add_argument("--checkpoint", required=True, help="The checkpoint URL.")
+            k.add_argument("--data", required=True, help="The window dataset URL.")
+            k.add_argument("--split", default=None, help="The split scored (default test).")
+        k.set_defaults(func=run_submit)
 
     j = sub.add_parser("jobs", help="List, inspect, read logs of, and stop Ray cluster jobs.")
     jsub = j.add_subparsers(dest="jobs_command", metavar="ACTION", required=True)
@@ -117,7 +138,8 @@ def run_submit(args) -> int:
             args.address,
             args.config,
             args.overrides,
-            out=args.out,
+            entry_options={f"--{name}": getattr(args, name, None)
+                           for name in ("out", "checkpoint", "data", "split")},
             env=env,
             pip=args.pip,
             image=args.image,

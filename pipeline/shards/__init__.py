@@ -36,7 +36,13 @@ from pipeline.shards.schema import (
     validate_prior_sample,
     validate_window_sample,
 )
-from pipeline.shards.writer import MANIFEST_NAME, ShardWriter, encode_sample, write_manifest, write_shard
+from pipeline.shards.writer import (
+    MANIFEST_NAME,
+    ShardWriter,
+    encode_sample,
+    write_manifest,
+    write_shard,
+)
 
 __all__ = [
     "SCHEMA_VERSION",

@@ -10,7 +10,7 @@ never from listing the folder, so a half-written dataset (no manifest) is never 
     -> nodesplitter                               # wds.split_by_node (or explicit rank)
     -> wds.split_by_worker
     -> tar expansion (webdataset's tar iterator, errors name shard URL + sample key)
-    -> decode + checks -> shuffle buffer -> batched(partial=False)
+    -> shuffle buffer (of encoded samples) -> decode + checks -> batched(partial=False)
     .with_epoch(ceil(steps_per_epoch / num_workers))
 
 and the loader yields exactly ``steps_per_epoch`` batches per epoch on every rank, so DDP
@@ -104,7 +104,8 @@ class ReaderConfig(BaseModel):
     #: the fraction is taken of at least this many samples, so that one early bad sample
     #: does not fail a run but a store that yields nothing good fails fast
     min_samples_for_fraction: int = Field(100, ge=1)
-    #: training shuffle buffer (samples, per DataLoader worker); 0 or 1 = no shuffle
+    #: training shuffle buffer (encoded samples, per DataLoader worker); 0 or 1 = no shuffle.
+    #: It starts yielding once a quarter full.
     shuffle_buffer: int = Field(256, ge=0)
     #: DataLoader workers (per rank) when a loader is not given num_workers
     num_workers: int = Field(2, ge=0)
@@ -484,7 +485,7 @@ def _seeded_shuffle(src, bufsize: int, seed: int, rank: int, state: _State):
         yield from src
         return
     s = wds.utils.make_seed(seed, rank, _worker_id(), state.epoch, 7919)
-    yield from wds.filters._shuffle(src, bufsize=bufsize, initial=bufsize, seed=s)
+    yield from wds.filters._shuffle(src, bufsize=bufsize, initial=max(1, bufsize // 4), seed=s)
 
 
 # ---------------------------------------------------------------------------------------
@@ -626,10 +627,11 @@ def _train_pipeline(
         wds.split_by_worker,
         functools.partial(_with_expected, expected=expected),
         functools.partial(_expand_stage, state=state),
-        functools.partial(_decode_stage, state=state, decode=decode),
+        # shuffle raw (encoded) samples: a buffer of PNG bytes, not of float tensors
         functools.partial(
             _seeded_shuffle, bufsize=state.cfg.shuffle_buffer, seed=seed, rank=resolved_rank, state=state
         ),
+        functools.partial(_decode_stage, state=state, decode=decode),
         functools.partial(_batch_stage, state=state, batch_size=batch_size, collate=collate, partial=False),
     )
     per_worker = math.ceil(steps_per_epoch / max(1, num_workers))

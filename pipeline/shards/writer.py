@@ -55,11 +55,14 @@ class _HashingWriter(io.RawIOBase):
         self._f = f
         self.sha = hashlib.sha256()
         self.nbytes = 0
+        self.dropped = False  # after an abort, late writes (tarfile's __del__) go nowhere
 
     def writable(self) -> bool:
         return True
 
     def write(self, b) -> int:
+        if self.dropped:
+            return len(b)
         mv = memoryview(b)
         self.sha.update(mv)
         self.nbytes += mv.nbytes
@@ -126,6 +129,7 @@ class _OpenShard:
         )
 
     def abort(self, exc: BaseException) -> None:
+        self._hash.dropped = True
         try:
             self._cm.__exit__(type(exc), exc, exc.__traceback__)
         except BaseException:  # noqa: BLE001 - the original error is what matters

@@ -465,7 +465,8 @@ def _rule_split(t: np.ndarray, domain: str, test_fraction: float, val_fraction: 
         return split
     span = max(float(t[-1] - t[0]), 1.0)
     pos = (t - t[0]) / span
-    split[pos >= 1 - test_fraction - val_fraction] = "val"
+    if val_fraction > 0:
+        split[pos >= 1 - test_fraction - val_fraction] = "val"
     if test_fraction > 0:
         split[pos >= 1 - test_fraction] = "test"
     return split

@@ -132,7 +132,9 @@ def test_ssim_known_value_for_constant_images():
     # Constant maps: sigma = 0, so SSIM = (2ab + C1) / (a^2 + b^2 + C1).
     a, b, c1 = 0.2, 0.6, 0.01**2
     val = ssim(torch.full((1, 1, 5, 5), a), torch.full((1, 1, 5, 5), b))
-    assert torch.allclose(val, torch.full_like(val, (2 * a * b + c1) / (a * a + b * b + c1)), atol=1e-4)
+    assert torch.allclose(
+        val, torch.full_like(val, (2 * a * b + c1) / (a * a + b * b + c1)), atol=1e-4
+    )
 
 
 def test_disp_to_depth_range():

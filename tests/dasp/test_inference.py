@@ -17,8 +17,16 @@ def _checkpoint(tmp_path, **extra):
     cfg = MethodConfig(model=ModelConfig(height=H, width=W, min_depth=0.5, max_depth=50.0))
     net = DepthNet.from_config(cfg.model)
     path = tmp_path / "ckpt.pt"
-    torch.save({"format": "dasp-checkpoint-v1", "method_config": cfg.model_dump(),
-                "depth_net": net.state_dict(), "step": 7, **extra}, path)
+    torch.save(
+        {
+            "format": "dasp-checkpoint-v1",
+            "method_config": cfg.model_dump(),
+            "depth_net": net.state_dict(),
+            "step": 7,
+            **extra,
+        },
+        path,
+    )
     return net.eval(), path
 
 

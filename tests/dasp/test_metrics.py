@@ -6,7 +6,13 @@ import numpy as np
 import pytest
 import torch
 
-from dasp.metrics import METRIC_NAMES, MetricAccumulator, compute_depth_metrics, format_metrics_table, resize_nearest
+from dasp.metrics import (
+    METRIC_NAMES,
+    MetricAccumulator,
+    compute_depth_metrics,
+    format_metrics_table,
+    resize_nearest,
+)
 
 
 def test_metrics_equal_hand_computed_values():
@@ -37,7 +43,9 @@ def test_metrics_are_invariant_to_a_global_scale_and_take_torch():
     gt = rng.uniform(0, 70, (24, 32))
     pred = gt * rng.uniform(0.7, 1.3, gt.shape)
     a = compute_depth_metrics(gt, pred, 1e-3, 60.0)
-    b = compute_depth_metrics(torch.from_numpy(gt), torch.from_numpy(pred * 37.5)[None, None], 1e-3, 60.0)
+    b = compute_depth_metrics(
+        torch.from_numpy(gt), torch.from_numpy(pred * 37.5)[None, None], 1e-3, 60.0
+    )
     for k in METRIC_NAMES:
         assert a[k] == pytest.approx(b[k], rel=1e-9)
     assert a["abs_rel"] > 0.01
@@ -55,7 +63,9 @@ def test_resize_nearest_repeats_pixels():
     pred = np.array([[1.0, 2.0], [3.0, 4.0]], dtype=np.float32)
     out = resize_nearest(pred, (4, 4))
     assert out.dtype == np.float32
-    assert np.array_equal(out, np.array([[1, 1, 2, 2], [1, 1, 2, 2], [3, 3, 4, 4], [3, 3, 4, 4]], dtype=np.float32))
+    assert np.array_equal(
+        out, np.array([[1, 1, 2, 2], [1, 1, 2, 2], [3, 3, 4, 4], [3, 3, 4, 4]], dtype=np.float32)
+    )
     t = resize_nearest(torch.tensor(pred)[None, None], (1, 2))
     assert torch.equal(t, torch.tensor([[1.0, 2.0]]))
 

@@ -47,10 +47,14 @@ def _m2_decoder_shapes():
 
 def _m2_pose_shapes():
     return {
-        "net.0.weight": (256, 512, 1, 1), "net.0.bias": (256,),
-        "net.1.weight": (256, 256, 3, 3), "net.1.bias": (256,),
-        "net.2.weight": (256, 256, 3, 3), "net.2.bias": (256,),
-        "net.3.weight": (12, 256, 1, 1), "net.3.bias": (12,),
+        "net.0.weight": (256, 512, 1, 1),
+        "net.0.bias": (256,),
+        "net.1.weight": (256, 256, 3, 3),
+        "net.1.bias": (256,),
+        "net.2.weight": (256, 256, 3, 3),
+        "net.2.bias": (256,),
+        "net.3.weight": (12, 256, 1, 1),
+        "net.3.bias": (12,),
     }
 
 
@@ -62,7 +66,9 @@ def _write_folder(folder, decoder_state=None, encoder_state=None):
     torch.save(enc, folder / "encoder.pth")
     torch.save(dec, folder / "depth.pth")
     torch.save(_m2_encoder_state(2), folder / "pose_encoder.pth")
-    torch.save({k: torch.randn(s) * 0.05 for k, s in _m2_pose_shapes().items()}, folder / "pose.pth")
+    torch.save(
+        {k: torch.randn(s) * 0.05 for k, s in _m2_pose_shapes().items()}, folder / "pose.pth"
+    )
     return enc, dec
 
 
@@ -72,7 +78,9 @@ def test_monodepth2_files_load_with_every_key(tmp_path):
     assert (depth_net.height, depth_net.width) == (H, W)
     enc_loaded = depth_net.encoder.state_dict()
     assert set(enc_loaded) == set(enc) - {"height", "width", "use_stereo"}
-    assert torch.equal(enc_loaded["encoder.layer3.1.bn2.running_var"], enc["encoder.layer3.1.bn2.running_var"])
+    assert torch.equal(
+        enc_loaded["encoder.layer3.1.bn2.running_var"], enc["encoder.layer3.1.bn2.running_var"]
+    )
     dec_loaded = depth_net.decoder.state_dict()
     assert set(dec_loaded) == set(dec)
     assert all(torch.equal(dec_loaded[k], dec[k]) for k in dec)

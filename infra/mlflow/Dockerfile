@@ -1,0 +1,12 @@
+# The MLflow tracking server: PostgreSQL backend, S3 artifact store, basic-auth.
+#   docker build -t dasp-mlflow:3.18.0 infra/mlflow
+FROM python:3.11-slim
+
+# mlflow[auth] brings Flask-WTF for the basic-auth app; psycopg2 for PostgreSQL; boto3 for S3.
+RUN pip install --no-cache-dir "mlflow[auth]==3.18.0" psycopg2-binary==2.9.10 boto3==1.43.117 \
+    && useradd --create-home --uid 1000 mlflow
+COPY entrypoint.py /usr/local/bin/mlflow-entrypoint
+USER mlflow
+WORKDIR /home/mlflow
+EXPOSE 5000
+ENTRYPOINT ["python", "/usr/local/bin/mlflow-entrypoint"]

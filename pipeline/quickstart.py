@@ -1,0 +1,153 @@
+"""`dasp quickstart` (and `make demo`): the whole chain on one machine, on the embedded
+synthetic default, with nothing to start by hand.
+
+1. synthetic day/night windows  2. day teacher (stage day)  3. teacher job -> priors
+4. DASP on 2 Ray workers  5. night-only baseline, same budget  6. evaluate the three rows.
+
+A second run reuses every stage that is already complete (its manifest or final checkpoint
+exists) unless ``--fresh`` is given.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from pathlib import Path
+
+from pydantic import Field
+
+from dasp.config import StrictModel
+from pipeline import tracking
+from pipeline.config import JobConfig, load_config
+
+
+class QuickstartConfig(StrictModel):
+    """Sizes chosen for a 2-core laptop: about 10 minutes in all (``--tiny``: about a minute)."""
+
+    root: str = Field("demo_runs", description="Folder (or s3:// URL for data) holding everything.")
+    height: int = Field(64, description="Training and rendering height.")
+    width: int = Field(192, description="Training and rendering width.")
+    frames_per_sequence: int = Field(60, description="Frames per synthetic sequence.")
+    day_sequences: int = Field(4, description="Synthetic day training sequences.")
+    night_sequences: int = Field(4, description="Synthetic night training sequences.")
+    test_sequences: int = Field(2, description="Synthetic night test sequences.")
+    teacher_steps: int = Field(300, description="Steps of the day teacher.")
+    steps: int = Field(150, description="Steps of DASP and of the baseline (equal budget).")
+    batch_size: int = Field(4, description="Windows per step per worker.")
+    num_workers: int = Field(2, description="Ray Train workers for DASP and the baseline.")
+    warmup_steps: int = Field(20, description="Learning-rate warm-up (the paper's 500 is for 50 epochs).")
+    eval_every: int = Field(50, description="Validation cadence.")
+    experiment: str = Field("dasp-quickstart", description="MLflow experiment.")
+
+
+TINY = dict(height=64, width=96, frames_per_sequence=10, day_sequences=1, night_sequences=1,
+            test_sequences=1, teacher_steps=4, steps=4, batch_size=2, warmup_steps=2, eval_every=2)
+
+
+def _job(qs: QuickstartConfig, root: Path, name: str, stage: str, steps: int, workers: int, prior=None) -> JobConfig:
+    return JobConfig.model_validate({
+        "name": name, "stage": stage, "seed": 0,
+        "method": {"model": {"height": qs.height, "width": qs.width},
+                   "optim": {"batch_size": qs.batch_size, "warmup_steps": qs.warmup_steps, "decay_epochs": []}},
+        "data": {"windows_url": str(root / "data" / "synthetic"), "prior_url": prior,
+                 "reader": {"num_workers": 0}},
+        "train": {"num_workers": workers, "max_steps": steps, "eval_every": qs.eval_every,
+                  "checkpoint_every": qs.eval_every, "log_every": max(1, qs.eval_every // 5),
+                  "storage_path": str(root / "ray")},
+        "eval": {"max_val_samples": 32, "num_pictures": 3},
+        "tracking": {"tracking_uri": f"sqlite:///{root / 'mlflow.db'}", "experiment": qs.experiment},
+    })
+
+
+def run_quickstart(qs: QuickstartConfig, fresh: bool = False) -> dict:
+    from pipeline.jobs import evaluate_job
+    from pipeline.sources.synthetic import SyntheticConfig, generate_dataset
+    from pipeline.teacher import TeacherConfig, run_teacher
+    from pipeline.train import train
+
+    root = Path(qs.root).resolve()
+    if fresh and root.exists():
+        shutil.rmtree(root)
+    root.mkdir(parents=True, exist_ok=True)
+    timings: dict[str, float] = {}
+    data_url = root / "data" / "synthetic"
+    prior_url = root / "data" / "priors"
+
+    def stage(name):
+        print(f"\n=== {name} ===", flush=True)
+        return time.perf_counter()
+
+    t = stage("1/6 synthetic day/night data")
+    if (data_url / "manifest.json").exists():
+        print(f"reusing {data_url}")
+    else:
+        syn = SyntheticConfig(height=qs.height, width=qs.width, frames_per_sequence=qs.frames_per_sequence,
+                              num_train_day_sequences=qs.day_sequences, num_train_night_sequences=qs.night_sequences,
+                              num_val_sequences=1, num_test_sequences=qs.test_sequences)
+        generate_dataset(syn, str(data_url))
+    timings["data"] = time.perf_counter() - t
+
+    teacher_ckpt = root / "teacher" / "checkpoint.pt"
+    t = stage("2/6 day teacher (stage day)")
+    if teacher_ckpt.exists():
+        print(f"reusing {teacher_ckpt}")
+    else:
+        result = train(_job(qs, root, "teacher-day", "day", qs.teacher_steps, qs.num_workers))
+        teacher_ckpt.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy(result.checkpoint_path, teacher_ckpt.with_suffix(".partial"))
+        teacher_ckpt.with_suffix(".partial").replace(teacher_ckpt)
+    timings["teacher_training"] = time.perf_counter() - t
+
+    t = stage("3/6 teacher job (Ray Data) -> prior shards")
+    run_teacher(TeacherConfig(windows_url=str(data_url), checkpoint=str(teacher_ckpt), out_url=str(prior_url),
+                              concurrency=2, tracking={"tracking_uri": f"sqlite:///{root / 'mlflow.db'}",
+                                                       "experiment": qs.experiment}))
+    timings["priors"] = time.perf_counter() - t
+
+    checkpoints = {"teacher on night": str(teacher_ckpt)}
+    for label, name, stage_name, prior in [("DASP", "dasp", "dasp", str(prior_url)),
+                                           ("night-only Monodepth2", "night-baseline", "night_baseline", None)]:
+        t = stage(f"{4 if stage_name == 'dasp' else 5}/6 {label} ({stage_name}) on {qs.num_workers} workers")
+        final = root / name / "checkpoint.pt"
+        if final.exists():
+            print(f"reusing {final}")
+        else:
+            result = train(_job(qs, root, name, stage_name, qs.steps, qs.num_workers, prior))
+            final.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy(result.checkpoint_path, final)
+        checkpoints[label] = str(final)
+        timings[name] = time.perf_counter() - t
+
+    t = stage("6/6 evaluation on the night test split")
+    eval_job = _job(qs, root, "eval", "night_baseline", 1, 0)
+    rows = {}
+    for label, ckpt in checkpoints.items():
+        res = evaluate_job(eval_job, ckpt, str(data_url), "test", name=f"eval-{label}", title=label)
+        rows[label] = {f"{cap:g}": m for cap, m in res.metrics.items()}
+    timings["evaluation"] = time.perf_counter() - t
+
+    print("\n" + summary_table(rows))
+    (root / "quickstart_results.json").write_text(json.dumps({"rows": rows, "timings_s": timings}, indent=2))
+    print("\nstage times: " + ", ".join(f"{k} {v:.0f}s" for k, v in timings.items()))
+    print(f"results: {root / 'quickstart_results.json'}")
+    print("browse the runs, metrics, depth pictures and checkpoints:\n  "
+          + tracking.mlflow_ui_hint(f"sqlite:///{root / 'mlflow.db'}"))
+    return {"rows": rows, "timings": timings}
+
+
+def summary_table(rows: dict) -> str:
+    from dasp.metrics import METRIC_NAMES
+
+    head = "| Method | Cap | Abs Rel | Sq Rel | RMSE | RMSE log | δ<1.25 | δ<1.25² | δ<1.25³ |"
+    lines = [head, "|" + "---|" * 9]
+    for cap in ("40", "60"):
+        for label, per_cap in rows.items():
+            if cap in per_cap:
+                m = per_cap[cap]
+                lines.append(f"| {label} | {cap} m | " + " | ".join(f"{m[k]:.3f}" for k in METRIC_NAMES) + " |")
+    return "\n".join(lines)
+
+
+def load_quickstart_config(path=None, overrides=None, tiny=False) -> QuickstartConfig:
+    return load_config(QuickstartConfig, path, overrides, extra=TINY if tiny else None)
