@@ -25,8 +25,11 @@ in the driver and again inside every DataLoader worker); it is idempotent.
 from __future__ import annotations
 
 import contextlib
+import io
 import os
 import posixpath
+import queue
+import threading
 import uuid
 from typing import IO, Any, Iterator
 
@@ -281,17 +284,79 @@ def atomic_write_bytes(url: str, data: bytes) -> None:
 
 
 def gopen_fsspec(url: str, mode: str = "rb", bufsize: int = 8192, **kw: Any) -> IO:
-    """A webdataset gopen handler that opens any fsspec URL (used for ``s3://``)."""
+    """A webdataset gopen handler that opens any fsspec URL (used for ``s3://``). Object
+    store reads are prefetched a few blocks ahead in a thread (:class:`PrefetchReader`)."""
     if mode not in ("rb", "wb"):
         raise ValueError(f"{url}: gopen mode must be rb or wb, not {mode}")
     try:
-        return open_url(url, mode)
+        f = open_url(url, mode)
+        if mode == "rb" and protocol_of(url) in _OBJECT_STORES:
+            return io.BufferedReader(PrefetchReader(f, url), buffer_size=2**20)
+        return f
     except FileNotFoundError:
         raise
     except StorageError:
         raise
     except Exception as err:  # noqa: BLE001
         raise _wrap(err, url, "open") from err
+
+
+class PrefetchReader(io.RawIOBase):
+    """Sequential reader that fetches the next blocks of ``f`` in a background thread, so
+    that network transfer overlaps decoding. At most ``depth`` blocks are buffered (memory
+    stays bounded: streaming, not loading). Errors of the fetch thread are raised by read()."""
+
+    def __init__(self, f: IO[bytes], url: str, block_size: int = 4 * 2**20, depth: int = 2):
+        super().__init__()
+        self._f, self.url, self._bs = f, url, block_size
+        self._q: queue.Queue = queue.Queue(maxsize=depth)
+        self._buf = b""
+        self._eof = False
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="dasp-prefetch", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        try:
+            while not self._stop.is_set():
+                block = self._f.read(self._bs)
+                self._put(block)
+                if not block:
+                    return
+        except BaseException as err:  # noqa: BLE001 - handed to the reader
+            self._put(err)
+
+    def _put(self, item) -> None:
+        while not self._stop.is_set():
+            try:
+                self._q.put(item, timeout=0.1)
+                return
+            except queue.Full:
+                continue
+
+    def readable(self) -> bool:
+        return True
+
+    def readinto(self, b) -> int:
+        while not self._buf and not self._eof:
+            item = self._q.get()
+            if isinstance(item, BaseException):
+                raise StorageError(f"cannot read {self.url}: {type(item).__name__}: {item}") from item
+            if not item:
+                self._eof = True
+            self._buf = item
+        n = min(len(b), len(self._buf))
+        b[:n] = self._buf[:n]
+        self._buf = self._buf[n:]
+        return n
+
+    def close(self) -> None:
+        if not self.closed:
+            self._stop.set()
+            self._thread.join(timeout=5)
+            with contextlib.suppress(Exception):
+                self._f.close()
+        super().close()
 
 
 _GOPEN_SCHEMES = ("s3", "s3a", "gs", "gcs", "memory")

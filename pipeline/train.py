@@ -220,7 +220,7 @@ def train_loop_per_worker(loop_config: dict) -> None:
                     ckpt_io.save(tmp, step=step + 1, job_config=job.model_dump(mode="json"),
                                  depth_net=depth_net, pose_net=pose_net, discriminator=discriminator,
                                  opt_g=opt_g, opt_d=opt_d, scheduler=scheduler,
-                                 extra={"mlflow_run_id": run_id or "", "best": best})
+                                 extra={"mlflow_run_id": run_id or "", "best": best, "steps_per_epoch": per_epoch})
                 session.report(metrics, tmp if rank == 0 else None)
             logger.flush()  # only what a checkpoint covers reaches MLflow: no step twice
         elif (step + 1) % job.train.eval_every == 0:
@@ -269,8 +269,13 @@ def _manifest_hashes(job: JobConfig) -> dict[str, str]:
     return tags
 
 
-def train(job: JobConfig, ray_address: str | None = None, parent_run_id: str | None = None) -> TrainResult:
-    """Run one training job on Ray Train (or in-process when ``train.num_workers == 0``)."""
+def train(job: JobConfig, ray_address: str | None = None, parent_run_id: str | None = None,
+          callbacks: list | None = None) -> TrainResult:
+    """Run one training job on Ray Train (or in-process when ``train.num_workers == 0``).
+
+    ``callbacks`` go into the trainer's ``RunConfig`` (Tune passes ``TuneReportCallback``);
+    ``parent_run_id`` makes the MLflow run a child (one per Tune trial).
+    """
     job = job.resolved()
     stage_settings(job)  # fail before any start-up cost
     world = max(1, job.train.num_workers)
@@ -297,7 +302,7 @@ def train(job: JobConfig, ray_address: str | None = None, parent_run_id: str | N
         if job.train.num_workers == 0:
             final_dir, metrics = _run_in_process(job, loop_config, run_dir)
         else:
-            final_dir, metrics = _run_on_ray(job, loop_config, ray_address)
+            final_dir, metrics = _run_on_ray(job, loop_config, ray_address, callbacks)
         status = "FINISHED"
     finally:
         if run_id:
@@ -319,7 +324,7 @@ def _run_in_process(job: JobConfig, loop_config: dict, run_dir: str):
     return session.latest_checkpoint(), session.last_metrics
 
 
-def _run_on_ray(job: JobConfig, loop_config: dict, ray_address: str | None):
+def _run_on_ray(job: JobConfig, loop_config: dict, ray_address: str | None, callbacks=None):
     import ray
     from ray.train import CheckpointConfig, FailureConfig, RunConfig, ScalingConfig
     from ray.train.torch import TorchConfig, TorchTrainer
@@ -340,6 +345,7 @@ def _run_on_ray(job: JobConfig, loop_config: dict, ray_address: str | None):
             name=job.name, storage_path=storage_path, storage_filesystem=storage_fs,
             failure_config=FailureConfig(max_failures=job.train.max_failures),
             checkpoint_config=CheckpointConfig(num_to_keep=job.train.num_checkpoints_kept),
+            callbacks=callbacks or None,
         ),
     )
     result = trainer.fit()

@@ -65,6 +65,7 @@ services:
       POSTGRES_PASSWORD: ${POSTGRES_PASSWORD:?set in infra/mlflow/.env}
       MLFLOW_AUTH_ADMIN_USERNAME: admin
       MLFLOW_AUTH_ADMIN_PASSWORD: ${MLFLOW_AUTH_ADMIN_PASSWORD:?set in infra/mlflow/.env}
+      MLFLOW_FLASK_SERVER_SECRET_KEY: ${MLFLOW_FLASK_SERVER_SECRET_KEY:?set in infra/mlflow/.env}
       MLFLOW_ARTIFACTS_DESTINATION: s3://dasp-mlflow/artifacts
       MLFLOW_S3_ENDPOINT_URL: http://minio:9000
       AWS_ACCESS_KEY_ID: ${MINIO_ROOT_USER:?set in infra/mlflow/.env}

@@ -11,6 +11,7 @@ Environment (defaults in brackets):
   POSTGRES_DB [mlflow], MLFLOW_AUTH_DB [mlflow_auth] (the basic-auth user store)
   MLFLOW_AUTH_DATABASE_URI   full user-store URI, instead of the POSTGRES_* one
   MLFLOW_AUTH_ADMIN_USERNAME [admin], MLFLOW_AUTH_ADMIN_PASSWORD (read by MLflow itself)
+  MLFLOW_FLASK_SERVER_SECRET_KEY  the auth app's CSRF key (same on every replica)
   MLFLOW_AUTH_DEFAULT_PERMISSION [READ]
   MLFLOW_ARTIFACTS_DESTINATION  e.g. s3://dasp-mlflow/artifacts (proxied: clients need no S3 keys)
 Arguments are passed on to `mlflow server`.
@@ -40,6 +41,8 @@ def main() -> None:
     env.setdefault("MLFLOW_AUTH_ADMIN_USERNAME", "admin")
     if not env.get("MLFLOW_AUTH_ADMIN_PASSWORD"):
         sys.exit("mlflow-entrypoint: MLFLOW_AUTH_ADMIN_PASSWORD is not set (mount it from a Secret)")
+    if not env.get("MLFLOW_FLASK_SERVER_SECRET_KEY"):
+        sys.exit("mlflow-entrypoint: MLFLOW_FLASK_SERVER_SECRET_KEY is not set (mount it from a Secret)")
     fd, ini = tempfile.mkstemp(prefix="basic_auth_", suffix=".ini")  # mode 0600
     with os.fdopen(fd, "w") as f:
         f.write(

@@ -231,7 +231,7 @@ def make_sample(
             "image_size": [int(h), int(w)],
         },
     }
-    for fid, img in zip(frame_ids, images):
+    for fid, img in zip(frame_ids, images, strict=True):
         sample[f"frame{fid}.png"] = encode_png(img, sample["__key__"])
     if depth is not None:
         sample["depth.npy"] = encode_npy(np.asarray(depth, dtype=np.float32))

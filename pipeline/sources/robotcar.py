@@ -67,12 +67,12 @@ from pipeline.sources.common import (
     Parallel,
     SourceError,
     build_windows,
+    convert_to_shards,
     make_sample,
     read_chunked_list,
     read_image,
     read_list_file,
     read_rgb,
-    convert_to_shards,
     split_chunks,
     zbuffer_depth,
 )
@@ -274,7 +274,7 @@ class InsTrack:
         ts = np.asarray(ts, dtype=np.float64)
         xyz = np.stack([np.interp(ts, self.t, self.xyz[:, i]) for i in range(3)], 1)
         rpy = np.stack([np.interp(ts, self.t, self.rpy[:, i]) for i in range(3)], 1)
-        return np.stack([se3_from_xyzrpy([*p, *a]) for p, a in zip(xyz, rpy)])
+        return np.stack([se3_from_xyzrpy([*p, *a]) for p, a in zip(xyz, rpy, strict=True)])
 
 
 @functools.lru_cache(maxsize=4)
@@ -362,7 +362,7 @@ def project_lidar(spec: GtSpec, ts: int, gt_geom: CropResize) -> np.ndarray:
     poses = ins.poses_at(np.concatenate([[ts], sel]).astype(np.float64))
     origin_inv = np.linalg.inv(poses[0])
     clouds = []
-    for t, pose in zip(sel, poses[1:]):
+    for t, pose in zip(sel, poses[1:], strict=True):
         scan = read_lms_scan(os.path.join(spec.lidar_dir, f"{t}.bin"))
         pts = np.vstack([scan, np.ones((1, scan.shape[1]))])
         clouds.append(origin_inv @ pose @ G_ins_laser @ pts)

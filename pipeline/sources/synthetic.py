@@ -60,10 +60,10 @@ class SyntheticConfig(BaseModel):
     window_stride: int = Field(1, ge=1, description="Frames between consecutive window centres.")
     num_moving_cars: int = Field(4, ge=0, le=32, description="Moving cars; alternately oncoming and ahead.")
     parked_car_probability: float = Field(0.35, ge=0.0, le=1.0, description="Chance of a parked car per slot.")
-    night_darkness: float = Field(0.97, ge=0.0, le=1.0, description="Share of daylight ambient gone at night.")
-    gain: float = Field(3.0, gt=0.0, description="Night sensor gain; amplifies signal and noise alike.")
-    noise_std: float = Field(0.01, ge=0.0, description="Night read-noise std before gain (linear, 0..1).")
-    shot_noise: float = Field(0.02, ge=0.0, description="Night shot-noise variance per unit of signal.")
+    night_darkness: float = Field(0.99, ge=0.0, le=1.0, description="Share of daylight ambient gone at night.")
+    gain: float = Field(2.0, gt=0.0, description="Night sensor gain; amplifies signal and noise alike.")
+    noise_std: float = Field(0.006, ge=0.0, description="Night read-noise std before gain (linear, 0..1).")
+    shot_noise: float = Field(0.01, ge=0.0, description="Night shot-noise variance per unit of signal.")
     day_noise_std: float = Field(0.002, ge=0.0, description="Day read-noise std (linear, 0..1).")
     night_exposure: float = Field(0.5, ge=0.0, le=1.0, description="Night shutter as a share of the frame interval (motion blur); 0 disables.")
     glare: float = Field(1.0, ge=0.0, description="Strength of night bloom and halos around lights; 0 disables.")
@@ -167,14 +167,6 @@ def _fractal(rng: np.random.Generator, beta: float) -> np.ndarray:
     return (x / x.std()).astype(np.float32)
 
 
-def _blur_periodic(img: np.ndarray, sigma: float) -> np.ndarray:
-    if sigma <= 0:
-        return img
-    f = np.fft.fftfreq(img.shape[0])
-    g = np.exp(-2.0 * (math.pi * sigma) ** 2 * (f[:, None] ** 2 + f[None, :] ** 2))
-    return np.fft.ifft2(np.fft.fft2(img) * g).real.astype(np.float32)
-
-
 def _cells(rng: np.random.Generator, cell: int, lo: float, hi: float) -> np.ndarray:
     """Per-cell random values on a cell x cell grid, expanded to texels."""
     k = _TEX_N // cell
@@ -205,7 +197,7 @@ def _facade(rng: np.random.Generator, brick: bool) -> tuple[np.ndarray, np.ndarr
     tex = np.where(glass, refl, tex)
     tex = np.where(mullion, 1.3, tex)
     tex = np.where((wr == h0 - 3) & (wc >= w0 - 3) & (wc < w1 + 3), 0.45, tex)  # sill shadow
-    lit = rng.uniform(size=(n // 64, n // 64)) < 0.3
+    lit = rng.uniform(size=(n // 64, n // 64)) < 0.22
     lit_t = np.kron(lit, np.ones((64, 64))).astype(bool)
     emis = np.where(glass & ~mullion & lit_t, 1.0, 0.0) * (0.8 + 0.2 * (wr - h0) / (h1 - h0))
     return tex.astype(np.float32), emis.astype(np.float32)
@@ -257,10 +249,15 @@ def _textures() -> np.ndarray:
     # lets cv2.remap's bilinear taps cross the tile edge as if the tile repeated.
     step = n + 2
     atlas = np.zeros((len(base) * step, _TEX_LEVELS * step, 2), np.float32)
-    for m, (b, e) in enumerate(zip(base, emis)):
-        for lv, s in enumerate(levels):
-            for ch, img in enumerate((np.clip(b, 0.05, None), e)):
-                tile = _blur_periodic(np.asarray(img, np.float32), s)
+    fy, fx = np.fft.fftfreq(n)[:, None], np.fft.rfftfreq(n)[None, :]
+    kernels = [np.exp(-2.0 * (math.pi * s) ** 2 * (fy**2 + fx**2)) for s in levels]
+    for m, (b, e) in enumerate(zip(base, emis, strict=True)):
+        for ch, img in enumerate((np.clip(b, 0.05, None), e)):
+            if not np.any(img):
+                continue
+            spec = np.fft.rfft2(img)
+            for lv, g in enumerate(kernels):
+                tile = img if lv == 0 else np.fft.irfft2(spec * g, s=img.shape)
                 atlas[m * step : (m + 1) * step, lv * step : (lv + 1) * step, ch] = np.pad(tile, 1, mode="wrap")
     return atlas
 
@@ -368,10 +365,10 @@ def _build_world(cfg: SyntheticConfig, rng: np.random.Generator, n_frames: int) 
             tint = facade_palette[rng.integers(len(facade_palette))] * rng.uniform(0.8, 1.15)
             height = rng.uniform(5.0, 20.0)
             b.add((side * front, -height, z + gap), (side * (front + 12.0), -0.1, z1), mat, tint,
-                  (0.0, 0.0, rng.uniform(0, 100)), emis=(1.6, 1.2, 0.6))
+                  (0.0, 0.0, rng.uniform(0, 100)), emis=(0.5, 0.38, 0.2))
             if gap > 0:  # an alley: a deeper building closes the view
                 b.add((side * (front + 12.0), -rng.uniform(6.0, 15.0), z), (side * (front + 24.0), -0.1, z + gap + 1.0),
-                      mat, tint * 0.8, (0.0, 0.0, rng.uniform(0, 100)), emis=(1.6, 1.2, 0.6))
+                      mat, tint * 0.8, (0.0, 0.0, rng.uniform(0, 100)), emis=(0.5, 0.38, 0.2))
             z = z1
         # Streetlights: pole, and a head reaching over the road; the light sits under the head.
     lights = []
@@ -382,9 +379,9 @@ def _build_world(cfg: SyntheticConfig, rng: np.random.Generator, n_frames: int) 
         px = side * (ROAD_HALF_WIDTH + 0.45)
         height = rng.uniform(6.5, 8.0)
         b.add((px - 0.09, -height, z - 0.09), (px + 0.09, -0.15, z + 0.09), MAT_METAL, (0.3, 0.3, 0.32), (0, 0, z))
-        hx = px - side * 1.9
+        hx = px - side * 2.6
         b.add((px, -height - 0.25, z - 0.22), (hx, -height, z + 0.22), MAT_METAL, (0.25, 0.25, 0.27), (0, 0, z))
-        lx0 = px - side * 1.6
+        lx0 = px - side * 2.3
         b.add((lx0, -height + 0.02, z - 0.16), (lx0 + side * 0.9, -height, z + 0.16), MAT_LAMP, (0.8, 0.8, 0.75),
               emis=(40.0, 34.0, 24.0))
         lights.append((lx0 + side * 0.45, -height + 0.15, z))
@@ -563,17 +560,35 @@ def _face_rects(lo: np.ndarray, hi: np.ndarray, o: np.ndarray, R: np.ndarray, K:
     if not parts:
         e = np.zeros(0, np.int64)
         return _Rects(e, e, e, np.zeros(0), e, e, e, e, np.zeros(0))
-    return _Rects(*(np.concatenate(c) for c in zip(*parts)))
+    return _Rects(*(np.concatenate(c) for c in zip(*parts, strict=True)))
+
+
+_BOX_EDGES = np.array([[0, 1], [2, 3], [4, 5], [6, 7], [0, 2], [1, 3], [4, 6], [5, 7], [0, 4], [1, 5], [2, 6], [3, 7]])
+_BOX_CORNERS = np.array([[i & 1, (i >> 1) & 1, (i >> 2) & 1] for i in range(8)], bool)
 
 
 def _box_rect(lo, hi, o, R, K, height, width) -> tuple[int, int, int, int] | None:
-    """Screen rectangle (v0, v1, u0, u1) covering a box, or None when it is off screen."""
+    """Screen rectangle (v0, v1, u0, u1) covering a box (clipped at the near plane), or None."""
     if np.all((o >= lo) & (o <= hi)):
         return 0, height, 0, width
-    r = _face_rects(lo[None], hi[None], o, R, K, height, width)
-    if r.box.size == 0:
+    cam = (np.where(_BOX_CORNERS, hi, lo) - o) @ R
+    z = cam[:, 2]
+    front = z >= _NEAR
+    if not front.any():
         return None
-    return int(r.v0.min()), int(r.v1.max()), int(r.u0.min()), int(r.u1.max())
+    pts = [cam[front]]
+    p, q = cam[_BOX_EDGES[:, 0]], cam[_BOX_EDGES[:, 1]]
+    cross = (p[:, 2] >= _NEAR) != (q[:, 2] >= _NEAR)
+    if cross.any():
+        p, q = p[cross], q[cross]
+        pts.append(p + (q - p) * ((_NEAR - p[:, 2]) / (q[:, 2] - p[:, 2]))[:, None])
+    pts = np.concatenate(pts)
+    zc = np.maximum(pts[:, 2], _NEAR)
+    u = K[0, 0] * pts[:, 0] / zc + K[0, 2]
+    v = K[1, 1] * pts[:, 1] / zc + K[1, 2]
+    u0, u1 = max(int(math.floor(u.min())), 0), min(int(math.ceil(u.max())) + 1, width)
+    v0, v1 = max(int(math.floor(v.min())), 0), min(int(math.ceil(v.max())) + 1, height)
+    return (v0, v1, u0, u1) if (u1 > u0 and v1 > v0) else None
 
 
 def _draw_small(r: _Rects, sel: np.ndarray, lo, hi, o, D, zb, pid, fcode) -> None:
@@ -750,7 +765,7 @@ def _shade(cfg, world, cam, attr, zb, pid, fcode, sky, D, o, R, car_pos, night) 
     sky_col = _sky(world, D, cam.dn, night)
     chans = []
     if not night:
-        sun_tab = (np.maximum(_NORMALS @ world.sun.astype(np.float32), 0) * 2.2 + ambient_tab).astype(np.float32)
+        sun_tab = (np.maximum(_NORMALS @ world.sun.astype(np.float32), 0) * 1.5 + 0.8 * ambient_tab).astype(np.float32)
         shade = np.take(sun_tab, fcode) * ao * alb_mod
         fog = np.exp(dist * np.float32(-1.0 / 400.0))
         for c in range(3):
@@ -763,27 +778,35 @@ def _shade(cfg, world, cam, attr, zb, pid, fcode, sky, D, o, R, car_pos, night) 
             chans.append(ch)
         return cv2.merge(chans)
 
+    # Artificial light is smooth away from edges: evaluate it on every other pixel and upsample (4x cheaper).
     H, W = zb.shape
-    nrm = [np.take(_NORMALS[:, i], fcode) for i in range(3)]
-    amb = (1.0 - cfg.night_darkness) * np.take(ambient_tab, fcode) * ao
-    street = np.zeros((H, W), np.float32)
-    head = np.zeros((H, W), np.float32)
-    P = (px, py, pz)
-    args = (P, nrm, o, R, cam.K)
+    half = (slice(None, None, 2), slice(None, None, 2))
+    hshape = (len(range(0, H, 2)), len(range(0, W, 2)))
+    fh = fcode[half]
+    nrm = [np.take(_NORMALS[:, i], fh) for i in range(3)]
+    P = tuple(np.ascontiguousarray(c[half]) for c in (px, py, pz))
+    Kh = cam.K.copy()
+    Kh[:2] /= 2.0
+    street = np.zeros(hshape, np.float32)
+    head = np.zeros(hshape, np.float32)
+    args = (P, nrm, o, R, Kh)
     down = np.array([0.0, 1.0, 0.0])
     for lp in world.street_lights:
         if o[2] - _STREET_RADIUS < lp[2] < o[2] + cfg.render_distance:
-            _accumulate_light(street, lp, down, 40.0, _STREET_RADIUS, (0.05, 0.7), *args)
+            _accumulate_light(street, lp, down, 50.0, _STREET_RADIUS, (0.45, 0.95), *args)
     ego_lamp = o + R @ np.array([0.0, cfg.camera_height - 0.7, 1.0])
-    ego_dir = R @ np.array([0.0, 0.07, 1.0])
-    _accumulate_light(head, ego_lamp, ego_dir / np.linalg.norm(ego_dir), 120.0, 50.0, (0.8, 0.95), *args)
-    for c, vel in zip(car_pos, world.car_velocity):
+    ego_dir = R @ np.array([0.0, 0.06, 1.0])
+    _accumulate_light(head, ego_lamp, ego_dir / np.linalg.norm(ego_dir), 45.0, 45.0, (0.88, 0.98), *args)
+    for c, vel in zip(car_pos, world.car_velocity, strict=True):
         heading = 1.0 if vel[2] >= 0 else -1.0
         if not (o[2] - 30 < c[2] < o[2] + cfg.render_distance):
             continue
         dirv = np.array([0.0, 0.07, heading])
-        _accumulate_light(head, c + np.array([0.0, -0.75, 2.3 * heading]), dirv / np.linalg.norm(dirv), 80.0, 30.0,
-                          (0.8, 0.95), *args)
+        _accumulate_light(head, c + np.array([0.0, -0.75, 2.3 * heading]), dirv / np.linalg.norm(dirv), 35.0, 30.0,
+                          (0.88, 0.98), *args)
+    street = cv2.resize(street, (W, H), interpolation=cv2.INTER_LINEAR)
+    head = cv2.resize(head, (W, H), interpolation=cv2.INTER_LINEAR)
+    amb = (1.0 - cfg.night_darkness) * np.take(ambient_tab, fcode) * ao
     fog = np.exp(dist * np.float32(-1.0 / 250.0))
     emis_mod = tex[..., 1]
     sl_col = world.street_light_colour
@@ -989,7 +1012,9 @@ def _encode(cfg: SyntheticConfig, image: np.ndarray) -> bytes:
 
     bgr = np.ascontiguousarray(image[..., ::-1])
     if cfg.image_format == "png":
-        ok, buf = cv2.imencode(".png", bgr, [cv2.IMWRITE_PNG_COMPRESSION, cfg.png_compression])
+        # Huffman-only is both faster and smaller here: noisy frames leave LZ matching little to find.
+        params = [cv2.IMWRITE_PNG_COMPRESSION, cfg.png_compression, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY]
+        ok, buf = cv2.imencode(".png", bgr, params)
     else:
         ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, cfg.jpeg_quality])
     if not ok:
@@ -1017,6 +1042,7 @@ def _encoded_sequence(args: tuple) -> dict:
         "depths": seq.depths if with_depth else None,
         "K": seq.K,
         "timestamps_us": [int(round(t * 1e6)) for t in seq.timestamps],
+        "poses": seq.poses,
     }
 
 
@@ -1039,6 +1065,8 @@ def _windows(cfg: SyntheticConfig, split: str, domain: str, enc: dict) -> Iterat
                 "timestamps": ts,
                 "K": K,
                 "image_size": [cfg.height, cfg.width],
+                # An extra the contract allows: ground-truth camera-to-world poses, for pose evaluation.
+                "poses": [np.round(enc["poses"][i + k], 6).tolist() for k in ids],
             },
         }
         for k in ids:
@@ -1109,7 +1137,7 @@ def generate_dataset(cfg: SyntheticConfig, out_url: str, overwrite: bool = False
     with ShardWriter(out_url, kind="windows", config=cfg.model_dump(), max_samples_per_shard=cfg.max_samples_per_shard,
                      overwrite=overwrite) as writer:
         bar = tqdm(total=len(tasks) * cfg.frames_per_sequence, unit="frame", desc="synthetic", disable=not progress)
-        for task, enc in zip(tasks, _encoded_sequences(cfg, tasks)):
+        for task, enc in zip(tasks, _encoded_sequences(cfg, tasks), strict=True):
             split, domain = task[1], task[2]
             for sample in _windows(cfg, split, domain, enc):
                 writer.write(sample, split=split, domain=domain)

@@ -143,7 +143,7 @@ def write_robotcar_sequence(
               "velocity_north,velocity_east,velocity_down,roll,pitch,yaw\n")
     with open(os.path.join(seq, "gps", "ins.csv"), "w") as f:
         f.write(header)
-        for t, xi, vi in zip(t_ins, x, v):
+        for t, xi, vi in zip(t_ins, x, v, strict=True):
             P = vehicle_pose(xi) @ T_ins  # world <- ins
             n, e, d = P[:3, 3]
             yaw = math.atan2(P[1, 0], P[0, 0])
@@ -412,11 +412,15 @@ def _nu_surface_points(pos, R_ego, wall_p, wall_n) -> np.ndarray:
     return np.hstack([ground, wall])
 
 
-def nu_analytic_depth(cam_pos_global: np.ndarray, K: np.ndarray, height: int, width: int) -> np.ndarray:
+def nu_analytic_depth(
+    cam_pos_global: np.ndarray, K: np.ndarray, height: int, width: int, offset=(0.0, 0.0)
+) -> np.ndarray:
     """Depth of the nearest of ground and wall along each pixel ray of a camera at
-    ``cam_pos_global`` (orientation: ego heading NU_YAW, CAM_IN_EGO), inf where neither."""
+    ``cam_pos_global`` (orientation: ego heading NU_YAW, CAM_IN_EGO), inf where neither.
+    ``offset`` (du, dv) moves the rays from the pixel centres (e.g. to the corners)."""
     R = _rotz(NU_YAW) @ CAM_IN_EGO  # global <- camera
     v, u = np.mgrid[0:height, 0:width].astype(np.float64)
+    u, v = u + offset[0], v + offset[1]
     rays = np.linalg.inv(K) @ np.stack([u.ravel(), v.ravel(), np.ones(u.size)])  # z = 1
     d = R @ rays
     with np.errstate(divide="ignore", invalid="ignore"):

@@ -83,18 +83,20 @@ def test_lists_night_test_day_train_with_gt(nu, lists, tmp_path):
         np.testing.assert_allclose(m["K"], K)
         gt = decode_npy(s["depth.npy"])
         assert gt.shape == (38, 76) and gt.dtype == np.float32
-        analytic = fx.nu_analytic_depth(fx.nu_camera_position(nu, NIGHT, ki), K, 38, 76)
+        cam = fx.nu_camera_position(nu, NIGHT, ki)
+        analytic = fx.nu_analytic_depth(cam, K, 38, 76)
+        corners = np.stack([fx.nu_analytic_depth(cam, K, 38, 76, (du, dv))
+                            for du in (-0.5, 0.5) for dv in (-0.5, 0.5)])
         valid = gt > 0
         assert valid.sum() > 500, valid.sum()
-        # Nearest-pixel rounding: bounded by half a pixel of the analytic depth gradient;
-        # pixels at a depth edge (wall/ground, end of the scanned ground) are left out.
-        gy, gx = np.gradient(np.where(np.isfinite(analytic), analytic, np.nan))
-        smooth = np.isfinite(gx) & np.isfinite(gy) & (np.abs(gx) + np.abs(gy) < 0.1 * analytic)
-        check = valid & smooth
+        # Nearest-pixel rounding: a point in a pixel lies on the ground or the wall
+        # somewhere in the pixel's footprint, so its depth is within the range of the
+        # analytic depth over the footprint's corners (planes: extremes at the corners).
+        lo, hi = corners.min(0), corners.max(0)
+        assert np.all(gt[valid] >= lo[valid] * (1 - 1e-4)), "nearer than the surfaces"
+        assert np.all(gt[valid] <= hi[valid] * (1 + 1e-4)), "farther than the surfaces"
+        check = valid & np.isfinite(hi) & (hi < lo * 1.1)
         assert check.sum() > 300
-        bound = 0.5 * (np.abs(gx) + np.abs(gy))[check] * 1.2 + 1e-3
-        err = np.abs(gt[check] - analytic[check])
-        assert np.all(err <= bound), np.max(err / bound)
         on_wall = check & (analytic > 12.5)
         assert on_wall.sum() > 20, "the wall is in the ground truth"
 

@@ -267,3 +267,19 @@ def test_png_is_rgb_not_bgr():
     decoded = cv2.imdecode(np.frombuffer(encode_png(img), np.uint8), cv2.IMREAD_COLOR)
     assert decoded[0, 0].tolist() == [0, 0, 255]  # OpenCV reads BGR: red is last
     assert decode_png(encode_png(img))[0, 0].tolist() == [255, 0, 0]
+
+
+def test_cli_converts_and_reports_bad_input(raw_fixture, tmp_path, capsys):
+    from pipeline.cli import main
+
+    out = str(tmp_path / "cli")
+    rc = main(["data", "robotcar", "--root", raw_fixture.root, "--out", out, f"night_sequences=[{SEQ}]",
+               "day_sequences=[]", "crop_width=144", "crop_height=80", "width=72", "height=40",
+               "parallel=local", "test_fraction=0.15"])
+    assert rc == 0, capsys.readouterr().err
+    assert read_manifest(out).counts() == {("train", "night"): 5, ("test", "night"): 2}
+    rc = main(["data", "robotcar", "--root", str(tmp_path / "nowhere"), "--out", str(tmp_path / "x"),
+               "parallel=local"])
+    assert rc == 1 and "nowhere" in capsys.readouterr().err
+    rc = main(["data", "robotcar", "--root", raw_fixture.root, "--out", str(tmp_path / "x"), "crop_hieght=3"])
+    assert rc == 1 and "crop_hieght" in capsys.readouterr().err

@@ -41,6 +41,8 @@ spec:
             - {name: MLFLOW_AUTH_ADMIN_USERNAME, value: admin}
             - name: MLFLOW_AUTH_ADMIN_PASSWORD
               valueFrom: {secretKeyRef: {name: mlflow-auth, key: admin-password}}
+            - name: MLFLOW_FLASK_SERVER_SECRET_KEY
+              valueFrom: {secretKeyRef: {name: mlflow-auth, key: flask-secret-key}}
             - {name: MLFLOW_ARTIFACTS_DESTINATION, value: "s3://dasp-mlflow/artifacts"}
             - {name: AWS_REGION, value: us-east-1}
             # MLflow 3 answers only Host headers it knows (DNS-rebinding guard).

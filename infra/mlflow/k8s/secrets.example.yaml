@@ -20,7 +20,9 @@ type: Opaque
 stringData:
   # The first start creates the `admin` user with this password; later changes go through
   # the MLflow auth API (it is ignored once the user exists).
-  admin-password: REPLACE_ME
+  admin-password: REPLACE_ME  # at least 12 characters
+  # The basic-auth app's CSRF key; the same for every replica (e.g. `openssl rand -hex 32`).
+  flask-secret-key: REPLACE_ME
 ---
 # Only without IRSA (e.g. minio or on-prem S3): the server's artifact-store keys.
 apiVersion: v1

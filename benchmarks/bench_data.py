@@ -1,0 +1,284 @@
+"""Data benchmark: render speed, read throughput (local disk vs S3 side by side, and a plain
+PNG-folder Dataset as the Monodepth2-style peer), and peak RSS while streaming.
+
+    .venv/bin/python benchmarks/bench_data.py [--samples 64] [--height 96] [--width 320]
+
+Writes benchmarks/results/bench_data.json. S3 is moto's server as a subprocess on loopback
+(the same one the tests use). Throughput is decoded samples per second (3 frames each, to
+float tensors, plus K and depth), one reader process, median of --repeats passes.
+Peak RSS is measured in a fresh subprocess (resource.getrusage) streaming a dataset and one
+10x larger; streaming must keep it flat.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.metadata as md
+import io
+import json
+import os
+import platform
+import resource
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+from PIL import Image  # noqa: E402
+
+FRAME_IDS = [-1, 0, 1]
+
+
+def machine() -> dict:
+    info = {
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "cpu_count": os.cpu_count(),
+        "torch": torch.__version__,
+    }
+    for pkg in ("webdataset", "fsspec", "s3fs", "moto"):
+        try:
+            info[pkg] = md.version(pkg)
+        except md.PackageNotFoundError:
+            pass
+    try:
+        with open("/proc/cpuinfo") as f:
+            info["cpu"] = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
+        with open("/proc/meminfo") as f:
+            kb = int(next(line.split()[1] for line in f if line.startswith("MemTotal")))
+            info["ram_gb"] = round(kb / 2**20, 1)
+    except (OSError, StopIteration):
+        pass
+    info["gpu"] = torch.cuda.get_device_name(0) if torch.cuda.is_available() else None
+    return info
+
+
+def _frames(rng, h, w):
+    """Smooth texture + noise: compresses like a camera frame, not like white noise."""
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    base = []
+    for _ in FRAME_IDS:
+        fx, fy, ph = rng.uniform(0.01, 0.08, 2).tolist() + [rng.uniform(0, 6.28)]
+        img = 0.5 + 0.3 * np.sin(xx * fx + ph)[..., None] * np.cos(yy * fy)[..., None] * rng.uniform(0.5, 1, 3)
+        img += rng.normal(0, 0.03, (h, w, 3))
+        base.append((np.clip(img, 0, 1) * 255).astype(np.uint8))
+    return base
+
+
+def _png(arr):
+    buf = io.BytesIO()
+    Image.fromarray(arr).save(buf, format="PNG", compress_level=1)
+    return buf.getvalue()
+
+
+def make_samples(n, h, w, seed=0):
+    rng = np.random.default_rng(seed)
+    K = [[0.58 * w, 0.0, w / 2], [0.0, 1.92 * h, h / 2], [0.0, 0.0, 1.0]]
+    for i in range(n):
+        frames = _frames(rng, h, w)
+        yield {
+            "__key__": f"bench/seq{i // 100:04d}/{i:09d}",
+            "json": {"schema_version": 1, "dataset": "bench", "split": "test", "domain": "night",
+                     "sequence": f"seq{i // 100:04d}", "frame_ids": FRAME_IDS,
+                     "timestamps": [i + f / 16 for f in FRAME_IDS], "K": K, "image_size": [h, w]},
+            **{f"frame{f}.png": _png(a) for f, a in zip(FRAME_IDS, frames, strict=True)},
+            "depth.npy": (rng.random((h, w), dtype=np.float32) * 80).astype(np.float32),
+        }
+
+
+def write_dataset(url, samples, per_shard=64):
+    from pipeline.shards import ShardWriter
+
+    with ShardWriter(url, "windows", {"bench": True}, max_samples_per_shard=per_shard, overwrite=True) as w:
+        for s in samples:
+            w.write(s, "test", "night")
+
+
+def write_png_folder(root, samples):
+    """Monodepth2 layout: <root>/<seq>/<frame>_<id>.png, K and depth beside them, a file list."""
+    lines = []
+    for s in samples:
+        _, seq, idx = s["__key__"].split("/")
+        os.makedirs(os.path.join(root, seq), exist_ok=True)
+        for f in FRAME_IDS:
+            with open(os.path.join(root, seq, f"{idx}_{f}.png"), "wb") as fh:
+                fh.write(s[f"frame{f}.png"])
+        np.save(os.path.join(root, seq, f"{idx}_depth.npy"), s["depth.npy"])
+        np.save(os.path.join(root, seq, f"{idx}_K.npy"), np.asarray(s["json"]["K"], np.float32))
+        lines.append(f"{seq} {idx}")
+    with open(os.path.join(root, "files.txt"), "w") as fh:
+        fh.write("\n".join(lines))
+
+
+class PngFolderDataset(torch.utils.data.Dataset):
+    """The peer: Monodepth2-style map-style Dataset over PNG files on disk."""
+
+    def __init__(self, root):
+        self.root = root
+        with open(os.path.join(root, "files.txt")) as fh:
+            self.items = [line.split() for line in fh if line.strip()]
+
+    def __len__(self):
+        return len(self.items)
+
+    def __getitem__(self, i):
+        seq, idx = self.items[i]
+        frames = []
+        for f in FRAME_IDS:
+            with Image.open(os.path.join(self.root, seq, f"{idx}_{f}.png")) as img:
+                frames.append(torch.from_numpy(np.asarray(img.convert("RGB"))).permute(2, 0, 1).float() / 255)
+        return {
+            "frames": torch.stack(frames),
+            "K": torch.from_numpy(np.load(os.path.join(self.root, seq, f"{idx}_K.npy"))),
+            "depth": torch.from_numpy(np.load(os.path.join(self.root, seq, f"{idx}_depth.npy")))[None],
+        }
+
+
+def time_pass(make_iter, n_expected):
+    t0 = time.perf_counter()
+    n = 0
+    for batch in make_iter():
+        n += batch["frames"].shape[0]
+    dt = time.perf_counter() - t0
+    assert n == n_expected, (n, n_expected)
+    return n / dt
+
+
+def rss_child(url: str) -> None:
+    """(subprocess) stream every sample of url; print peak RSS in MiB and the count."""
+    from pipeline.shards import eval_loader
+
+    torch.set_num_threads(1)
+    baseline = _vm_kib("VmRSS")  # after imports, before streaming
+    n = 0
+    for batch in eval_loader(url, "test", 0, 1, batch_size=8):
+        n += batch["frames"].shape[0]
+    print(json.dumps({"peak_rss_mib": round(_vm_kib("VmHWM") / 1024, 1),
+                      "baseline_rss_mib": round(baseline / 1024, 1), "samples": n}))
+
+
+def _vm_kib(field: str) -> int:
+    """VmHWM (peak) / VmRSS of this process. Unlike ru_maxrss, VmHWM starts afresh at exec,
+    so the parent's size does not leak into the child's number."""
+    with open("/proc/self/status") as fh:
+        for line in fh:
+            if line.startswith(field + ":"):
+                return int(line.split()[1])
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+
+
+def measure_rss(url: str, env) -> dict:
+    out = subprocess.run([sys.executable, os.path.abspath(__file__), "--rss-child", url],
+                         capture_output=True, text=True, env=env, check=True, cwd=ROOT)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--samples", type=int, default=64)
+    ap.add_argument("--height", type=int, default=96)
+    ap.add_argument("--width", type=int, default=320)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--batch-size", type=int, default=8)
+    ap.add_argument("--out", default=os.path.join(ROOT, "benchmarks", "results", "bench_data.json"))
+    ap.add_argument("--rss-child")
+    args = ap.parse_args()
+    if args.rss_child:
+        rss_child(args.rss_child)
+        return 0
+
+    torch.set_num_threads(1)
+    from pipeline.shards import eval_loader
+    from tests.fixtures.s3 import start_moto_server, stop_moto_server
+
+    result: dict = {"machine": machine(), "config": vars(args).copy()}
+    result["config"].pop("rss_child")
+
+    # render speed
+    try:
+        from pipeline.sources.synthetic import render_speed
+    except ImportError:
+        render_speed = None
+    if render_speed is not None:
+        fps = [render_speed(args.height, args.width, 16) for _ in range(args.repeats)]
+        result["render_fps"] = {"height": args.height, "width": args.width, "n_frames": 16,
+                                "median": round(statistics.median(fps), 2), "runs": [round(x, 2) for x in fps]}
+
+    tmp = tempfile.mkdtemp(prefix="bench_data_")
+    server = start_moto_server()
+    env = dict(os.environ, AWS_ENDPOINT_URL=server.endpoint_url, AWS_ACCESS_KEY_ID="testing",
+               AWS_SECRET_ACCESS_KEY="testing", AWS_DEFAULT_REGION="us-east-1")
+    os.environ.update({k: env[k] for k in ("AWS_ENDPOINT_URL", "AWS_ACCESS_KEY_ID",
+                                           "AWS_SECRET_ACCESS_KEY", "AWS_DEFAULT_REGION")})
+    try:
+        server.client().create_bucket(Bucket="bench-data")
+        n, n_big = args.samples, 10 * args.samples
+        small = list(make_samples(n, args.height, args.width))
+        local_url, s3_url = os.path.join(tmp, "small"), "s3://bench-data/small"
+        write_dataset(local_url, small)
+        write_dataset(s3_url, small)
+        write_png_folder(os.path.join(tmp, "pngs"), small)
+        shard_mib = sum(os.path.getsize(os.path.join(local_url, f)) for f in os.listdir(local_url)) / 2**20
+
+        def loader(url):
+            return lambda: eval_loader(url, "test", 0, 1, batch_size=args.batch_size)
+
+        peer_ds = PngFolderDataset(os.path.join(tmp, "pngs"))
+
+        def peer():
+            return torch.utils.data.DataLoader(peer_ds, batch_size=args.batch_size, num_workers=0)
+
+        runs = {"local": [], "s3": [], "png_folder": []}
+        time_pass(loader(local_url), n)  # warm the page cache and imports
+        for _ in range(args.repeats):  # interleaved, so that both see the same machine load
+            runs["local"].append(time_pass(loader(local_url), n))
+            runs["s3"].append(time_pass(loader(s3_url), n))
+            runs["png_folder"].append(time_pass(peer, n))
+        med = {k: statistics.median(v) for k, v in runs.items()}
+        result["read_throughput_samples_per_s"] = {
+            "samples": n, "frames_per_sample": len(FRAME_IDS), "dataset_mib": round(shard_mib, 2),
+            "reader": "eval_loader, 1 process (num_workers=0), batch %d" % args.batch_size,
+            **{f"{k}_median": round(v, 1) for k, v in med.items()},
+            **{f"{k}_runs": [round(x, 1) for x in v] for k, v in runs.items()},
+            "s3_over_local": round(med["s3"] / med["local"], 3),
+            "local_over_png_folder": round(med["local"] / med["png_folder"], 3),
+        }
+
+        # peak RSS: a dataset and one 10x larger, streamed in a fresh process
+        big = make_samples(n_big, args.height, args.width, seed=1)
+        big_list = list(big)
+        write_dataset(os.path.join(tmp, "big"), big_list)
+        write_dataset("s3://bench-data/big", big_list)
+        del big_list
+        rss = {}
+        for name, url in (("local_small", local_url), ("local_10x", os.path.join(tmp, "big")),
+                          ("s3_small", s3_url), ("s3_10x", "s3://bench-data/big")):
+            rss[name] = measure_rss(url, env)
+        result["peak_rss_mib"] = {
+            **{k: v["peak_rss_mib"] for k, v in rss.items()},
+            "baseline_after_imports": {k: v["baseline_rss_mib"] for k, v in rss.items()},
+            "samples": {k: v["samples"] for k, v in rss.items()},
+            "growth_local_mib": round(rss["local_10x"]["peak_rss_mib"] - rss["local_small"]["peak_rss_mib"], 1),
+            "growth_s3_mib": round(rss["s3_10x"]["peak_rss_mib"] - rss["s3_small"]["peak_rss_mib"], 1),
+        }
+    finally:
+        stop_moto_server(server)
+        shutil.rmtree(tmp, ignore_errors=True)
+
+    result["created"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+    os.makedirs(os.path.dirname(args.out), exist_ok=True)
+    with open(args.out, "w") as fh:
+        json.dump(result, fh, indent=2)
+    print(json.dumps(result, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,144 @@
+"""Distributed training on a real local Ray, with shards and checkpoints on moto S3 and a
+real MLflow store. These are the slowest tests: each TorchTrainer costs ~20 s of start-up."""
+
+import math
+
+import mlflow
+import numpy as np
+import pytest
+import torch
+
+from dasp.schedule import lr_at
+from pipeline import checkpoint as ckpt_io
+from pipeline.config import EvalConfig, load_job_config
+from pipeline.evaluate import evaluate_predictions
+from pipeline.shards.reader import eval_loader, read_manifest
+from tests.pipeline.conftest import tiny_synthetic_config
+
+pytestmark = pytest.mark.timeout(900)
+
+
+@pytest.fixture(scope="module")
+def s3_data(s3_server, ray_local, random_teacher):
+    """Tiny windows and their priors (teacher job on Ray Data), both on moto S3."""
+    from pipeline.sources.synthetic import generate_dataset
+    from pipeline.teacher import TeacherConfig, run_teacher
+
+    bucket = "train-tests"
+    s3_server.client().create_bucket(Bucket=bucket)
+    windows = f"s3://{bucket}/synthetic"
+    generate_dataset(tiny_synthetic_config(), windows, progress=False)
+    priors = f"s3://{bucket}/priors"
+    run_teacher(TeacherConfig(windows_url=windows, checkpoint=random_teacher, out_url=priors,
+                              tracking={"enabled": False}))
+    return windows, priors, bucket
+
+
+def _job(name, overrides):
+    base = ["method.model.height=64", "method.model.width=96", "method.optim.batch_size=2",
+            "data.reader.num_workers=0", "eval.max_val_samples=4", "eval.num_pictures=2", f"name={name}"]
+    return load_job_config(None, base + overrides)
+
+
+def test_two_worker_dasp_run_on_s3_logs_everything(s3_data, mlflow_store, s3_server):
+    windows, priors, bucket = s3_data
+    from pipeline.train import train
+
+    job = _job("dasp-s3", [
+        "stage=dasp", f"data.windows_url={windows}", f"data.prior_url={priors}",
+        "train.num_workers=2", "train.max_steps=8", "train.eval_every=4", "train.checkpoint_every=4",
+        "train.log_every=1", f"train.storage_path=s3://{bucket}/runs", f"tracking.tracking_uri={mlflow_store}",
+        "method.optim.lr_start=5e-4", "method.optim.lr_peak=5e-4", "method.optim.warmup_steps=0",
+    ])
+    result = train(job)
+    assert result.checkpoint_path is not None
+    state = ckpt_io.load(result.checkpoint_path)
+    assert state["step"] == 8 and state["discriminator"] is not None and state["opt_d"] is not None
+
+    client = mlflow.MlflowClient(mlflow_store)
+    run = client.get_run(result.run_id)
+    assert run.info.status == "FINISHED"
+    assert run.data.params["method.loss.lambda_proj"] == "0.5"
+    assert run.data.params["stage"] == "dasp"
+    assert run.data.tags["stage"] == "dasp" and len(run.data.tags["windows_manifest_sha256"]) == 64
+    history = [m.value for m in sorted(client.get_metric_history(result.run_id, "train/loss_self"), key=lambda m: m.step)]
+    assert len(history) == 8
+    assert np.mean(history[-3:]) < np.mean(history[:3]), history
+    assert {"train/loss_g", "train/loss_d", "val/abs_rel_60", "val/a1_40"} <= set(run.data.metrics)
+    assert 0 < run.data.metrics["val/abs_rel_60"] < 10
+    artifacts = {a.path for a in client.list_artifacts(result.run_id)}
+    assert {"config.yaml", "depth", "checkpoints"} <= artifacts
+    pictures = [a.path for a in client.list_artifacts(result.run_id, "depth")]
+    assert any(p.endswith(".png") for p in pictures)
+    # Checkpoints went to S3 through Ray's storage.
+    keys = [o["Key"] for o in s3_server.client().list_objects_v2(Bucket=bucket, Prefix="runs/dasp-s3/").get("Contents", [])]
+    assert any(k.endswith("checkpoint.pt") for k in keys)
+    # The MLflow model loads and predicts depth for one frame.
+    model = mlflow.pytorch.load_model(f"runs:/{result.run_id}/model")
+    out = model(torch.rand(1, 3, 64, 96))
+    assert out.shape == (1, 1, 64, 96) and torch.isfinite(out).all()
+
+
+def test_worker_failure_restarts_from_checkpoint_in_the_same_run(tiny_local_dataset, mlflow_store, tmp_path, ray_local):
+    """A worker raises once at step 4; Ray restarts the group from the step-3 checkpoint.
+
+    Bitwise equality with an uninterrupted run is not promised: the resampled shard stream is
+    reseeded at the resume step, so the batches after it differ. What is guaranteed, and
+    tested: the same step count and lr schedule, restored state, one MLflow run, no step
+    logged twice."""
+    from pipeline.train import train
+
+    job = _job("faulty", [
+        "stage=night_baseline", f"data.windows_url={tiny_local_dataset}", "train.num_workers=2",
+        "train.max_steps=8", "train.checkpoint_every=3", "train.eval_every=4", "train.log_every=1",
+        "train.fail_at_step=4", "train.max_failures=1", f"train.storage_path={tmp_path}",
+        f"tracking.tracking_uri={mlflow_store}", "tracking.log_model=false",
+    ])
+    result = train(job)
+    assert (tmp_path / "faulty" / ".fault_injected").exists()
+    state = ckpt_io.load(result.checkpoint_path)
+    assert state["step"] == 8
+    client = mlflow.MlflowClient(mlflow_store)
+    exp = client.get_experiment_by_name(job.tracking.experiment)
+    assert len(client.search_runs([exp.experiment_id])) == 1
+    steps = [m.step for m in client.get_metric_history(result.run_id, "train/loss_self")]
+    assert sorted(steps) == list(range(1, 9)), steps
+    lrs = {m.step: m.value for m in client.get_metric_history(result.run_id, "train/lr")}
+    per_epoch = state["extra"].get("steps_per_epoch") or 1
+    for step, lr in lrs.items():
+        assert lr == pytest.approx(lr_at(step - 1, per_epoch, job.method.optim), rel=1e-6)
+
+
+def test_evaluation_of_perfect_and_scaled_predictors(tiny_local_dataset):
+    class Peek:
+        def __init__(self, loader):
+            self.loader, self.current = loader, None
+
+        def __iter__(self):
+            for batch in self.loader:
+                self.current = batch
+                yield batch
+
+    for scale in (1.0, 2.0):
+        peek = Peek(eval_loader(tiny_local_dataset, split="test", batch_size=3))
+        result = evaluate_predictions(lambda images: scale * peek.current["depth"], peek, EvalConfig())
+        assert result.count == read_manifest(tiny_local_dataset).counts()[("test", "night")] > 0
+        for cap in (40.0, 60.0):
+            assert result.metrics[cap]["abs_rel"] == pytest.approx(0.0, abs=1e-6)
+            assert result.metrics[cap]["rmse"] == pytest.approx(0.0, abs=1e-4)
+            assert result.metrics[cap]["a1"] == 1.0
+    # A wrong predictor scores worse, and finitely.
+    peek = Peek(eval_loader(tiny_local_dataset, split="test", batch_size=3))
+    bad = evaluate_predictions(lambda images: 1.0 / (peek.current["depth"] + 1.0), peek, EvalConfig())
+    assert bad.metrics[60.0]["abs_rel"] > 0.2 and math.isfinite(bad.metrics[60.0]["rmse"])
+
+
+def test_config_errors_name_the_field_before_ray_starts():
+    from pipeline.config import ConfigError
+
+    with pytest.raises(ConfigError, match=r"method\.loss\.lambda_phot"):
+        load_job_config(None, ["method.loss.lambda_phot=0.3"])
+    with pytest.raises(ConfigError, match=r"train\.num_workers"):
+        load_job_config(None, ["train.num_workers=-1"])
+    with pytest.raises(ConfigError, match=r"method\.model\.height"):
+        load_job_config(None, ["method.model.height=100"])

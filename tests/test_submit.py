@@ -1,0 +1,359 @@
+"""`dasp submit` / `dasp jobs` against a real local Ray head (Jobs API on loopback).
+
+The head is started with `ray start --head` on free ports and a temp dir of its own; it is
+stopped by signalling exactly the processes that belong to it (found by that temp dir and its
+GCS port, plus their descendants), never with `ray stop`, which would kill every local Ray
+instance, including other test sessions'.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+import zipfile
+from pathlib import Path
+
+import pytest
+import yaml
+
+from pipeline import submit as sub
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+TINY_DATA = {
+    "height": 32,
+    "width": 64,
+    "num_train_day_sequences": 1,
+    "num_train_night_sequences": 1,
+    "num_val_sequences": 1,
+    "num_test_sequences": 1,
+    "frames_per_sequence": 4,
+    "num_moving_cars": 1,
+    "num_workers": 0,
+}
+
+
+def _free_ports(n: int) -> list[int]:
+    socks, ports = [], []
+    for _ in range(n):
+        s = socket.socket()
+        s.bind(("127.0.0.1", 0))
+        socks.append(s)
+        ports.append(s.getsockname()[1])
+    for s in socks:
+        s.close()
+    return ports
+
+
+def _processes() -> dict[int, tuple[int, str]]:
+    out = {}
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/cmdline", "rb") as f:
+                cmd = f.read().replace(b"\0", b" ").decode(errors="replace")
+            with open(f"/proc/{entry}/stat") as f:
+                ppid = int(f.read().rsplit(")", 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
+            continue
+        out[int(entry)] = (ppid, cmd)
+    return out
+
+
+def _head_processes(temp_dir: str, gcs_port: int) -> set[int]:
+    """PIDs of this head: commands naming its temp dir or GCS port, and all their descendants."""
+    procs = _processes()
+    mine = {p for p, (_, cmd) in procs.items() if temp_dir in cmd or f":{gcs_port} " in cmd + " "
+            or f":{gcs_port}," in cmd}
+    grew = True
+    while grew:
+        grew = False
+        for p, (ppid, _) in procs.items():
+            if ppid in mine and p not in mine:
+                mine.add(p)
+                grew = True
+    mine.discard(os.getpid())
+    return mine
+
+
+def _stop_head(temp_dir: str, gcs_port: int) -> None:
+    for sig, wait in ((signal.SIGTERM, 5.0), (signal.SIGKILL, 2.0)):
+        pids = _head_processes(temp_dir, gcs_port)
+        for pid in pids:
+            try:
+                os.kill(pid, sig)
+            except ProcessLookupError:
+                pass
+        deadline = time.monotonic() + wait
+        while time.monotonic() < deadline and _head_processes(temp_dir, gcs_port):
+            time.sleep(0.2)
+
+
+@pytest.fixture(scope="module")
+def ray_head():
+    """A real Ray head with the dashboard and Jobs API: yields its http:// address."""
+    bin_dir = Path(sys.executable).parent
+    ray_bin = bin_dir / "ray"
+    if not ray_bin.exists():
+        pytest.fail(f"no ray executable next to {sys.executable}")
+    # Short: Ray puts unix sockets under it (108-byte limit).
+    temp_dir = tempfile.mkdtemp(prefix="dr")
+    gcs, dash, client_port, agent_port = _free_ports(4)
+    env = dict(os.environ)
+    # The job's `python` must be this venv's interpreter.
+    env["PATH"] = f"{bin_dir}{os.pathsep}{env.get('PATH', '')}"
+    env["RAY_USAGE_STATS_ENABLED"] = "0"
+    for var in ("RAY_ADDRESS", "RAY_API_SERVER_ADDRESS"):
+        env.pop(var, None)
+    cmd = [
+        str(ray_bin), "start", "--head", f"--port={gcs}", "--node-ip-address=127.0.0.1",
+        "--dashboard-host=127.0.0.1", f"--dashboard-port={dash}", "--include-dashboard=true",
+        f"--ray-client-server-port={client_port}", f"--dashboard-agent-listen-port={agent_port}",
+        "--num-cpus=2", "--num-gpus=0", f"--temp-dir={temp_dir}", "--disable-usage-stats",
+    ]
+    try:
+        proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=180)
+        if proc.returncode != 0:
+            pytest.fail(f"ray start failed:\n{proc.stdout}\n{proc.stderr}")
+        address = f"http://127.0.0.1:{dash}"
+        client = sub.client(address)
+        deadline = time.monotonic() + 120
+        while True:
+            try:
+                client.list_jobs()
+                break
+            except Exception:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(1)
+        yield address
+    finally:
+        _stop_head(temp_dir, gcs)
+        leftover = _head_processes(temp_dir, gcs)
+        import shutil
+
+        shutil.rmtree(temp_dir, ignore_errors=True)
+        assert not leftover, f"Ray head processes survived: {sorted(leftover)}"
+
+
+def dasp(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    """The real CLI, as a user runs it (exit code, stdout, stderr)."""
+    env = dict(os.environ)
+    env.pop("RAY_ADDRESS", None)
+    return subprocess.run([sys.executable, "-m", "pipeline.cli", *args], cwd=REPO_ROOT, env=env,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def tiny_config(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("cfg") / "tiny_data.yaml"
+    path.write_text(yaml.safe_dump(TINY_DATA))
+    return path
+
+
+def _job_ids(address: str) -> set[str]:
+    return {j.submission_id for j in sub.client(address).list_jobs()}
+
+
+# ------------------------------------------------------------------------- no cluster needed
+
+
+def test_package_holds_code_and_config_not_local_state(tmp_path, tiny_config):
+    zip_path, config_arc, _ = sub.build_package(REPO_ROOT, tiny_config, tmp_path)
+    names = set(zipfile.ZipFile(zip_path).namelist())
+    assert config_arc == ".dasp_submit/tiny_data.yaml" and config_arc in names
+    assert yaml.safe_load(zipfile.ZipFile(zip_path).read(config_arc)) == TINY_DATA
+    for needed in ("pipeline/submit.py", "jobs/data.py", "pyproject.toml"):
+        assert needed in names
+    for name in names:
+        top = name.split("/")[0]
+        assert top not in {".venv", ".git", "mlruns", "demo_runs", "mlflow.db"}, name
+        assert "__pycache__" not in name and not name.endswith(".pyc"), name
+        assert not name.startswith("benchmarks/results/"), name
+
+
+def test_entrypoint_runs_the_matching_job_script():
+    ep = sub.build_entrypoint("data", ".dasp_submit/x.yaml", ["height=32", "tag=a b"],
+                              ["--out", "s3://b/d"])
+    assert ep == "python jobs/data.py --config .dasp_submit/x.yaml --out s3://b/d height=32 'tag=a b'"
+    assert sub.ENTRYPOINTS["eval"] == "jobs/evaluate.py"
+
+
+@pytest.mark.parametrize(
+    "env, fragment",
+    [
+        ({"AWS_SECRET_ACCESS_KEY": "x"}, "looks like a credential"),
+        ({"MLFLOW_TRACKING_PASSWORD": "x"}, "looks like a credential"),
+        ({"AWS_SESSION_TOKEN": "x"}, "looks like a credential"),
+        ({"SOME_OTHER_VAR": "x"}, "not allowed"),
+        ({"MLFLOW_TRACKING_URI": "http://alice:hunter2@mlflow:5000"}, "password"),
+    ],
+)
+def test_runtime_env_refuses_credentials(env, fragment):
+    with pytest.raises(sub.SubmitError, match=fragment):
+        sub.build_runtime_env("wd.zip", env=env)
+
+
+def test_runtime_env_carries_only_locations():
+    env = {"MLFLOW_TRACKING_URI": "http://mlflow:5000", "AWS_ENDPOINT_URL": "http://minio:9000",
+           "MLFLOW_S3_ENDPOINT_URL": "http://minio:9000"}
+    rt = sub.build_runtime_env("wd.zip", env=env, pip=["webdataset==1.0.2"])
+    assert rt == {"working_dir": "wd.zip", "env_vars": env,
+                  "pip": {"packages": ["webdataset==1.0.2"], "pip_check": False}}
+    assert sub.build_runtime_env("wd.zip", image="dasp:0.1.0")["image_uri"] == "dasp:0.1.0"
+    with pytest.raises(sub.SubmitError):
+        sub.build_runtime_env("wd.zip", pip=["x"], image="dasp:0.1.0")
+
+
+# ------------------------------------------------------------------------- on the Ray head
+
+
+def test_submit_data_follow_succeeds(ray_head, tiny_config, tmp_path):
+    out = tmp_path / "synthetic"
+    res = dasp("submit", "data", "--address", ray_head, "--config", str(tiny_config),
+               "--out", str(out), "--follow", "frames_per_sequence=5")
+    assert res.returncode == 0, res.stdout + res.stderr
+    job_id = res.stdout.splitlines()[0].strip()
+    assert job_id.startswith("dasp-data-")
+    assert "dataset written" in res.stdout  # the followed logs
+    assert f"job {job_id} SUCCEEDED" in res.stderr
+
+    manifest = json.loads((out / "manifest.json").read_text())
+    per_split = {(s["split"], s["domain"]): s["num_samples"] for s in manifest["shards"]}
+    # 5 frames, windows [-1, 0, 1]: 3 windows per sequence; one sequence per split/domain.
+    assert per_split == {("train", "day"): 3, ("train", "night"): 3, ("val", "night"): 3,
+                         ("test", "night"): 3}
+    assert manifest["config"]["frames_per_sequence"] == 5  # the override reached the job
+
+    status = dasp("jobs", "status", job_id, "--address", ray_head)
+    assert status.returncode == 0 and status.stdout.strip() == "SUCCEEDED"
+    logs = dasp("jobs", "logs", job_id, "--address", ray_head)
+    assert logs.returncode == 0 and f"generating synthetic dataset at {out}" in logs.stdout
+    listing = dasp("jobs", "list", "--address", ray_head)
+    row = next(line for line in listing.stdout.splitlines() if line.startswith(job_id))
+    assert "SUCCEEDED" in row and " data " in row and "jobs/data.py" in row
+    info = sub.client(ray_head).get_job_info(job_id)
+    assert info.entrypoint.startswith("python jobs/data.py --config .dasp_submit/tiny_data.yaml")
+    assert "env_vars" not in (info.runtime_env or {})
+
+
+def test_jobs_stop_stops_a_running_job(ray_head, tiny_config, tmp_path):
+    out = tmp_path / "big"
+    res = dasp("submit", "data", "--address", ray_head, "--config", str(tiny_config),
+               "--out", str(out), "height=192", "width=640", "frames_per_sequence=2000",
+               "num_train_day_sequences=4")
+    assert res.returncode == 0, res.stderr
+    job_id = res.stdout.strip()
+    client = sub.client(ray_head)
+    deadline = time.monotonic() + 120
+    while "generating synthetic dataset" not in client.get_job_logs(job_id):
+        assert sub.status_name(client.get_job_status(job_id)) in ("PENDING", "RUNNING")
+        assert time.monotonic() < deadline, "the job never started"
+        time.sleep(1)
+    assert sub.status_name(client.get_job_status(job_id)) == "RUNNING"
+
+    stop = dasp("jobs", "stop", job_id, "--address", ray_head)
+    assert stop.returncode == 0, stop.stderr
+    assert stop.stdout.strip() == "STOPPED"
+    assert sub.status_name(client.get_job_status(job_id)) == "STOPPED"
+    assert not (out / "manifest.json").exists()  # the manifest is the commit: never written
+    again = dasp("jobs", "stop", job_id, "--address", ray_head)
+    assert again.returncode == 0 and "was not running" in again.stderr
+
+
+def test_follow_exits_nonzero_when_the_job_fails(ray_head, tiny_config, tmp_path):
+    """A valid config whose job fails on the cluster: the output dataset already exists."""
+    from pipeline.sources.synthetic import SyntheticConfig, generate_dataset
+
+    out = tmp_path / "exists"
+    generate_dataset(SyntheticConfig(**TINY_DATA), str(out), progress=False)
+    before = (out / "manifest.json").read_bytes()
+    res = dasp("submit", "data", "--address", ray_head, "--config", str(tiny_config),
+               "--out", str(out), "--follow")
+    assert res.returncode == 1, res.stdout + res.stderr
+    job_id = res.stdout.splitlines()[0].strip()
+    assert f"job {job_id} FAILED" in res.stderr
+    assert (out / "manifest.json").read_bytes() == before  # nothing written over
+
+
+def test_jobs_commands_on_an_unknown_job(ray_head):
+    for action in ("status", "logs", "stop"):
+        res = dasp("jobs", action, "no-such-job", "--address", ray_head)
+        assert res.returncode == 1 and "no-such-job" in res.stderr, (action, res.stderr)
+
+
+@pytest.mark.parametrize(
+    "args, fragment",
+    [
+        (["heigth=32"], "heigth"),  # a typo in a key
+        (["height=8"], "height"),  # a value out of range
+        (["frame_ids=[1,0]"], "frame_ids"),
+        (["--env", "AWS_SECRET_ACCESS_KEY=abc"], "credential"),
+        (["--mlflow-uri", "http://bob:pw@mlflow:5000"], "password"),
+    ],
+)
+def test_invalid_submission_creates_no_job(ray_head, tiny_config, tmp_path, args, fragment):
+    before = _job_ids(ray_head)
+    res = dasp("submit", "data", "--address", ray_head, "--config", str(tiny_config),
+               "--out", str(tmp_path / "never"), *args)
+    assert res.returncode == 2
+    assert fragment in res.stderr and "nothing was submitted" in res.stderr
+    assert res.stdout == ""
+    assert _job_ids(ray_head) == before
+    assert not (tmp_path / "never").exists()
+
+
+def test_invalid_train_config_creates_no_job(ray_head, tmp_path):
+    cfg = tmp_path / "train.yaml"
+    cfg.write_text(yaml.safe_dump({"name": "x", "train": {"num_workers": -1}}))
+    before = _job_ids(ray_head)
+    res = dasp("submit", "train", "--address", ray_head, "--config", str(cfg))
+    assert res.returncode == 2 and "train.num_workers" in res.stderr
+    res = dasp("submit", "train", "--address", ray_head, "--config", str(tmp_path / "missing.yaml"))
+    assert res.returncode == 2 and "not found" in res.stderr
+    assert _job_ids(ray_head) == before
+
+
+def test_submit_train_follow_succeeds_and_logs_to_mlflow(ray_head, tmp_path):
+    """A tiny synthetic training (Ray Train, one worker) submitted as a job, to the end."""
+    from pipeline.sources.synthetic import SyntheticConfig, generate_dataset
+
+    data = tmp_path / "windows"
+    generate_dataset(SyntheticConfig(**{**TINY_DATA, "height": 64, "width": 96,
+                                        "frames_per_sequence": 6}), str(data), progress=False)
+    db = tmp_path / "mlflow.db"
+    cfg = tmp_path / "train_tiny.yaml"
+    cfg.write_text(yaml.safe_dump({
+        "name": "submit-train",
+        "stage": "day",
+        "method": {"model": {"height": 64, "width": 96}, "optim": {"batch_size": 2}},
+        "data": {"windows_url": str(data), "loader_workers": 0},
+        "train": {"num_workers": 1, "max_steps": 2, "checkpoint_every": 2, "eval_every": 2,
+                  "log_every": 1, "storage_path": str(tmp_path / "ray")},
+        "eval": {"max_val_samples": 2, "num_pictures": 0},
+        "tracking": {"tracking_uri": f"sqlite:///{db}", "experiment": "submit-test",
+                     "log_model": False},
+    }))
+    res = dasp("submit", "train", "--address", ray_head, "--config", str(cfg), "--follow",
+               "seed=3", timeout=900)
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    job_id = res.stdout.splitlines()[0].strip()
+    assert job_id.startswith("dasp-train-") and f"job {job_id} SUCCEEDED" in res.stderr
+    assert "[day] submit-train" in res.stdout  # the followed logs of pipeline.train
+
+    import mlflow
+
+    client = mlflow.MlflowClient(tracking_uri=f"sqlite:///{db}")
+    exp = client.get_experiment_by_name("submit-test")
+    runs = client.search_runs([exp.experiment_id])
+    assert [r.info.run_name for r in runs] == ["submit-train"]
+    run = runs[0]
+    assert run.info.status == "FINISHED"
+    assert run.data.params["seed"] == "3"  # the override reached the job
+    assert run.data.tags["stage"] == "day"
