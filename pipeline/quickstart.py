@@ -36,13 +36,15 @@ class QuickstartConfig(StrictModel):
     steps: int = Field(150, description="Steps of DASP and of the baseline (equal budget).")
     batch_size: int = Field(4, description="Windows per step per worker.")
     num_workers: int = Field(2, description="Ray Train workers for DASP and the baseline.")
+    teacher_workers: int = Field(2, description="Ray Train workers for the day teacher (0: in-process).")
     warmup_steps: int = Field(20, description="Learning-rate warm-up (the paper's 500 is for 50 epochs).")
     eval_every: int = Field(50, description="Validation cadence.")
     experiment: str = Field("dasp-quickstart", description="MLflow experiment.")
 
 
 TINY = dict(height=64, width=96, frames_per_sequence=10, day_sequences=1, night_sequences=1,
-            test_sequences=1, teacher_steps=4, steps=4, batch_size=2, warmup_steps=2, eval_every=2)
+            test_sequences=1, teacher_steps=4, steps=4, batch_size=2, warmup_steps=2, eval_every=2,
+            teacher_workers=0)
 
 
 def _job(qs: QuickstartConfig, root: Path, name: str, stage: str, steps: int, workers: int, prior=None) -> JobConfig:
@@ -93,7 +95,7 @@ def run_quickstart(qs: QuickstartConfig, fresh: bool = False) -> dict:
     if teacher_ckpt.exists():
         print(f"reusing {teacher_ckpt}")
     else:
-        result = train(_job(qs, root, "teacher-day", "day", qs.teacher_steps, qs.num_workers))
+        result = train(_job(qs, root, "teacher-day", "day", qs.teacher_steps, qs.teacher_workers))
         teacher_ckpt.parent.mkdir(parents=True, exist_ok=True)
         shutil.copy(result.checkpoint_path, teacher_ckpt.with_suffix(".partial"))
         teacher_ckpt.with_suffix(".partial").replace(teacher_ckpt)

@@ -5,13 +5,14 @@
 1. **Validates the config locally**, with the same pydantic model the job will use, so that a
    typo fails here and never creates a job (nor starts a cluster's autoscaler).
 2. **Packages the project** as the job's ``working_dir``: the files git knows about (tracked,
-   plus untracked files that ``.gitignore`` does not ignore), minus ``DEFAULT_EXCLUDES``; the
-   config file is copied in at ``.dasp_submit/<name>.yaml``. The package is a zip built in a
+   plus untracked files that ``.gitignore`` does not ignore), minus ``DEFAULT_EXCLUDES``. A
+   config inside the project is used in place; one from elsewhere is copied in at
+   ``.dasp_submit/<name>.yaml``. The package is a zip built in a
    temporary folder; the user's checkout is never written to. Ray puts the working dir first
    on ``PYTHONPATH``, so the uploaded ``dasp``/``pipeline`` code wins over an installed copy.
 3. **Builds the runtime env**: the working dir, optionally pip requirements (``--pip``) or a
    container image (``--image``), and env vars for the MLflow URI and the S3 endpoint *only*.
-4. **Submits** ``python jobs/<kind>.py --config .dasp_submit/<name>.yaml [overrides]`` and
+4. **Submits** ``python jobs/<kind>.py --config <that path> [overrides]`` and
    returns the job id; ``follow`` streams the logs until the job ends.
 
 Credentials never travel in the runtime env: the Jobs API stores the runtime env in clear text
@@ -316,7 +317,8 @@ def build_package(
     dest_dir: str | os.PathLike,
     excludes: Iterable[str] = DEFAULT_EXCLUDES,
 ) -> tuple[Path, str, int]:
-    """Zip the project and the config into ``dest_dir``; returns (zip, config path inside, bytes).
+    """Zip the project (and the config, when outside it) into ``dest_dir``; returns (zip, the
+    config's path inside, bytes).
 
     The zip is Ray's ``working_dir`` (a local zip is uploaded as is, unpacked at the job's cwd).
     """
@@ -330,14 +332,28 @@ def build_package(
         )
     if total > WARN_PACKAGE_BYTES:
         warnings.warn(f"uploading a {total / 2**20:.0f} MiB working dir", stacklevel=2)
-    config_path = Path(config_path)
-    config_arc = f"{CONFIG_DIR_IN_PACKAGE}/{config_path.stem}.yaml"
+    config_arc = config_in_package(root, config_path, files)
     zip_path = Path(dest_dir) / "dasp_working_dir.zip"
     with zipfile.ZipFile(zip_path, "w", compression=zipfile.ZIP_DEFLATED) as zf:
         for f in files:
             zf.write(root / f, f)
-        zf.write(config_path, config_arc)
+        if config_arc not in files:
+            zf.write(config_path, config_arc)
     return zip_path, config_arc, total
+
+
+def config_in_package(root: Path, config_path: str | os.PathLike, files: list[str]) -> str:
+    """Where the job finds its config: the file's own place when the package holds it (so
+    that paths relative to it, like a search's ``base``, still resolve), else a copy under
+    ``.dasp_submit/``."""
+    path = Path(config_path).resolve()
+    try:
+        rel = path.relative_to(root.resolve()).as_posix()
+    except ValueError:
+        rel = None
+    if rel is not None and rel in files:
+        return rel
+    return f"{CONFIG_DIR_IN_PACKAGE}/{path.stem}.yaml"
 
 
 def entry_arguments(kind: str, options: dict[str, str | None]) -> tuple[list[str], list[str]]:
@@ -421,6 +437,18 @@ def submit(
             f"tracking.tracking_uri is {tracking}: on a cluster, point it at the shared MLflow "
             "server (override tracking.tracking_uri=http://...)"
         )
+    if kind == "tune":
+        from pipeline.config import load_yaml
+
+        base = load_yaml(config_path).get("base")
+        inside = config_in_package(root, config_path, list_project_files(root))
+        if base and "://" not in str(base) and not os.path.isabs(base) and inside.startswith(
+            CONFIG_DIR_IN_PACKAGE + "/"
+        ):
+            raise SubmitError(
+                f"{config_path} names base: {base} relative to itself but lies outside the "
+                "project: put both in jobs/configs/, or give base as an s3:// URL"
+            )
     packages = read_pip_requirements(pip, base=Path.cwd()) if pip else None
 
     job_client = job_client or client(address)

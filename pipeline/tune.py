@@ -177,13 +177,14 @@ class TuneConfig(StrictModel):
             raise ValueError(f"must be a plain folder name, got {v!r}")
         return v
 
-    @field_validator("space")
+    @field_validator("space", mode="before")
     @classmethod
-    def _known_keys(cls, space: dict[str, Distribution]) -> dict[str, Distribution]:
-        if not space:
-            raise ValueError("the search space is empty")
-        for key in space:
-            check_key_path(key)
+    def _known_keys(cls, space: Any) -> Any:
+        if isinstance(space, dict):  # key paths first: a typo is named before its distribution
+            if not space:
+                raise ValueError("the search space is empty")
+            for key in space:
+                check_key_path(str(key))
         return space
 
     def spec_params(self) -> dict[str, str]:
@@ -256,6 +257,21 @@ def apply_sample(base: dict, sample: dict[str, Any]) -> dict:
 # ---------------------------------------------------------------------------------------------
 
 
+def _flat_space(space: Any, prefix: str = "") -> Any:
+    """Nested or dotted space keys -> dotted keys (a mapping with ``type`` is a distribution)."""
+    if not isinstance(space, dict):
+        return space
+    out: dict[str, Any] = {}
+    for k, v in space.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict) and v and "type" not in v and all(isinstance(x, dict) or x is None for x in v.values()) \
+                and not set(v) & set(Distribution.model_fields):
+            out.update(_flat_space(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
 def load_tune_config(path: str | os.PathLike | None = None, overrides: list[str] | None = None) -> TuneConfig:
     """Validate a search YAML and ``key=value`` overrides (``job.train.max_steps=10`` reaches
     the training config); also checks the base job and every space bound against JobConfig."""
@@ -263,11 +279,25 @@ def load_tune_config(path: str | os.PathLike | None = None, overrides: list[str]
 
     data = load_yaml(path) if path else {}
     source = str(path) if path else "<defaults>"
+    if "space" in data:
+        data["space"] = _flat_space(data["space"])
     if overrides:
         try:
-            data = deep_update(data, parse_overrides(overrides))
+            extra = parse_overrides(overrides)
         except OverrideError as err:
             raise ConfigError(str(err)) from None
+        space_update = _flat_space(extra.pop("space", None) or {})
+        data = deep_update(data, extra)
+        if space_update:  # space.KEY.upper=3 edits one bound; space.KEY=null drops the key
+            space = dict(data.get("space") or {k: dict(v) for k, v in DEFAULT_SPACE.items()})
+            for key, value in space_update.items():
+                if value is None:
+                    space.pop(key, None)
+                elif isinstance(value, dict) and isinstance(space.get(key), dict):
+                    space[key] = {**space[key], **value}
+                else:
+                    space[key] = value
+            data["space"] = space
         source += " with overrides " + " ".join(overrides)
     if data.get("base") and path and not os.path.isabs(data["base"]) and "://" not in data["base"]:
         data["base"] = str((Path(path).resolve().parent / data["base"]).resolve())
@@ -328,17 +358,33 @@ def trial_job(cfg: TuneConfig, base: dict, sample: dict, trial_id: str, trials_s
     return JobConfig.model_validate(data)
 
 
+class _TrainDriver:
+    """Runs ``train()`` for one trial in a process that knows its cluster's address.
+
+    Ray Train's PlacementGroupCleaner (which frees the CPUs of a trial ASHA killed) finds the
+    cluster through ``RAY_ADDRESS`` and fails where two Ray instances share a machine; Tune's
+    trial actor cannot be given that variable, this actor (and so its children) can.
+    """
+
+    def run(self, job: dict, parent_run_id: str | None, callbacks: list) -> str | None:
+        from pipeline.train import train
+
+        return train(JobConfig.model_validate(job), parent_run_id=parent_run_id, callbacks=callbacks).run_id
+
+
 def _trial(config: dict, spec: dict) -> None:
     """The Tune function trainable: one distributed training, reported through TuneReportCallback."""
+    import ray
     import ray.tune
     from ray.tune.integration.ray_train import TuneReportCallback
-
-    from pipeline.train import train
 
     cfg = TuneConfig.model_validate(spec["tune"])
     trial_id = ray.tune.get_context().get_trial_id()
     job = trial_job(cfg, spec["base"], config, trial_id, spec["trials_storage"])
-    train(job, parent_run_id=spec["parent_run_id"], callbacks=[TuneReportCallback()])
+    env = {"RAY_ADDRESS": ray.get_runtime_context().gcs_address}
+    driver = ray.remote(num_cpus=0, runtime_env={"env_vars": env})(_TrainDriver).remote()
+    # The actor is owned by this trial: when ASHA stops the trial, it and its TorchTrainer go too.
+    ray.get(driver.run.remote(job.model_dump(mode="json"), spec["parent_run_id"], [TuneReportCallback()]))
 
 
 # ---------------------------------------------------------------------------------------------

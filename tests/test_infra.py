@@ -165,42 +165,49 @@ def test_ray_cluster_spec_has_cpu_head_and_autoscaling_gpu_workers(where, spec):
             assert c["image"] == image_tag(), f"{where}: {c['image']}"
 
 
-def test_rayjobs_shut_down_and_run_a_job_script():
+LOADERS = {"train": ("pipeline.config", "load_job_config"),
+           "teacher": ("pipeline.teacher", "load_teacher_config"),
+           "tune": ("pipeline.tune", "load_tune_config")}
+
+
+@pytest.mark.parametrize("job", ["train", "tune", "teacher"])
+def test_rayjob_shuts_down_and_runs_a_valid_job(job):
     import importlib
 
-    for job in ("train", "tune", "teacher"):
-        (d,) = docs(KUBERAY / f"rayjob-{job}.yaml")
-        assert d["apiVersion"] == "ray.io/v1"
-        spec = d["spec"]
-        assert spec["shutdownAfterJobFinishes"] is True
-        assert spec["ttlSecondsAfterFinished"] >= 0
-        argv = shlex.split(spec["entrypoint"])
-        assert argv[:2] == ["python", f"jobs/{job}.py"] and argv[2] == "--config"
-        for c in spec["submitterPodTemplate"]["spec"]["containers"]:
-            assert c["image"] == image_tag()
-        script, config, overrides = REPO / argv[1], REPO / argv[3], argv[4:]
-        if not script.exists() or not config.exists():
-            # jobs/tune.py and the jobs/configs files come with the training work.
-            continue
-        loader = {"train": ("pipeline.config", "load_job_config"),
-                  "teacher": ("pipeline.teacher", "load_teacher_config"),
-                  "tune": ("pipeline.tune", "load_tune_config")}[job]
-        try:
-            load = getattr(importlib.import_module(loader[0]), loader[1])
-        except (ModuleNotFoundError, AttributeError):
-            continue
-        load(config, overrides)  # the entrypoint's config and overrides validate
+    (d,) = docs(KUBERAY / f"rayjob-{job}.yaml")
+    assert d["apiVersion"] == "ray.io/v1"
+    spec = d["spec"]
+    assert spec["shutdownAfterJobFinishes"] is True
+    assert spec["ttlSecondsAfterFinished"] >= 0
+    argv = shlex.split(spec["entrypoint"])
+    assert argv[:2] == ["python", f"jobs/{job}.py"] and argv[2] == "--config"
+    assert (REPO / argv[1]).is_file(), argv[1]
+    for c in spec["submitterPodTemplate"]["spec"]["containers"]:
+        assert c["image"] == image_tag()
+    config, overrides = REPO / argv[3], argv[4:]
+    module, name = LOADERS[job]
+    load = getattr(importlib.import_module(module), name)
+    # The entrypoint's config (baked into the image from jobs/configs/) and its overrides
+    # validate; a config file not written yet leaves the overrides checked on the defaults.
+    cfg = load(config if config.exists() else None, overrides)
+    remote = {"train": [cfg.data.windows_url, cfg.train.storage_path] if job == "train" else [],
+              "teacher": [cfg.windows_url, cfg.out_url] if job == "teacher" else [],
+              "tune": [cfg.storage_path] if job == "tune" else []}[job]
+    assert remote and all(url.startswith("s3://") for url in remote), remote
 
 
-def test_rayjob_entrypoints_validate_where_the_config_exists():
-    """At least the train entry's overrides validate against JobConfig on their own."""
+def test_train_rayjob_trains_on_gpus_with_s3_storage():
     from pipeline.config import load_job_config
 
     (d,) = docs(KUBERAY / "rayjob-train.yaml")
     argv = shlex.split(d["spec"]["entrypoint"])
-    cfg = load_job_config(None, argv[4:])
-    assert cfg.train.use_gpu and cfg.train.storage_path.startswith("s3://")
-    assert cfg.data.windows_url.startswith("s3://")
+    cfg = load_job_config(REPO / argv[3], argv[4:])
+    assert cfg.train.use_gpu and cfg.train.num_workers >= 1
+    assert cfg.train.storage_path.startswith("s3://") and cfg.data.windows_url.startswith("s3://")
+    assert cfg.tracking.tracking_uri.startswith("http://mlflow.")
+    gpus = sum(g["maxReplicas"] for g in d["spec"]["rayClusterSpec"]["workerGroupSpecs"]
+               if "nvidia.com/gpu" in g["template"]["spec"]["containers"][0]["resources"]["limits"])
+    assert gpus >= cfg.train.num_workers  # the autoscaler can place every worker
 
 
 def _pod(template: dict, name: str) -> dict:

@@ -178,6 +178,14 @@ def test_package_holds_code_and_config_not_local_state(tmp_path, tiny_config):
         assert not name.startswith("benchmarks/results/"), name
 
 
+def test_a_config_inside_the_project_is_used_in_place(tmp_path):
+    config = REPO_ROOT / "jobs" / "configs" / "teacher.yaml"
+    zip_path, config_arc, _ = sub.build_package(REPO_ROOT, config, tmp_path)
+    assert config_arc == "jobs/configs/teacher.yaml"
+    names = zipfile.ZipFile(zip_path).namelist()
+    assert names.count(config_arc) == 1 and not any(n.startswith(".dasp_submit/") for n in names)
+
+
 def test_entrypoint_runs_the_matching_job_script():
     ep = sub.build_entrypoint("data", ".dasp_submit/x.yaml", ["height=32", "tag=a b"],
                               ["--out", "s3://b/d"])
@@ -320,6 +328,7 @@ def test_invalid_train_config_creates_no_job(ray_head, tmp_path):
     assert _job_ids(ray_head) == before
 
 
+@pytest.mark.slow
 def test_submit_train_follow_succeeds_and_logs_to_mlflow(ray_head, tmp_path):
     """A tiny synthetic training (Ray Train, one worker) submitted as a job, to the end."""
     from pipeline.sources.synthetic import SyntheticConfig, generate_dataset

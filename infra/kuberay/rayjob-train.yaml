@@ -1,4 +1,5 @@
-# RayJob: DASP training on Ray Train: 4 GPU workers (DDP over NCCL), checkpoints on S3, runs in MLflow.
+# RayJob: DASP training on RobotCar-Night with Ray Train (jobs/configs/robotcar_night.yaml: 4 GPU
+# workers, DDP over NCCL, bf16), checkpoints on S3, runs in the shared MLflow.
 # KubeRay creates a cluster from rayClusterSpec, submits the entrypoint through the Jobs API,
 # and deletes the cluster when the job ends (shutdownAfterJobFinishes).
 #
@@ -18,7 +19,7 @@ metadata:
     dasp.io/job-kind: train
 spec:
   entrypoint: >-
-    python jobs/train.py --config jobs/configs/train.yaml stage=dasp data.windows_url=s3://dasp-data/robotcar/windows data.prior_url=s3://dasp-data/robotcar/priors train.num_workers=4 train.use_gpu=true train.cpus_per_worker=6 train.amp=bf16 train.storage_path=s3://dasp-runs/ray tracking.tracking_uri=http://mlflow.mlflow.svc.cluster.local:5000
+    python jobs/train.py --config jobs/configs/robotcar_night.yaml data.windows_url=s3://dasp-data/robotcar/windows data.prior_url=s3://dasp-data/robotcar/priors train.storage_path=s3://dasp-runs/ray tracking.tracking_uri=http://mlflow.mlflow.svc.cluster.local:5000
   runtimeEnvYAML: |
     working_dir: /home/ray/dasp
   submissionMode: K8sJobMode

@@ -18,7 +18,7 @@ metadata:
     dasp.io/job-kind: tune
 spec:
   entrypoint: >-
-    python jobs/tune.py --config jobs/configs/tune.yaml
+    python jobs/tune.py --config jobs/configs/tune.yaml use_gpu=true workers_per_trial=2 max_concurrent_trials=4 cap_to_cluster=false storage_path=s3://dasp-runs/tune
   runtimeEnvYAML: |
     working_dir: /home/ray/dasp
   submissionMode: K8sJobMode

@@ -1,0 +1,70 @@
+# The "small" protocol (issue 9), sized for the 2-core CPU dev machine: 64x192, batch 4,
+# in-process runs with 1 torch thread each, 2 at a time. Rows: the day teacher on night,
+# the night-only Monodepth2 baseline, Table III #2 (Proj only), #5 (SPLB only), #8 (full DASP),
+# and T=1 (full DASP with 1 prior frame; #8 is T=3).
+#   dasp study --config benchmarks/studies/small.yaml            # reuses finished rows
+#   dasp study --config benchmarks/studies/small.yaml steps=40   # any StudyConfig key
+name: small
+description: >-
+  Small protocol: synthetic day/night benchmark at 64x192, ResNet-18 from scratch, batch 4,
+  equal step budget for every trained row, in-process on a shared 2-core CPU.
+base: ../../jobs/configs/demo.yaml
+base_overrides:
+  method:
+    optim: {batch_size: 4, warmup_steps: 20, decay_epochs: []}
+  eval: {max_val_samples: 32, num_pictures: 3}
+  tracking: {log_model: false}
+height: 64
+width: 192
+steps: 300
+eval_every: 50
+seeds: [0, 1]
+output: benchmarks/results/study/small
+data:
+  synthetic:
+    frames_per_sequence: 60
+    num_train_day_sequences: 4
+    num_train_night_sequences: 4
+    num_val_sequences: 1
+    num_test_sequences: 2
+    num_workers: 2
+  teacher_steps: 300
+runner: {kind: local, parallel: 2, torch_threads: 1}
+grid: {num_frames: 4, stride: 23}
+rows:
+  - name: teacher
+    label: day teacher on night
+    kind: teacher
+    table1: Day teacher (Monodepth2-style, day only) on night
+  - name: night_baseline
+    label: night-only Monodepth2
+    overrides:
+      stage: night_baseline
+      method: {loss: {use_proj: false, use_geom: false}}
+    table1: Monodepth2 (night-only)
+  - name: p2_proj_only
+    label: "#2 Proj only"
+    overrides:
+      stage: night_baseline
+      method: {loss: {use_proj: true}}
+    table3: 2
+  - name: p5_splb_only
+    label: "#5 SPLB only"
+    overrides:
+      stage: dasp
+      method: {loss: {use_proj: false}, discriminator: {use_stlm: true, use_aslm: true}}
+    table3: 5
+  - name: p8_full
+    label: "#8 full DASP (T=3)"
+    overrides:
+      stage: dasp
+      method: {loss: {use_proj: true}, discriminator: {use_stlm: true, use_aslm: true, num_frames: 3}}
+    table1: DASP (ours, full)
+    table2: true
+    table3: 8
+  - name: t1
+    label: full DASP, T=1
+    overrides:
+      stage: dasp
+      method: {loss: {use_proj: true}, discriminator: {num_frames: 1}}
+    table2: true

@@ -1,0 +1,32 @@
+# Table II of the paper: the number of prior frames T = 1, 2, 3, 5 seen by the discriminator.
+# T=5 needs 5-frame windows, so every row here trains on [-2..2] windows (same L_self for all
+# rows; only T changes) and the synthetic data and priors are rendered with 5-frame windows.
+name: table2
+description: Table II (T = 1, 2, 3, 5) on the synthetic benchmark, small CPU sizes, 5-frame windows.
+base: ../../jobs/configs/demo.yaml
+base_overrides:
+  stage: dasp
+  method:
+    model: {frame_ids: [-2, -1, 0, 1, 2]}
+    optim: {batch_size: 4, warmup_steps: 20, decay_epochs: []}
+    loss: {use_proj: true}
+    discriminator: {use_stlm: true, use_aslm: true}
+  eval: {max_val_samples: 32, num_pictures: 3}
+  tracking: {log_model: false}
+height: 64
+width: 192
+steps: 300
+eval_every: 50
+seeds: [0, 1]
+output: benchmarks/results/study/table2
+data:
+  synthetic: {frame_ids: [-2, -1, 0, 1, 2], frames_per_sequence: 60, num_train_day_sequences: 4,
+              num_train_night_sequences: 4, num_val_sequences: 1, num_test_sequences: 2}
+  teacher_steps: 300
+  teacher_overrides: {method: {model: {frame_ids: [-1, 0, 1]}}}
+runner: {kind: local, parallel: 2, torch_threads: 1}
+rows:
+  - {name: t1, label: "T=1", table2: true, overrides: {method: {discriminator: {num_frames: 1}}}}
+  - {name: t2, label: "T=2", table2: true, overrides: {method: {discriminator: {num_frames: 2}}}}
+  - {name: t3, label: "T=3", table2: true, overrides: {method: {discriminator: {num_frames: 3}}}}
+  - {name: t5, label: "T=5", table2: true, overrides: {method: {discriminator: {num_frames: 5}}}}

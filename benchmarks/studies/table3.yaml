@@ -1,0 +1,44 @@
+# Table III of the paper: the Proj / STLM / ASLM switch grid, rows #1-#8 (60 m).
+# Rows #1 and #2 have neither STLM nor ASLM, i.e. no SPLB discriminator at all: they train
+# L_self (Eq. 6, geometric consistency on) on night only, without / with the 3D projection
+# loss (stage night_baseline). Rows #3-#8 are stage dasp with the adversarial branch.
+# Sizes are the small CPU protocol's; for a GPU cluster combine with paper.yaml's keys, e.g.
+#   dasp study --config benchmarks/studies/table3.yaml height=320 width=576 steps=null \
+#     runner.kind=submit 'base=../../jobs/configs/robotcar_night.yaml'
+name: table3
+description: Table III ablation (Proj, STLM, ASLM) on the synthetic benchmark, small CPU sizes.
+base: ../../jobs/configs/demo.yaml
+base_overrides:
+  method:
+    optim: {batch_size: 4, warmup_steps: 20, decay_epochs: []}
+    discriminator: {num_frames: 3}
+  eval: {max_val_samples: 32, num_pictures: 3}
+  tracking: {log_model: false}
+height: 64
+width: 192
+steps: 300
+eval_every: 50
+seeds: [0, 1]
+output: benchmarks/results/study/table3
+data:
+  synthetic: {frames_per_sequence: 60, num_train_day_sequences: 4, num_train_night_sequences: 4,
+              num_val_sequences: 1, num_test_sequences: 2}
+  teacher_steps: 300
+runner: {kind: local, parallel: 2, torch_threads: 1}
+rows:
+  - {name: p1, label: "#1 (none)", table3: 1,
+     overrides: {stage: night_baseline, method: {loss: {use_proj: false}}}}
+  - {name: p2, label: "#2 Proj", table3: 2,
+     overrides: {stage: night_baseline, method: {loss: {use_proj: true}}}}
+  - {name: p3, label: "#3 STLM", table3: 3,
+     overrides: {stage: dasp, method: {loss: {use_proj: false}, discriminator: {use_stlm: true, use_aslm: false}}}}
+  - {name: p4, label: "#4 ASLM", table3: 4,
+     overrides: {stage: dasp, method: {loss: {use_proj: false}, discriminator: {use_stlm: false, use_aslm: true}}}}
+  - {name: p5, label: "#5 STLM+ASLM", table3: 5,
+     overrides: {stage: dasp, method: {loss: {use_proj: false}, discriminator: {use_stlm: true, use_aslm: true}}}}
+  - {name: p6, label: "#6 Proj+STLM", table3: 6,
+     overrides: {stage: dasp, method: {loss: {use_proj: true}, discriminator: {use_stlm: true, use_aslm: false}}}}
+  - {name: p7, label: "#7 Proj+ASLM", table3: 7,
+     overrides: {stage: dasp, method: {loss: {use_proj: true}, discriminator: {use_stlm: false, use_aslm: true}}}}
+  - {name: p8, label: "#8 full", table3: 8, table1: DASP (ours, full),
+     overrides: {stage: dasp, method: {loss: {use_proj: true}, discriminator: {use_stlm: true, use_aslm: true}}}}

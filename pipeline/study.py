@@ -1,0 +1,835 @@
+"""The quality study (issue 9): does *this implementation* show the paper's effects?
+
+``dasp study --config benchmarks/studies/X.yaml [--rerun] [key=value ...]`` (or
+``python benchmarks/study.py ...``) runs, in order:
+
+1. **Data**: the synthetic day/night benchmark (or an existing window dataset), a day teacher
+   trained on it (stage ``day``) and the teacher's prior shards. Each is reused when complete.
+2. **Rows x seeds**: every row is a set of ``JobConfig`` overrides on one base config (the
+   ablation switches, ``T``, stage ``night_baseline``), trained for the same step budget, then
+   evaluated on the night *test* split. A row of ``kind: teacher`` evaluates the day teacher on
+   night instead (it is trained once, so it has one "seed"). Validation metrics are logged
+   during training; nothing is selected on the test split (the tables report the final step).
+   A row x seed is finished when its result JSON exists (written atomically after the
+   evaluation) with the same config fingerprint; a re-run reuses it (``--rerun`` redoes all).
+3. **Report** in the output folder: ``tables.md`` / ``tables.json`` (Tables I, II and III,
+   mean +- std over seeds), ``val_curve.png`` (validation abs_rel@60 vs step per row, from the
+   MLflow metric history) and ``grid.png`` (the same test frames for every row).
+
+Everything goes to one MLflow experiment; every run is tagged ``dasp.study``,
+``dasp.study_row`` and ``dasp.seed``.
+
+Where: ``runner.kind: local`` trains in-process (``train.num_workers=0``), optionally
+``runner.parallel`` row x seeds at once as separate processes; ``runner.kind: submit`` writes one
+job YAML per row x seed and the ``dasp submit train`` / ``dasp submit eval`` command lines
+(``submit.sh``), runs them when ``runner.execute`` is true, and reads the test metrics back
+from MLflow (the cluster's tracking server) by run name.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shlex
+import shutil
+import sys
+import time
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import Field, model_validator
+
+from dasp.config import StrictModel
+from pipeline.config import ConfigError, JobConfig, deep_update, load_config, load_yaml
+
+METRICS = ["abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3"]
+METRIC_HEAD = {"abs_rel": "Abs Rel", "sq_rel": "Sq Rel", "rmse": "RMSE", "rmse_log": "RMSE log",
+               "a1": "δ<1.25", "a2": "δ<1.25²", "a3": "δ<1.25³"}
+TABLE2_METRICS = ["abs_rel", "sq_rel", "rmse", "a1", "a2", "a3"]  # the paper's Table II columns
+VAL_CURVE_METRIC = "val/abs_rel_60"
+
+
+# ---------------------------------------------------------------------------------------------
+# Configuration
+# ---------------------------------------------------------------------------------------------
+
+
+class DataPrepConfig(StrictModel):
+    """The benchmark data, the day teacher and its priors."""
+
+    root: str | None = Field(None, description="Folder of data/teacher/priors; None: <output>/prep.")
+    windows_url: str | None = Field(
+        None, description="An existing window dataset (any fsspec URL); None generates the synthetic one.")
+    synthetic: dict[str, Any] = Field(
+        default_factory=dict, description="SyntheticConfig overrides (height/width follow the study's size).")
+    teacher_checkpoint: str | None = Field(
+        None, description="An existing day teacher (checkpoint or Monodepth2 folder); None trains one.")
+    teacher_steps: int = Field(300, ge=1, description="Training budget of the day teacher (steps).")
+    teacher_overrides: dict[str, Any] = Field(
+        default_factory=dict, description="JobConfig overrides of the teacher's day-stage job.")
+    prior_url: str | None = Field(None, description="Existing prior dataset; None runs the teacher job.")
+
+
+class RowConfig(StrictModel):
+    """One row of the study: a name, JobConfig overrides, and where it appears in the tables."""
+
+    name: str = Field(description="Row id: folder names, MLflow tag dasp.study_row.")
+    label: str | None = Field(None, description="Display label (default: the name).")
+    kind: Literal["train", "teacher"] = Field(
+        "train", description="train: train + evaluate; teacher: evaluate the day teacher on night.")
+    overrides: dict[str, Any] = Field(default_factory=dict, description="JobConfig overrides (nested).")
+    table1: str | None = Field(None, description="Method label in Table I (None: not in Table I).")
+    table2: bool = Field(False, description="Row of Table II (its T is method.discriminator.num_frames).")
+    table3: int | None = Field(None, ge=1, le=8, description="Row number # of Table III.")
+
+    @model_validator(mode="after")
+    def _name_ok(self) -> "RowConfig":
+        if not self.name or any(c in self.name for c in "/\\ "):
+            raise ValueError(f"row name must be non-empty without '/', '\\' or spaces, got {self.name!r}")
+        return self
+
+
+class RunnerConfig(StrictModel):
+    """Where the rows run."""
+
+    kind: Literal["local", "submit"] = Field("local", description="local: in-process; submit: `dasp submit`.")
+    parallel: int = Field(1, ge=1, description="local: row x seeds run at once (separate processes).")
+    torch_threads: int = Field(1, ge=1, description="local: torch threads per run.")
+    address: str | None = Field(None, description="submit: Ray Jobs API address (default $RAY_ADDRESS).")
+    submit_args: list[str] = Field(
+        default_factory=list, description="submit: extra `dasp submit` options, e.g. ['--mlflow-uri', URL].")
+    execute: bool = Field(False, description="submit: run the commands (else only write submit.sh).")
+
+
+class GridConfig(StrictModel):
+    num_frames: int = Field(4, ge=1, description="Test frames in the picture grid.")
+    stride: int = Field(7, ge=1, description="Take every stride-th test window (spread over the split).")
+    seed: int | None = Field(None, description="Seed whose checkpoints are shown (default: the first).")
+
+
+class StudyConfig(StrictModel):
+    """A quality study: base config x rows x seeds at one budget."""
+
+    name: str = Field("study", description="Study id: run names and the MLflow experiment default.")
+    description: str = Field("", description="Free text shown in tables.md (protocol, hardware).")
+    base: str | None = Field(None, description="Base JobConfig YAML (relative to the study YAML).")
+    base_overrides: dict[str, Any] = Field(default_factory=dict, description="Inline JobConfig overrides.")
+    height: int = Field(64, description="Training (and synthetic rendering) height.")
+    width: int = Field(192, description="Training (and synthetic rendering) width.")
+    steps: int | None = Field(
+        100, ge=1, description="Training budget of every row (steps); None: method.optim.epochs epochs.")
+    eval_every: int = Field(25, ge=1, description="Validation cadence (the curve's resolution).")
+    seeds: list[int] = Field([0], min_length=1, description="Seeds; every row runs once per seed.")
+    rows: list[RowConfig] = Field(min_length=1)
+    data: DataPrepConfig = Field(default_factory=DataPrepConfig)
+    runner: RunnerConfig = Field(default_factory=RunnerConfig)
+    grid: GridConfig = Field(default_factory=GridConfig)
+    output: str = Field("benchmarks/results/study", description="Output folder (relative to the cwd).")
+    tracking_uri: str | None = Field(None, description="MLflow URI; None: sqlite:///<output>/mlflow.db.")
+    experiment: str | None = Field(None, description="MLflow experiment; None: dasp-study-<name>.")
+
+    @model_validator(mode="after")
+    def _unique_rows(self) -> "StudyConfig":
+        names = [r.name for r in self.rows]
+        dup = {n for n in names if names.count(n) > 1}
+        if dup:
+            raise ValueError(f"duplicate row names: {sorted(dup)}")
+        t3 = [r.table3 for r in self.rows if r.table3 is not None]
+        if len(t3) != len(set(t3)):
+            raise ValueError(f"duplicate Table III row numbers: {t3}")
+        return self
+
+
+def load_study_config(path: str | os.PathLike, overrides: list[str] | None = None) -> tuple[StudyConfig, Path]:
+    """The study and the folder its relative ``base`` path is read from."""
+    cfg = load_config(StudyConfig, path, overrides)
+    return cfg, Path(path).resolve().parent
+
+
+# ---------------------------------------------------------------------------------------------
+# Paths and job construction
+# ---------------------------------------------------------------------------------------------
+
+
+class Study:
+    """A validated study with its resolved paths."""
+
+    def __init__(self, cfg: StudyConfig, config_dir: str | os.PathLike | None = None):
+        self.cfg = cfg
+        self.config_dir = Path(config_dir or os.getcwd()).resolve()
+        self.out = Path(cfg.output).resolve()
+        self.prep = Path(cfg.data.root).resolve() if cfg.data.root else self.out / "prep"
+        self.tracking_uri = cfg.tracking_uri or f"sqlite:///{self.out / 'mlflow.db'}"
+        self.experiment = cfg.experiment or f"dasp-study-{cfg.name}"
+        self.windows_url = cfg.data.windows_url or str(self.prep / "synthetic")
+        self.prior_url = cfg.data.prior_url or str(self.prep / "priors")
+        self.teacher_ckpt = cfg.data.teacher_checkpoint or str(self.prep / "teacher" / "checkpoint.pt")
+        self._base = None
+
+    # -- config ---------------------------------------------------------------------------------
+    def base_dict(self) -> dict:
+        if self._base is None:
+            base = {}
+            if self.cfg.base:
+                p = Path(self.cfg.base)
+                if not p.is_absolute():
+                    p = self.config_dir / p if (self.config_dir / p).exists() else Path.cwd() / p
+                base = load_yaml(p)
+            base = deep_update(base, self.cfg.base_overrides)
+            self._base = base
+        return self._base
+
+    def common(self) -> dict:
+        c = self.cfg
+        local = c.runner.kind == "local"
+        train = {"max_steps": c.steps, "eval_every": c.eval_every, "checkpoint_every": c.steps or 1000,
+                 "log_every": max(1, min(10, c.eval_every)), "storage_path": str(self.out / "runs")}
+        if local:
+            train.update(num_workers=0, torch_threads=c.runner.torch_threads)
+        return {
+            "method": {"model": {"height": c.height, "width": c.width}},
+            "data": {"windows_url": self.windows_url, "prior_url": self.prior_url},
+            "train": train,
+            "tracking": {"tracking_uri": self.tracking_uri, "experiment": self.experiment},
+        }
+
+    def row(self, name: str) -> RowConfig:
+        for r in self.cfg.rows:
+            if r.name == name:
+                return r
+        raise KeyError(f"no row {name!r} in study {self.cfg.name}")
+
+    def job(self, row: RowConfig, seed: int) -> JobConfig:
+        data = deep_update(self.base_dict(), self.common())
+        data = deep_update(data, row.overrides)
+        data = deep_update(data, {"name": f"{self.cfg.name}-{row.name}-s{seed}", "seed": seed})
+        return _validate_job(data, f"study {self.cfg.name} row {row.name}")
+
+    def teacher_job(self) -> JobConfig:
+        c = self.cfg
+        data = deep_update(self.base_dict(), self.common())
+        data = deep_update(data, {"name": f"{c.name}-day-teacher", "stage": "day", "seed": 0,
+                                  "train": {"max_steps": c.data.teacher_steps,
+                                            "eval_every": max(1, c.data.teacher_steps // 4),
+                                            "checkpoint_every": c.data.teacher_steps}})
+        data = deep_update(data, c.data.teacher_overrides)
+        return _validate_job(data, f"study {c.name} day teacher")
+
+    def eval_job(self) -> JobConfig:
+        """The eval/tracking sections used for the test evaluation of every row."""
+        data = deep_update(self.base_dict(), self.common())
+        return _validate_job(deep_update(data, {"name": f"{self.cfg.name}-eval", "stage": "night_baseline"}),
+                             f"study {self.cfg.name} evaluation")
+
+    # -- results ----------------------------------------------------------------------------------
+    def result_path(self, row: str, seed: int) -> Path:
+        return self.out / "rows" / row / f"seed{seed}.json"
+
+    def fingerprint(self, row: RowConfig, seed: int) -> str:
+        if row.kind == "teacher":
+            payload = {"kind": "teacher", "teacher": self.teacher_ckpt, "data": self.windows_url,
+                       "eval": self.eval_job().eval.model_dump(mode="json")}
+        else:
+            payload = self.job(row, seed).model_dump(mode="json")
+            payload.pop("tracking", None)  # where it is logged does not change the result
+        return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
+
+    def load_result(self, row: RowConfig, seed: int) -> dict | None:
+        p = self.result_path(row.name, seed)
+        if not p.exists():
+            return None
+        try:
+            res = json.loads(p.read_text())
+        except ValueError:
+            return None
+        return res if res.get("fingerprint") == self.fingerprint(row, seed) else None
+
+    def seeds_for(self, row: RowConfig) -> list[int]:
+        return self.cfg.seeds[:1] if row.kind == "teacher" else list(self.cfg.seeds)
+
+
+def _validate_job(data: dict, where: str) -> JobConfig:
+    from pydantic import ValidationError
+
+    from pipeline.config import format_validation_error
+
+    try:
+        return JobConfig.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(format_validation_error(err, where)) from None
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+# ---------------------------------------------------------------------------------------------
+# Stage 1: data, teacher, priors
+# ---------------------------------------------------------------------------------------------
+
+
+def prepare(study: Study) -> None:
+    from pipeline import tracking
+
+    c = study.cfg
+    tracking.setup(study.tracking_uri, study.experiment)  # the driver creates db + experiment first
+    needs_priors = any(r.kind == "train" and study.job(r, s).stage == "dasp"
+                       for r in c.rows for s in study.seeds_for(r))
+    if not c.data.windows_url:
+        from pipeline.sources.synthetic import SyntheticConfig, generate_dataset
+
+        if (Path(study.windows_url) / "manifest.json").exists():
+            print(f"[study] reusing data {study.windows_url}", flush=True)
+        else:
+            syn = SyntheticConfig.model_validate({"height": c.height, "width": c.width, **c.data.synthetic})
+            print(f"[study] generating synthetic data -> {study.windows_url}", flush=True)
+            generate_dataset(syn, study.windows_url)
+    if not c.data.teacher_checkpoint and not Path(study.teacher_ckpt).exists():
+        from pipeline.train import train
+
+        print(f"[study] training the day teacher ({c.data.teacher_steps} steps)", flush=True)
+        job = study.teacher_job()
+        if c.runner.kind != "local":
+            job = job.model_copy(update={"train": job.train.model_copy(update={"num_workers": 0})})
+        result = train(job)
+        final = Path(study.teacher_ckpt)
+        final.parent.mkdir(parents=True, exist_ok=True)
+        partial = final.with_suffix(".partial")
+        shutil.copy(result.checkpoint_path, partial)
+        partial.replace(final)
+        _tag_run(study, result.run_id, "day-teacher", 0)
+    if needs_priors and not c.data.prior_url:
+        write_priors_in_process(study.windows_url, study.teacher_ckpt, study.prior_url,
+                                study.tracking_uri, study.experiment, c.runner.torch_threads)
+
+
+def write_priors_in_process(windows_url: str, checkpoint: str, out_url: str, tracking_uri: str,
+                            experiment: str, torch_threads: int = 1) -> dict:
+    """``pipeline.teacher.run_teacher`` (same shards, sidecars, manifest and checks) with its Ray
+    Data actor pool replaced by a loop in this process: on a 2-core machine ``ray.init`` alone
+    costs 4-11 s and 1-2 GB, more than the priors of a small study."""
+    import torch
+
+    from pipeline import teacher as teacher_mod
+
+    cfg = teacher_mod.TeacherConfig(windows_url=windows_url, checkpoint=checkpoint, out_url=out_url,
+                                    torch_threads=torch_threads, overwrite=True,
+                                    tracking={"tracking_uri": tracking_uri, "experiment": experiment})
+
+    def run_here(cfg_, todo, teacher_hash, _address):
+        torch.set_num_threads(cfg_.torch_threads)
+        predictor = teacher_mod.load_teacher(cfg_.checkpoint, device="cpu")
+        rows = []
+        for s in todo:
+            info, frames = teacher_mod.process_shard(cfg_, predictor, s.name, s.num_samples, s.sha256, teacher_hash)
+            rows.append({**info.model_dump(), "frames": frames})
+        return rows
+
+    original = teacher_mod._run_actors
+    teacher_mod._run_actors = run_here
+    try:
+        return teacher_mod.run_teacher(cfg)
+    finally:
+        teacher_mod._run_actors = original
+
+
+def _tag_run(study: Study, run_id: str | None, row: str, seed: int) -> None:
+    if not run_id:
+        return
+    import mlflow
+
+    client = mlflow.MlflowClient(study.tracking_uri)
+    for k, v in {"dasp.study": study.cfg.name, "dasp.study_row": row, "dasp.seed": str(seed)}.items():
+        client.set_tag(run_id, k, v)
+
+
+# ---------------------------------------------------------------------------------------------
+# Stage 2: one row x seed
+# ---------------------------------------------------------------------------------------------
+
+
+def run_unit(study: Study, row: RowConfig, seed: int, rerun: bool = False) -> dict:
+    """Train + evaluate one row x seed locally (or evaluate the teacher); write its result JSON."""
+    import torch
+
+    from pipeline import tracking
+    from pipeline.evaluate import evaluate_checkpoint
+
+    torch.set_num_threads(study.cfg.runner.torch_threads)
+    t0 = time.perf_counter()
+    ev = study.eval_job()
+    if row.kind == "teacher":
+        checkpoint = study.teacher_ckpt
+        exp = tracking.setup(study.tracking_uri, study.experiment)
+        run_id = tracking.start_run(study.tracking_uri, exp, f"{study.cfg.name}-{row.name}-s{seed}",
+                                    run_key=f"study/{study.cfg.name}/{row.name}/{seed}",
+                                    params={"checkpoint": checkpoint, "data": study.windows_url},
+                                    tags={"stage": "eval"}, resume=not rerun)
+        train_metrics: dict = {}
+        steps = 0
+    else:
+        from pipeline.train import train
+
+        job = study.job(row, seed)
+        run_dir = Path(job.train.storage_path) / job.name
+        if rerun and run_dir.exists():
+            shutil.rmtree(run_dir)  # a re-run starts over instead of resuming the old checkpoint
+        if rerun:
+            job = job.model_copy(update={"train": job.train.model_copy(update={"resume": False})})
+        print(f"[study] {row.name} seed {seed}: training {job.stage} for {job.train.max_steps} steps", flush=True)
+        result = train(job)
+        checkpoint, run_id, train_metrics = result.checkpoint_path, result.run_id, result.metrics
+        steps = int(job.train.max_steps or (result.metrics or {}).get("step") or 0)
+    _tag_run(study, run_id, row.name, seed)
+    t_train = time.perf_counter() - t0
+
+    val = evaluate_checkpoint(checkpoint, study.windows_url, ev.data.val_split, ev.eval)
+    test = evaluate_checkpoint(checkpoint, study.windows_url, ev.data.test_split, ev.eval)
+    print(test.table(f"{row.label or row.name} (seed {seed}, test)"), flush=True)
+    if run_id:
+        logger = tracking.RunLogger(study.tracking_uri, run_id)
+        logger.metrics({f"test/{k}": v for k, v in test.flat_metrics().items()}, step=steps)
+        if row.kind == "teacher":
+            logger.metrics({f"val/{k}": v for k, v in val.flat_metrics().items()}, step=0)
+        logger.text(test.to_json(), "study/test_metrics.json")
+        if test.picture is not None:
+            logger.image(test.picture, "depth/test.png")
+        logger.finish()
+    res = {
+        "study": study.cfg.name, "row": row.name, "seed": seed, "kind": row.kind,
+        "fingerprint": study.fingerprint(row, seed), "run_id": run_id, "checkpoint": checkpoint,
+        "steps": steps, "seconds": time.perf_counter() - t0, "train_seconds": t_train,
+        "test": {f"{c:g}": m for c, m in test.metrics.items()}, "test_count": test.count,
+        "val": {f"{c:g}": m for c, m in val.metrics.items()}, "val_count": val.count,
+        "final_train_metrics": {k: v for k, v in (train_metrics or {}).items() if isinstance(v, (int, float))},
+        "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
+    }
+    atomic_write_text(study.result_path(row.name, seed), json.dumps(res, indent=2))
+    return res
+
+
+def _unit_in_child(cfg_json: str, config_dir: str, row: str, seed: int, rerun: bool) -> dict:
+    study = Study(StudyConfig.model_validate_json(cfg_json), config_dir)
+    return run_unit(study, study.row(row), seed, rerun)
+
+
+def run_local(study: Study, todo: list[tuple[RowConfig, int]], rerun: bool) -> None:
+    if study.cfg.runner.parallel <= 1 or len(todo) <= 1:
+        for row, seed in todo:
+            run_unit(study, row, seed, rerun)
+        return
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    os.environ.setdefault("OMP_NUM_THREADS", str(study.cfg.runner.torch_threads))
+    cfg_json = study.cfg.model_dump_json()
+    with ProcessPoolExecutor(study.cfg.runner.parallel, mp_context=mp.get_context("spawn")) as pool:
+        futures = {pool.submit(_unit_in_child, cfg_json, str(study.config_dir), r.name, s, rerun): (r.name, s)
+                   for r, s in todo}
+        errors = []
+        for f in as_completed(futures):
+            try:
+                f.result()
+            except Exception as err:  # finish the others; report every failure at the end
+                errors.append(f"{futures[f]}: {err!r}")
+                print(f"[study] {futures[f]} failed: {err!r}", file=sys.stderr, flush=True)
+        if errors:
+            raise RuntimeError("study rows failed:\n  " + "\n  ".join(errors))
+
+
+# -- the cluster runner --------------------------------------------------------------------------
+
+
+def submit_commands(study: Study, row: RowConfig, seed: int, job_yaml: str) -> list[list[str]]:
+    """The ``dasp submit`` command lines for one row x seed (train, then test evaluation)."""
+    r = study.cfg.runner
+    addr = ["--address", r.address] if r.address else []
+    name = f"{study.cfg.name}-{row.name}-s{seed}"
+    cmds = []
+    if row.kind == "train":
+        job = study.job(row, seed)
+        cmds.append(["dasp", "submit", "train", *addr, "--config", job_yaml, "--follow", *r.submit_args])
+        checkpoint = f"{job.train.storage_path.rstrip('/')}/{job.name}/final/checkpoint.pt"
+    else:
+        checkpoint = study.teacher_ckpt
+    cmds.append(["dasp", "submit", "eval", *addr, "--config", job_yaml, "--checkpoint", checkpoint,
+                 "--data", study.windows_url, "--split", "test", "--name", f"{name}-test", "--follow",
+                 *r.submit_args])
+    return cmds
+
+
+def run_submit(study: Study, todo: list[tuple[RowConfig, int]]) -> None:
+    """Write job YAMLs + submit.sh; with ``runner.execute``, run them and collect from MLflow."""
+    import subprocess
+
+    import yaml
+
+    lines = ["#!/bin/sh", "# written by `dasp study` (runner: submit)", "set -e"]
+    plan = []
+    for row, seed in todo:
+        job = study.eval_job() if row.kind == "teacher" else study.job(row, seed)
+        path = study.out / "jobs" / f"{row.name}-s{seed}.yaml"
+        atomic_write_text(path, yaml.safe_dump(job.model_dump(mode="json"), sort_keys=False))
+        cmds = submit_commands(study, row, seed, str(path))
+        lines += [shlex.join(c) for c in cmds]
+        plan.append((row, seed, cmds))
+    script = study.out / "submit.sh"
+    atomic_write_text(script, "\n".join(lines) + "\n")
+    print(f"[study] wrote {script} ({len(plan)} row x seeds)", flush=True)
+    if not study.cfg.runner.execute:
+        return
+    for row, seed, cmds in plan:
+        for c in cmds:
+            subprocess.run(c, check=True)
+        res = collect_from_mlflow(study, row, seed)
+        atomic_write_text(study.result_path(row.name, seed), json.dumps(res, indent=2))
+
+
+def collect_from_mlflow(study: Study, row: RowConfig, seed: int) -> dict:
+    import mlflow
+
+    client = mlflow.MlflowClient(study.tracking_uri)
+    exp = client.get_experiment_by_name(study.experiment)
+    name = f"{study.cfg.name}-{row.name}-s{seed}"
+    found = client.search_runs([exp.experiment_id], filter_string=f"attributes.run_name = '{name}-test'",
+                               order_by=["attributes.start_time DESC"], max_results=1)
+    if not found:
+        raise RuntimeError(f"no MLflow run {name}-test in {study.experiment}")
+    m = found[0].data.metrics
+    train_runs = client.search_runs([exp.experiment_id], filter_string=f"attributes.run_name = '{name}'",
+                                    order_by=["attributes.start_time DESC"], max_results=1)
+    run_id = train_runs[0].info.run_id if train_runs else None
+    _tag_run(study, run_id, row.name, seed)
+    _tag_run(study, found[0].info.run_id, row.name, seed)
+    test = {cap: {k: m.get(f"test/{k}_{cap}") for k in METRICS} for cap in ("40", "60")}
+    return {"study": study.cfg.name, "row": row.name, "seed": seed, "kind": row.kind,
+            "fingerprint": study.fingerprint(row, seed), "run_id": run_id, "checkpoint": None,
+            "steps": study.cfg.steps, "test": test, "val": {}, "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
+
+
+# ---------------------------------------------------------------------------------------------
+# Driver
+# ---------------------------------------------------------------------------------------------
+
+
+def run_study(cfg: StudyConfig, config_dir: str | os.PathLike | None = None, rerun: bool = False,
+              report_only: bool = False) -> dict:
+    """Run (or complete) the study, then write the report. Returns the tables dict."""
+    study = Study(cfg, config_dir)
+    study.out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(study.out / "study.yaml", __import__("yaml").safe_dump(cfg.model_dump(mode="json"),
+                                                                              sort_keys=False))
+    if not report_only:
+        for row in cfg.rows:  # every row's config is valid before anything starts
+            for seed in study.seeds_for(row):
+                study.fingerprint(row, seed)
+        prepare(study)
+        todo, reused = [], []
+        for seed in cfg.seeds:  # seed-major: a cut-short study has every row for the first seeds
+            for row in cfg.rows:
+                if seed not in study.seeds_for(row):
+                    continue
+                if not rerun and study.load_result(row, seed) is not None:
+                    reused.append(f"{row.name}/s{seed}")
+                else:
+                    todo.append((row, seed))
+        if reused:
+            print(f"[study] reusing {len(reused)} finished row x seeds: {', '.join(reused)}", flush=True)
+        print(f"[study] {len(todo)} row x seeds to run", flush=True)
+        if todo:
+            if cfg.runner.kind == "local":
+                run_local(study, todo, rerun)
+            else:
+                run_submit(study, todo)
+    return write_report(study)
+
+
+# ---------------------------------------------------------------------------------------------
+# Stage 3: the report
+# ---------------------------------------------------------------------------------------------
+
+
+def _mean_std(values: list[float]) -> dict:
+    a = np.asarray([v for v in values if v is not None], dtype=np.float64)
+    if a.size == 0:
+        return {"mean": None, "std": None, "n": 0}
+    return {"mean": float(a.mean()), "std": float(a.std(ddof=1)) if a.size > 1 else 0.0, "n": int(a.size),
+            "values": [float(v) for v in a]}
+
+
+def _fmt(s: dict) -> str:
+    if s["mean"] is None:
+        return "–"
+    return f"{s['mean']:.3f} ± {s['std']:.3f}" if s["n"] > 1 else f"{s['mean']:.3f}"
+
+
+def collect(study: Study) -> dict[str, list[dict]]:
+    out = {}
+    for row in study.cfg.rows:
+        results = [r for s in study.seeds_for(row) if (r := study.load_result(row, s)) is not None]
+        out[row.name] = results
+    return out
+
+
+def summarise(study: Study, results: dict[str, list[dict]]) -> dict:
+    """Per row: mean/std over seeds of every test metric at every cap, plus val abs_rel@60."""
+    rows = {}
+    for row in study.cfg.rows:
+        res = results.get(row.name) or []
+        if row.kind == "teacher":
+            stage, proj, stlm, aslm, frames = "teacher", False, False, False, None
+        else:
+            job = study.job(row, study.cfg.seeds[0])
+            adv = job.stage == "dasp"
+            stage = job.stage
+            proj = job.method.loss.use_proj
+            stlm = adv and job.method.discriminator.use_stlm
+            aslm = adv and job.method.discriminator.use_aslm
+            frames = job.method.discriminator.num_frames if adv else None
+        caps = sorted({cap for r in res for cap in r["test"]}, key=float)
+        rows[row.name] = {
+            "label": row.label or row.name, "kind": row.kind, "stage": stage, "proj": proj,
+            "stlm": stlm, "aslm": aslm, "num_frames": frames, "seeds": [r["seed"] for r in res],
+            "test": {cap: {m: _mean_std([r["test"][cap].get(m) for r in res]) for m in METRICS} for cap in caps},
+            "val_abs_rel_60": _mean_std([r.get("val", {}).get("60", {}).get("abs_rel") for r in res]),
+            "steps": res[0]["steps"] if res else None,
+            "run_ids": [r.get("run_id") for r in res],
+            "seconds_per_run": _mean_std([r.get("seconds") for r in res]),
+        }
+    return rows
+
+
+def tables(study: Study, summary: dict) -> dict:
+    t1, t2, t3 = [], [], []
+    for row in study.cfg.rows:
+        s = summary[row.name]
+        if row.table1:
+            for cap in ("40", "60"):
+                if cap in s["test"]:
+                    t1.append({"method": row.table1, "row": row.name, "max_depth": f"{cap}m",
+                               **{m: s["test"][cap][m] for m in METRICS}})
+        if row.table2 and "60" in s["test"]:
+            t2.append({"frames": s["num_frames"], "row": row.name, **{m: s["test"]["60"][m] for m in TABLE2_METRICS}})
+        if row.table3 is not None and "60" in s["test"]:
+            t3.append({"#": row.table3, "row": row.name, "proj": s["proj"], "stlm": s["stlm"], "aslm": s["aslm"],
+                       **{m: s["test"]["60"][m] for m in METRICS}})
+    t1.sort(key=lambda r: r["max_depth"])  # all 40 m rows, then all 60 m rows, as the paper
+    t2.sort(key=lambda r: (r["frames"] is None, r["frames"] or 0))
+    t3.sort(key=lambda r: r["#"])
+    return {"table1": t1, "table2": t2, "table3": t3}
+
+
+def tables_markdown(study: Study, tabs: dict, summary: dict) -> str:
+    c = study.cfg
+    n_seeds = len(c.seeds)
+    out = [f"# Study `{c.name}`", ""]
+    if c.description:
+        out += [c.description.strip(), ""]
+    out += [f"Budget {c.steps} steps per row at {c.height}x{c.width}; seeds {c.seeds}; "
+            f"mean ± std (sample std, ddof=1) over seeds; metrics on the night **test** split "
+            f"at the final step (nothing selected on test).", ""]
+    tick = lambda b: "✓" if b else "×"  # noqa: E731
+    if tabs["table1"]:
+        out += ["## Table I: comparison (night test)", "",
+                "| Method | Max Depth | " + " | ".join(METRIC_HEAD[m] for m in METRICS) + " |",
+                "|" + "---|" * (2 + len(METRICS))]
+        out += [f"| {r['method']} | {r['max_depth']} | " + " | ".join(_fmt(r[m]) for m in METRICS) + " |"
+                for r in tabs["table1"]]
+        out.append("")
+    if tabs["table2"]:
+        out += ["## Table II: number of prior frames T (60 m)", "",
+                "| Number of Frames | " + " | ".join(METRIC_HEAD[m] for m in TABLE2_METRICS) + " |",
+                "|" + "---|" * (1 + len(TABLE2_METRICS))]
+        out += [f"| Frame({r['frames']}) | " + " | ".join(_fmt(r[m]) for m in TABLE2_METRICS) + " |"
+                for r in tabs["table2"]]
+        out.append("")
+    if tabs["table3"]:
+        out += ["## Table III: ablation (60 m)", "",
+                "| # | Proj | STLM | ASLM | " + " | ".join(METRIC_HEAD[m] for m in METRICS) + " |",
+                "|" + "---|" * (4 + len(METRICS))]
+        out += [f"| {r['#']} | {tick(r['proj'])} | {tick(r['stlm'])} | {tick(r['aslm'])} | "
+                + " | ".join(_fmt(r[m]) for m in METRICS) + " |" for r in tabs["table3"]]
+        out.append("")
+    out += ["## Every row (abs_rel @ 60 m)", "",
+            "| Row | Stage | Proj | STLM | ASLM | T | seeds | test abs_rel@60 | val abs_rel@60 | s/run |",
+            "|---|---|---|---|---|---|---|---|---|---|"]
+    for name, s in summary.items():
+        test = s["test"].get("60", {}).get("abs_rel", {"mean": None, "n": 0})
+        sec = s["seconds_per_run"]
+        out.append(f"| {s['label']} | {s['stage']} | {tick(s['proj'])} | {tick(s['stlm'])} | {tick(s['aslm'])} | "
+                   f"{s['num_frames'] or '–'} | {len(s['seeds'])}/{1 if s['kind'] == 'teacher' else n_seeds} | "
+                   f"{_fmt(test)} | {_fmt(s['val_abs_rel_60'])} | "
+                   f"{'–' if sec['mean'] is None else format(sec['mean'], '.0f')} |")
+    out.append("")
+    return "\n".join(out)
+
+
+def plot_val_curves(study: Study, summary: dict, path: Path) -> bool:
+    """Validation abs_rel@60 vs step per row (mean over seeds, band = min..max), from MLflow."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import mlflow
+
+    client = mlflow.MlflowClient(study.tracking_uri)
+    fig, ax = plt.subplots(figsize=(7, 4.2), dpi=120)
+    drawn = False
+    for name, s in summary.items():
+        histories = []
+        for run_id in s["run_ids"]:
+            if not run_id:
+                continue
+            try:
+                h = client.get_metric_history(run_id, VAL_CURVE_METRIC)
+            except Exception:  # noqa: BLE001 - a missing run only loses its curve
+                continue
+            if h:
+                histories.append({p.step: p.value for p in h})
+        if not histories:
+            continue
+        if s["kind"] == "teacher":
+            ax.axhline(np.mean([list(h.values())[-1] for h in histories]), ls="--", color="gray",
+                       label=f"{s['label']} (no night training)")
+            drawn = True
+            continue
+        steps = sorted(set.intersection(*[set(h) for h in histories]))
+        if not steps:
+            continue
+        vals = np.array([[h[st] for st in steps] for h in histories])
+        line, = ax.plot(steps, vals.mean(0), marker="o", ms=3, label=f"{s['label']} (n={len(histories)})")
+        if len(histories) > 1:
+            ax.fill_between(steps, vals.min(0), vals.max(0), color=line.get_color(), alpha=0.15)
+        drawn = True
+    if not drawn:
+        plt.close(fig)
+        return False
+    ax.set_xlabel("training step")
+    ax.set_ylabel("validation abs_rel @ 60 m (night)")
+    ax.set_title(f"study {study.cfg.name}: {study.cfg.height}x{study.cfg.width}, mean over seeds (band: min-max)",
+                 fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return True
+
+
+def picture_grid(study: Study, results: dict[str, list[dict]], path: Path) -> bool:
+    """The same night test frames (columns) for every row (rows): image, GT, then each row's
+    prediction, median-scaled to the GT as in the evaluation."""
+    import torch
+    import torch.nn.functional as F
+
+    from dasp.inference import DepthPredictor
+    from pipeline.shards.reader import eval_loader
+    from pipeline.viz import colorize_depth, contact_sheet, save_png
+
+    g = study.cfg.grid
+    ev = study.eval_job()
+    cap = max(ev.eval.caps)
+    frames, gts = [], []
+    for i, batch in enumerate(eval_loader(study.windows_url, split=ev.data.test_split, batch_size=1)):
+        if i % g.stride:
+            continue
+        f = batch["frames"]
+        frames.append(f[:, f.shape[1] // 2] if f.dim() == 5 else f)
+        gts.append(batch["depth"][0, 0].float().numpy())
+        if len(frames) >= g.num_frames:
+            break
+    if not frames:
+        return False
+    seed = g.seed if g.seed is not None else study.cfg.seeds[0]
+    images = torch.cat(frames)
+    rgb = [(im.permute(1, 2, 0).clamp(0, 1).numpy() * 255).astype(np.uint8) for im in images]
+    h, w = rgb[0].shape[:2]
+
+    def fit(img):
+        if img.shape[:2] == (h, w):
+            return img
+        t = torch.from_numpy(img).permute(2, 0, 1)[None].float()
+        return F.interpolate(t, (h, w), mode="nearest")[0].permute(1, 2, 0).byte().numpy()
+
+    rows = [rgb, [fit(colorize_depth(gt, max_depth=cap)) for gt in gts]]
+    labels = ["night image", "ground truth"]
+    torch.set_num_threads(study.cfg.runner.torch_threads)
+    for row in study.cfg.rows:
+        res = [r for r in results.get(row.name, []) if r.get("checkpoint") and Path(r["checkpoint"]).exists()]
+        res = [r for r in res if r["seed"] == seed] or res
+        if not res:
+            continue
+        predictor = DepthPredictor.load(res[0]["checkpoint"], device="cpu")
+        with torch.no_grad():
+            pred = predictor(images)[0][:, 0].numpy()
+        cells = []
+        for p, gt in zip(pred, gts):
+            p = F.interpolate(torch.from_numpy(p)[None, None], gt.shape, mode="nearest")[0, 0].numpy()
+            valid = (gt > ev.eval.min_depth) & (gt < cap)
+            scale = np.median(gt[valid]) / max(np.median(p[valid]), 1e-6) if valid.any() else 1.0
+            cells.append(fit(colorize_depth(np.clip(p * scale, ev.eval.min_depth, cap), max_depth=cap)))
+        rows.append(cells)
+        labels.append(f"{row.label or row.name} (seed {res[0]['seed']})")
+    sheet = contact_sheet(rows, labels=labels)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    save_png(str(path), sheet)
+    return True
+
+
+def write_report(study: Study) -> dict:
+    results = collect(study)
+    summary = summarise(study, results)
+    tabs = tables(study, summary)
+    md = tables_markdown(study, tabs, summary)
+    payload = {"study": study.cfg.name, "height": study.cfg.height, "width": study.cfg.width,
+               "steps": study.cfg.steps, "seeds": study.cfg.seeds, "experiment": study.experiment,
+               "tracking_uri": study.tracking_uri, **tabs, "rows": summary,
+               "written": time.strftime("%Y-%m-%dT%H:%M:%S")}
+    atomic_write_text(study.out / "tables.json", json.dumps(payload, indent=2))
+    atomic_write_text(study.out / "tables.md", md)
+    files = {"tables_md": str(study.out / "tables.md"), "tables_json": str(study.out / "tables.json")}
+    try:
+        if plot_val_curves(study, summary, study.out / "val_curve.png"):
+            files["val_curve"] = str(study.out / "val_curve.png")
+    except Exception as err:  # noqa: BLE001 - the tables matter more than the plot
+        print(f"[study] plot failed: {err!r}", file=sys.stderr)
+    try:
+        if picture_grid(study, results, study.out / "grid.png"):
+            files["grid"] = str(study.out / "grid.png")
+    except Exception as err:  # noqa: BLE001
+        print(f"[study] picture grid failed: {err!r}", file=sys.stderr)
+    print("\n" + md, flush=True)
+    print("[study] wrote " + ", ".join(files.values()), flush=True)
+    payload["files"] = files
+    return payload
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    p = argparse.ArgumentParser(prog="study", description=__doc__.split("\n\n")[0])
+    add_arguments(p)
+    return run_from_args(p.parse_args(argv))
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--config", required=True, help="Study YAML (benchmarks/studies/*.yaml).")
+    p.add_argument("--rerun", action="store_true", help="Redo every row x seed, even finished ones.")
+    p.add_argument("--report-only", action="store_true", help="Only rebuild tables, plot and grid.")
+    p.add_argument("overrides", nargs="*", metavar="key=value", help="StudyConfig overrides, e.g. steps=50.")
+
+
+def run_from_args(args) -> int:
+    try:
+        cfg, config_dir = load_study_config(args.config, args.overrides)
+        run_study(cfg, config_dir, rerun=args.rerun, report_only=args.report_only)
+    except ConfigError as err:
+        print(err, file=sys.stderr)
+        return 2
+    return 0

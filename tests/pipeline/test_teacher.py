@@ -1,0 +1,102 @@
+"""The teacher job on Ray Data: one prior per window, values, hashes, resumability, safety."""
+
+import io
+import os
+
+import numpy as np
+import pytest
+import torch
+
+from pipeline import storage
+from pipeline.shards.reader import ReaderConfig, decode_window, iter_tar_samples, read_manifest
+from pipeline.teacher import TeacherConfig, load_teacher, run_teacher, teacher_sha256
+from tests.pipeline.conftest import tiny_synthetic_config
+
+pytestmark = pytest.mark.timeout(600)
+
+
+@pytest.fixture(scope="module")
+def day_windows(s3_server):
+    from pipeline.sources.synthetic import generate_dataset
+
+    s3_server.client().create_bucket(Bucket="teacher-tests")
+    url = "s3://teacher-tests/windows"
+    # Three day shards, so that the 2 actors share work and one shard can be deleted.
+    generate_dataset(tiny_synthetic_config(num_train_night_sequences=0, num_val_sequences=0,
+                                           num_test_sequences=0, num_train_day_sequences=3,
+                                           max_samples_per_shard=8), url, progress=False)
+    return url
+
+
+def _mtimes(s3_server, prefix):
+    objs = s3_server.client().list_objects_v2(Bucket="teacher-tests", Prefix=prefix)["Contents"]
+    return {o["Key"]: o["LastModified"] for o in objs if o["Key"].endswith(".tar")}
+
+
+def test_priors_match_direct_prediction_and_rerun_rewrites_only_missing(day_windows, random_teacher, ray_local,
+                                                                       s3_server, mlflow_store):
+    out = "s3://teacher-tests/priors"
+    cfg = TeacherConfig(windows_url=day_windows, checkpoint=random_teacher, out_url=out, concurrency=2,
+                        batch_size=6, tracking={"tracking_uri": mlflow_store})
+    summary = run_teacher(cfg)
+    source = read_manifest(day_windows)
+    priors = read_manifest(out)
+    day_shards = source.select("train", "day")
+    assert [s.name for s in priors.shards] == [s.name for s in day_shards]
+    assert [s.num_samples for s in priors.shards] == [s.num_samples for s in day_shards]
+    assert priors.config["teacher_sha256"] == teacher_sha256(random_teacher) == summary["teacher_sha256"]
+    assert len(priors.config["source_manifest_sha256"]) == 64
+    assert summary["shards_written"] == len(day_shards)
+
+    # Values equal a direct DepthPredictor call on the same frames (float16 storage: 1e-3 relative).
+    predictor = load_teacher(random_teacher, device="cpu")
+    first = day_shards[0].name
+    windows = {r["__key__"]: decode_window(r, ReaderConfig()) for r in iter_tar_samples(storage.join(day_windows, first))}
+    keys = []
+    for raw in iter_tar_samples(storage.join(out, first)):
+        prior = np.load(io.BytesIO(raw["prior.npy"]))
+        assert prior.dtype == np.float16 and prior.shape == (3, 64, 96)
+        window = windows[raw["__key__"]]
+        expected = predictor(window["frames"])[0][:, 0].numpy()
+        np.testing.assert_allclose(prior.astype(np.float32), expected, rtol=2e-3, atol=1e-3)
+        keys.append(raw["__key__"])
+    assert sorted(keys) == sorted(windows)
+
+    # MLflow run of its own, with the contact sheet.
+    import mlflow
+
+    client = mlflow.MlflowClient(mlflow_store)
+    exp = client.get_experiment_by_name("dasp")
+    runs = client.search_runs([exp.experiment_id], filter_string="tags.stage = 'teacher'")
+    assert runs and runs[0].data.metrics["teacher/frames"] == sum(s.num_samples for s in day_shards) * 3
+    assert [a.path for a in client.list_artifacts(runs[0].info.run_id, "priors")]
+
+    # Delete one output shard (and the manifest, as a crash would leave it): only it is redone.
+    before = _mtimes(s3_server, "priors/")
+    victim = day_shards[1].name
+    s3_server.client().delete_object(Bucket="teacher-tests", Key=f"priors/{victim}")
+    s3_server.client().delete_object(Bucket="teacher-tests", Key="priors/manifest.json")
+    again = run_teacher(cfg.model_copy(update={"tracking": cfg.tracking.model_copy(update={"enabled": False})}))
+    assert again["shards_written"] == 1 and again["shards_skipped"] == len(day_shards) - 1
+    after = _mtimes(s3_server, "priors/")
+    for key, mtime in before.items():
+        if key.endswith(victim):
+            assert key in after
+        else:
+            assert after[key] == mtime, f"{key} was rewritten"
+    assert read_manifest(out).model_dump()["shards"] == priors.model_dump()["shards"]
+
+
+def test_wrong_architecture_checkpoint_fails_before_writing(day_windows, tmp_path):
+    from dasp.nets.depth_net import DepthNet
+
+    net = DepthNet.create(50)  # a ResNet-50 teacher where the config says ResNet-18
+    state = {"format": "dasp-checkpoint-v1", "method_config": {"model": {"height": 64, "width": 96}},
+             "depth_net": net.state_dict()}
+    bad = tmp_path / "bad.pt"
+    torch.save(state, bad)
+    out = tmp_path / "priors"
+    with pytest.raises(ValueError, match=r"missing keys|unexpected keys|wrong shapes"):
+        run_teacher(TeacherConfig(windows_url=day_windows, checkpoint=str(bad), out_url=str(out),
+                                  tracking={"enabled": False}))
+    assert not os.path.exists(out)

@@ -1,0 +1,42 @@
+"""`dasp quickstart --tiny` end to end in a temporary folder: data, teacher, priors, DASP on
+2 Ray workers, the baseline, and the evaluation table; then a second run reuses everything."""
+
+import json
+import math
+import os
+import subprocess
+import sys
+
+import mlflow
+import pytest
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
+
+
+def test_quickstart_tiny_end_to_end(tmp_path):
+    root = tmp_path / "qs"
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("AWS_", "MLFLOW_"))}
+    cmd = [sys.executable, "-m", "pipeline.cli", "quickstart", "--tiny", f"root={root}"]
+    out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=850, stdin=subprocess.DEVNULL)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    table = [line for line in out.stdout.splitlines() if line.startswith("| ") and " m |" in line]
+    labels = {line.split("|")[1].strip() for line in table}
+    assert labels == {"teacher on night", "DASP", "night-only Monodepth2"}
+    results = json.loads((root / "quickstart_results.json").read_text())
+    for row in results["rows"].values():
+        for cap in ("40", "60"):
+            assert all(math.isfinite(v) for v in row[cap].values())
+    assert "mlflow ui --backend-store-uri" in out.stdout
+
+    client = mlflow.MlflowClient(f"sqlite:///{root / 'mlflow.db'}")
+    exp = client.get_experiment_by_name("dasp-quickstart")
+    runs = {r.info.run_name: r for r in client.search_runs([exp.experiment_id])}
+    assert {"teacher-day", "dasp", "night-baseline", "teacher"} <= set(runs)
+    dasp_run = runs["dasp"]
+    assert {"train/loss_g", "train/loss_d", "val/abs_rel_60"} <= set(dasp_run.data.metrics)
+    assert any(a.path.endswith(".png") for a in client.list_artifacts(dasp_run.info.run_id, "depth"))
+
+    again = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600, stdin=subprocess.DEVNULL)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert again.stdout.count("reusing") >= 4  # data, teacher, DASP, baseline
+    assert "nothing to do" in again.stdout  # the priors
