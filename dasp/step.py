@@ -115,9 +115,21 @@ def depth_sequence(disps, indices, cfg: MethodConfig) -> torch.Tensor:
     return torch.stack(seq, 1)
 
 
-def _clip(params, max_norm):
+def _optimise(loss: torch.Tensor, optimizer, max_norm: float | None, scaler=None) -> None:
+    """Backward, optional gradient clipping (on unscaled gradients under fp16), step."""
+    optimizer.zero_grad(set_to_none=True)
+    params = [p for group in optimizer.param_groups for p in group["params"]]
+    if scaler is not None:
+        scaler.scale(loss).backward()
+        scaler.unscale_(optimizer)
+    else:
+        loss.backward()
     if max_norm is not None:
         torch.nn.utils.clip_grad_norm_(params, max_norm)
+    if scaler is not None:
+        scaler.step(optimizer)
+    else:
+        optimizer.step()
 
 
 def training_step(
@@ -166,17 +178,7 @@ def training_step(
         total_g = total_g + cfg.loss.weight_g * loss_g
     losses["loss_total_g"] = total_g
 
-    opt_g.zero_grad(set_to_none=True)
-    g_params = [p for group in opt_g.param_groups for p in group["params"]]
-    if scaler is not None:
-        scaler.scale(total_g).backward()
-        scaler.unscale_(opt_g)
-        _clip(g_params, cfg.optim.grad_clip)
-        scaler.step(opt_g)
-    else:
-        total_g.backward()
-        _clip(g_params, cfg.optim.grad_clip)
-        opt_g.step()
+    _optimise(total_g, opt_g, cfg.optim.grad_clip, scaler)
 
     if adversarial and opt_d is not None:
         real = normalize_depth_sequence(prior.float())
@@ -185,17 +187,7 @@ def training_step(
             logits = discriminator(torch.cat([real, fake.detach()])).float()
         real_logits, fake_logits = logits.split([real.shape[0], fake.shape[0]])
         loss_d = cfg.loss.weight_d * lsgan_d_loss(real_logits, fake_logits)
-        opt_d.zero_grad(set_to_none=True)
-        d_params = list(discriminator.parameters())
-        if scaler is not None:
-            scaler.scale(loss_d).backward()
-            scaler.unscale_(opt_d)
-            _clip(d_params, cfg.optim.grad_clip)
-            scaler.step(opt_d)
-        else:
-            loss_d.backward()
-            _clip(d_params, cfg.optim.grad_clip)
-            opt_d.step()
+        _optimise(loss_d, opt_d, cfg.optim.grad_clip, scaler)
         losses["loss_d"] = loss_d
         losses["d_real"] = real_logits.mean()
         losses["d_fake"] = fake_logits.mean()

@@ -25,20 +25,23 @@ from pipeline.config import JobConfig, load_config
 class QuickstartConfig(StrictModel):
     """Sizes chosen for a 2-core laptop: about 10 minutes in all (``--tiny``: about a minute)."""
 
-    root: str = Field("demo_runs", description="Folder (or s3:// URL for data) holding everything.")
+    root: str = Field("demo_runs", description="Local folder for runs, checkpoints and the MLflow store.")
+    data_root: str | None = Field(
+        None, description="Where the shards go: a local folder or s3://bucket/prefix; None: <root>/data."
+    )
     height: int = Field(64, description="Training and rendering height.")
-    width: int = Field(192, description="Training and rendering width.")
+    width: int = Field(160, description="Training and rendering width.")
     frames_per_sequence: int = Field(60, description="Frames per synthetic sequence.")
     day_sequences: int = Field(4, description="Synthetic day training sequences.")
     night_sequences: int = Field(4, description="Synthetic night training sequences.")
     test_sequences: int = Field(2, description="Synthetic night test sequences.")
-    teacher_steps: int = Field(300, description="Steps of the day teacher.")
-    steps: int = Field(150, description="Steps of DASP and of the baseline (equal budget).")
+    teacher_steps: int = Field(150, description="Steps of the day teacher.")
+    steps: int = Field(100, description="Steps of DASP and of the baseline (equal budget).")
     batch_size: int = Field(4, description="Windows per step per worker.")
     num_workers: int = Field(2, description="Ray Train workers for DASP and the baseline.")
     teacher_workers: int = Field(2, description="Ray Train workers for the day teacher (0: in-process).")
     warmup_steps: int = Field(20, description="Learning-rate warm-up (the paper's 500 is for 50 epochs).")
-    eval_every: int = Field(50, description="Validation cadence.")
+    eval_every: int = Field(25, description="Validation cadence.")
     experiment: str = Field("dasp-quickstart", description="MLflow experiment.")
 
 
@@ -47,12 +50,18 @@ TINY = dict(height=64, width=96, frames_per_sequence=10, day_sequences=1, night_
             teacher_workers=0)
 
 
+def _data_url(qs: QuickstartConfig, root: Path) -> str:
+    from pipeline import storage
+
+    return storage.join(qs.data_root or str(root / "data"), "synthetic")
+
+
 def _job(qs: QuickstartConfig, root: Path, name: str, stage: str, steps: int, workers: int, prior=None) -> JobConfig:
     return JobConfig.model_validate({
         "name": name, "stage": stage, "seed": 0,
         "method": {"model": {"height": qs.height, "width": qs.width},
                    "optim": {"batch_size": qs.batch_size, "warmup_steps": qs.warmup_steps, "decay_epochs": []}},
-        "data": {"windows_url": str(root / "data" / "synthetic"), "prior_url": prior,
+        "data": {"windows_url": _data_url(qs, root), "prior_url": prior,
                  "reader": {"num_workers": 0}},
         "train": {"num_workers": workers, "max_steps": steps, "eval_every": qs.eval_every,
                   "checkpoint_every": qs.eval_every, "log_every": max(1, qs.eval_every // 5),
@@ -73,15 +82,17 @@ def run_quickstart(qs: QuickstartConfig, fresh: bool = False) -> dict:
         shutil.rmtree(root)
     root.mkdir(parents=True, exist_ok=True)
     timings: dict[str, float] = {}
-    data_url = root / "data" / "synthetic"
-    prior_url = root / "data" / "priors"
+    from pipeline import storage
+
+    data_url = _data_url(qs, root)
+    prior_url = storage.join(qs.data_root or str(root / "data"), "priors")
 
     def stage(name):
         print(f"\n=== {name} ===", flush=True)
         return time.perf_counter()
 
     t = stage("1/6 synthetic day/night data")
-    if (data_url / "manifest.json").exists():
+    if storage.exists(storage.join(data_url, "manifest.json")):
         print(f"reusing {data_url}")
     else:
         syn = SyntheticConfig(height=qs.height, width=qs.width, frames_per_sequence=qs.frames_per_sequence,

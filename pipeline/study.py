@@ -185,9 +185,9 @@ class Study:
         c = self.cfg
         local = c.runner.kind == "local"
         train = {"max_steps": c.steps, "eval_every": c.eval_every, "checkpoint_every": c.steps or 1000,
-                 "log_every": max(1, min(10, c.eval_every)), "storage_path": str(self.out / "runs")}
-        if local:
-            train.update(num_workers=0, torch_threads=c.runner.torch_threads)
+                 "log_every": max(1, min(10, c.eval_every))}
+        if local:  # in-process, storage next to the report; a cluster keeps the base's storage_path
+            train.update(num_workers=0, torch_threads=c.runner.torch_threads, storage_path=str(self.out / "runs"))
         return {
             "method": {"model": {"height": c.height, "width": c.width}},
             "data": {"windows_url": self.windows_url, "prior_url": self.prior_url},
@@ -454,7 +454,9 @@ def submit_commands(study: Study, row: RowConfig, seed: int, job_yaml: str) -> l
     if row.kind == "train":
         job = study.job(row, seed)
         cmds.append(["dasp", "submit", "train", *addr, "--config", job_yaml, "--follow", *r.submit_args])
-        checkpoint = f"{job.train.storage_path.rstrip('/')}/{job.name}/final/checkpoint.pt"
+        # The run folder of the job on the cluster's storage; `dasp eval` takes a folder holding
+        # checkpoint.pt (untested against a live cluster: see the module docstring).
+        checkpoint = f"{job.train.storage_path.rstrip('/')}/{job.name}"
     else:
         checkpoint = study.teacher_ckpt
     cmds.append(["dasp", "submit", "eval", *addr, "--config", job_yaml, "--checkpoint", checkpoint,

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import time
 from pathlib import Path
 
@@ -126,7 +125,7 @@ class PriorShardActor:
 
     def __call__(self, batch: dict) -> dict:
         out = {k: [] for k in ("name", "split", "domain", "num_samples", "sha256", "bytes", "frames", "seconds")}
-        for name, expected, source_sha in zip(batch["name"], batch["num_samples"], batch["source_sha256"]):
+        for name, expected, source_sha in zip(batch["name"], batch["num_samples"], batch["source_sha256"], strict=False):
             t0 = time.perf_counter()
             info, frames = process_shard(self.cfg, self.predictor, str(name), int(expected), str(source_sha),
                                          self.teacher_hash)
@@ -154,7 +153,7 @@ def process_shard(cfg: TeacherConfig, predictor, name: str, expected: int, sourc
             stack = torch.stack([d["frames"] for d in pending])
             priors = predict_window_priors(predictor, stack)
             frames_done += priors.shape[0] * priors.shape[1]
-            for d, prior in zip(pending, priors):
+            for d, prior in zip(pending, priors, strict=False):
                 yield {
                     "__key__": d["key"],
                     "json": {"schema_version": 1, "teacher_sha256": teacher_hash, "source_shard": name,

@@ -587,7 +587,7 @@ def format_table(rows: list[TrialRow], keys: list[str]) -> str:
             vals.append(f"{v:.4g}" if isinstance(v, float) else json.dumps(v) if isinstance(v, list) else str(v))
         lines.append([r.trial_id, r.status, str(r.iterations), str(r.step), f"{r.best:.4f}", *vals])
     widths = [max(len(row[i]) for row in lines) for i in range(len(head))]
-    return "\n".join("  ".join(c.ljust(w) for c, w in zip(row, widths)) for row in lines)
+    return "\n".join("  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)) for row in lines)
 
 
 def plot_trials(rows: list[TrialRow], cfg: TuneConfig, path: str) -> None:
@@ -621,12 +621,13 @@ def plot_trials(rows: list[TrialRow], cfg: TuneConfig, path: str) -> None:
             cols.append(x)
         cols.append(list((vals - vals.min()) / max(vals.max() - vals.min(), 1e-12)))
         data = np.array(cols).T
-        for r, y in sorted(zip(scored, data), key=lambda t: -t[0].best):
+        for r, y in sorted(zip(scored, data, strict=True), key=lambda t: -t[0].best):
             ax.plot(range(len(keys) + 1), y, color=cmap(norm(r.best)),
                     lw=2.5 if r is scored[0] else 1.2, alpha=0.9, ls="--" if r.status == "stopped early" else "-")
         fig.colorbar(matplotlib.cm.ScalarMappable(norm=norm, cmap=cmap), ax=ax, label=BEST_METRIC)
     ax.set_xticks(range(len(keys) + 1))
-    ax.set_xticklabels([k.rsplit(".", 1)[-1] for k in keys] + [BEST_METRIC], rotation=30, ha="right", fontsize=8)
+    labels = [f"{k.rsplit('.', 1)[-1]}\n{cfg.space[k].describe()}" for k in keys]
+    ax.set_xticklabels(labels + [BEST_METRIC], rotation=25, ha="right", fontsize=7)
     ax.set_yticks([0, 1])
     ax.set_yticklabels(["low", "high"])
     ax.set_title(f"{cfg.name}: {len(rows)} trials (dashed: stopped early; thick: best)", fontsize=9)

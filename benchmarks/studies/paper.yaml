@@ -43,6 +43,6 @@ rows:
      overrides: {stage: night_baseline, method: {loss: {use_proj: true}}}}
   - {name: p5_splb_only, label: "#5 SPLB only", table3: 5,
      overrides: {stage: dasp, method: {loss: {use_proj: false}}}}
-  - {name: p8_full, label: "#8 full DASP", table1: DASP (ours, full), table2: true, table3: 8,
+  - {name: p8_full, label: "#8 full DASP", table1: "DASP (ours, full)", table2: true, table3: 8,
      overrides: {stage: dasp, method: {loss: {use_proj: true}, discriminator: {num_frames: 3}}}}
   - {name: t1, label: "T=1", table2: true, overrides: {stage: dasp, method: {discriminator: {num_frames: 1}}}}

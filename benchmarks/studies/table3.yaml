@@ -40,5 +40,5 @@ rows:
      overrides: {stage: dasp, method: {loss: {use_proj: true}, discriminator: {use_stlm: true, use_aslm: false}}}}
   - {name: p7, label: "#7 Proj+ASLM", table3: 7,
      overrides: {stage: dasp, method: {loss: {use_proj: true}, discriminator: {use_stlm: false, use_aslm: true}}}}
-  - {name: p8, label: "#8 full", table3: 8, table1: DASP (ours, full),
+  - {name: p8, label: "#8 full", table3: 8, table1: "DASP (ours, full)",
      overrides: {stage: dasp, method: {loss: {use_proj: true}, discriminator: {use_stlm: true, use_aslm: true}}}}

@@ -146,5 +146,5 @@ def test_schedule_warmup_then_step_decay():
         opt.step()
         sched.step()
     assert seen[0] == pytest.approx(3e-5) and seen[500] == pytest.approx(1e-4)
-    assert all(a <= b + 1e-12 for a, b in zip(seen[:500], seen[1:501]))
+    assert all(a <= b + 1e-12 for a, b in zip(seen[:500], seen[1:501], strict=False))
     assert not math.isnan(seen[-1])

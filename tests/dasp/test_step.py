@@ -28,7 +28,7 @@ def _snapshot(module):
 
 
 def _same(a, b):
-    return all(torch.equal(x, y) for x, y in zip(a, b))
+    return all(torch.equal(x, y) for x, y in zip(a, b, strict=False))
 
 
 def test_g_step_leaves_d_unchanged_and_d_step_leaves_g_unchanged():

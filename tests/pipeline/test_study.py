@@ -1,0 +1,126 @@
+"""The quality-study harness (issue 9) on a 2-row, 1-seed, 4-step study at 64x96."""
+
+import json
+
+import pytest
+
+pytestmark = pytest.mark.timeout(240)
+
+
+def _study(tmp_path, data_url, teacher):
+    from pipeline.study import StudyConfig
+
+    return StudyConfig.model_validate({
+        "name": "t",
+        "base_overrides": {"method": {"optim": {"batch_size": 2, "warmup_steps": 1, "decay_epochs": []}},
+                           "data": {"reader": {"num_workers": 0}, "loader_workers": 0},
+                           "eval": {"max_val_samples": 4, "num_pictures": 1},
+                           "tracking": {"log_model": False}},
+        "height": 64, "width": 96, "steps": 4, "eval_every": 2, "seeds": [0],
+        "output": str(tmp_path / "study"),
+        "data": {"windows_url": data_url, "teacher_checkpoint": teacher},
+        "grid": {"num_frames": 2, "stride": 1},
+        "rows": [
+            {"name": "baseline", "overrides": {"stage": "night_baseline",
+                                               "method": {"loss": {"use_proj": False, "use_geom": False}}},
+             "table1": "Monodepth2 (night-only)"},
+            {"name": "full", "overrides": {"stage": "dasp"}, "table1": "DASP", "table2": True, "table3": 8},
+        ],
+    })
+
+
+def _runs(study):
+    import mlflow
+
+    client = mlflow.MlflowClient(study.tracking_uri)
+    exp = client.get_experiment_by_name(study.experiment)
+    return client.search_runs([exp.experiment_id], max_results=1000)
+
+
+def test_study_runs_reports_and_reuses(tmp_path, tiny_local_dataset, random_teacher, monkeypatch):
+    from pipeline import study as study_mod
+
+    cfg = _study(tmp_path, tiny_local_dataset, random_teacher)
+    out = study_mod.run_study(cfg)
+    st = study_mod.Study(cfg)
+
+    # Tables: Table I has both methods at 40 and 60 m; Tables II and III the full row.
+    t1 = out["table1"]
+    assert [(r["method"], r["max_depth"]) for r in t1] == [
+        ("Monodepth2 (night-only)", "40m"), ("DASP", "40m"), ("Monodepth2 (night-only)", "60m"), ("DASP", "60m")]
+    for r in t1:
+        assert set(study_mod.METRICS) <= set(r) and r["abs_rel"]["n"] == 1 and r["abs_rel"]["mean"] > 0
+    assert [(r["#"], r["proj"], r["stlm"], r["aslm"]) for r in out["table3"]] == [(8, True, True, True)]
+    assert [r["frames"] for r in out["table2"]] == [3]
+    assert set(out["table2"][0]) >= set(study_mod.TABLE2_METRICS)
+    md = (st.out / "tables.md").read_text()
+    assert "## Table I" in md and "| Monodepth2 (night-only) | 60m |" in md
+    assert "| 8 | ✓ | ✓ | ✓ |" in md and "| Frame(3) |" in md
+    assert json.loads((st.out / "tables.json").read_text())["table3"][0]["row"] == "full"
+    assert (st.out / "val_curve.png").stat().st_size > 0 and (st.out / "grid.png").stat().st_size > 0
+
+    # One MLflow experiment; every run tagged with its row and seed.
+    runs = _runs(st)
+    tagged = {(r.data.tags.get("dasp.study_row"), r.data.tags.get("dasp.seed")) for r in runs}
+    assert {("baseline", "0"), ("full", "0")} <= tagged
+    for name in ("baseline", "full"):
+        res = json.loads(st.result_path(name, 0).read_text())
+        assert res["steps"] == 4 and "60" in res["test"]
+        run = next(r for r in runs if r.info.run_id == res["run_id"])
+        assert "test/abs_rel_60" in run.data.metrics and "val/abs_rel_60" in run.data.metrics
+
+    # Re-run: both rows reused; nothing trains, no result file is rewritten, no new run.
+    mtimes = {n: st.result_path(n, 0).stat().st_mtime_ns for n in ("baseline", "full")}
+    n_runs = len(runs)
+
+    def no_training(*a, **k):
+        raise AssertionError("the re-run trained")
+
+    import pipeline.train
+
+    monkeypatch.setattr(pipeline.train, "train", no_training)
+    monkeypatch.setattr(study_mod, "run_unit", no_training)
+    again = study_mod.run_study(cfg)
+    assert {n: st.result_path(n, 0).stat().st_mtime_ns for n in ("baseline", "full")} == mtimes
+    assert len(_runs(st)) == n_runs
+    assert again["table1"][0]["abs_rel"]["mean"] == t1[0]["abs_rel"]["mean"]
+
+
+def test_study_config_errors_name_the_field(tmp_path):
+    from pipeline.config import ConfigError
+    from pipeline.study import Study, StudyConfig, load_study_config
+
+    bad = tmp_path / "s.yaml"
+    bad.write_text("name: x\nrows: [{name: a, overides: {}}]\n")
+    with pytest.raises(ConfigError, match="rows.0.overides"):
+        load_study_config(bad)
+    cfg = StudyConfig.model_validate({"rows": [{"name": "a", "overrides": {"method": {"loss": {"nope": 1}}}}]})
+    with pytest.raises(ConfigError, match="method.loss.nope"):
+        Study(cfg).job(cfg.rows[0], 0)
+
+
+def test_shipped_study_yamls_validate():
+    from pathlib import Path
+
+    from pipeline.study import Study, load_study_config, submit_commands
+
+    root = Path(__file__).resolve().parents[2] / "benchmarks" / "studies"
+    for name in ("small", "table2", "table3", "paper"):
+        cfg, d = load_study_config(root / f"{name}.yaml")
+        st = Study(cfg, d)
+        for row in cfg.rows:
+            if row.kind == "train":
+                st.job(row, cfg.seeds[0])
+    cfg, d = load_study_config(root / "table3.yaml")
+    assert sorted(r.table3 for r in cfg.rows) == list(range(1, 9))
+    cfg, d = load_study_config(root / "table2.yaml")
+    st = Study(cfg, d)
+    assert sorted(st.job(r, 0).method.discriminator.num_frames for r in cfg.rows) == [1, 2, 3, 5]
+    cfg, d = load_study_config(root / "paper.yaml")
+    st = Study(cfg, d)
+    assert (cfg.height, cfg.width, cfg.runner.kind) == (320, 576, "submit")
+    job = st.job(cfg.rows[-2], 0)
+    assert job.method.optim.batch_size == 8 and job.method.optim.epochs == 50 and job.train.max_steps is None
+    cmds = submit_commands(st, cfg.rows[-2], 0, "jobs/x.yaml")
+    assert cmds[0][:3] == ["dasp", "submit", "train"] and "--follow" in cmds[0]
+    assert cmds[1][:3] == ["dasp", "submit", "eval"] and "--checkpoint" in cmds[1]

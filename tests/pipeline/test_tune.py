@@ -1,0 +1,257 @@
+"""`dasp tune` on a real local Ray (the session's 4 logical CPUs) and a real MLflow store.
+
+The crafted space: a few training steps cannot separate real training settings here (val
+abs_rel@60 stays at 0.799 +- 0.003 for lr 1e-8 .. 1.0, measured), so the space also chooses
+``eval.min_depth``: with 20 m only the far pixels are scored (abs_rel ~0.15), with 0.001 all
+of them (~0.80). Those trials are clearly worse, and ASHA must stop them. The search is
+seeded: Optuna's first trials are drawn at random from the seed, the same every run.
+"""
+
+from __future__ import annotations
+
+import glob
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import mlflow
+import pytest
+import yaml
+
+from pipeline.config import ConfigError, load_job_config
+from pipeline.tune import DEFAULT_SPACE, TuneConfig, load_tune_config, run_tune
+from tests.conftest import REPO_ROOT
+from tests.pipeline.conftest import tiny_synthetic_config
+
+pytestmark = pytest.mark.timeout(600)
+STEPS = 4  # per trial; eval every 2 -> 2 Tune iterations
+
+
+@pytest.fixture(scope="module")
+def tiny_night(tmp_path_factory):
+    """64x96 windows: one night training sequence, one val, one test (10 frames each)."""
+    from pipeline.sources.synthetic import generate_dataset
+
+    url = str(tmp_path_factory.mktemp("tune-data") / "synthetic")
+    generate_dataset(tiny_synthetic_config(num_train_day_sequences=0, num_train_night_sequences=1), url,
+                     progress=False)
+    return url
+
+
+def _write_search(folder: Path, data_url: str, tracking_uri: str, name: str, num_samples: int,
+                  space: dict | None = None, **extra) -> Path:
+    """base.yaml (a tiny night-baseline training) and tune.yaml that refers to it relatively."""
+    folder.mkdir(parents=True, exist_ok=True)
+    base = {
+        "name": "never-used", "stage": "night_baseline",
+        "method": {"model": {"height": 64, "width": 96}, "optim": {"batch_size": 2, "warmup_steps": 0}},
+        "data": {"windows_url": data_url, "loader_workers": 0, "reader": {"num_workers": 0}},
+        "train": {"num_workers": 2, "max_steps": STEPS, "eval_every": 2, "checkpoint_every": STEPS,
+                  "log_every": 2, "num_checkpoints_kept": 1, "storage_path": str(folder / "plain-runs")},
+        "eval": {"max_val_samples": 4, "num_pictures": 0},
+        "tracking": {"tracking_uri": tracking_uri, "experiment": "tune-tests", "log_model": False},
+    }
+    (folder / "base.yaml").write_text(yaml.safe_dump(base))
+    search = {
+        "name": name, "base": "base.yaml", "num_samples": num_samples, "max_concurrent_trials": 2,
+        "workers_per_trial": 1, "seed": 0, "storage_path": str(folder / "searches"),
+        "asha": {"grace_period": 1, "reduction_factor": 2},
+        "space": space or {
+            "method.optim.lr_peak": {"type": "loguniform", "lower": 1e-4, "upper": 1e-3},
+            "eval.min_depth": {"type": "choice", "values": [0.001, 20.0]},
+        },
+        **extra,
+    }
+    path = folder / "tune.yaml"
+    path.write_text(yaml.safe_dump(search, sort_keys=False))
+    return path
+
+
+def _children(tracking_uri: str, parent_id: str):
+    client = mlflow.MlflowClient(tracking_uri)
+    exp = client.get_experiment_by_name("tune-tests")
+    return client.search_runs([exp.experiment_id], filter_string=f"tags.`mlflow.parentRunId` = '{parent_id}'")
+
+
+def _wait_cpus(target: float, timeout: float = 60) -> float:
+    import ray
+
+    deadline = time.time() + timeout
+    while True:
+        free = ray.available_resources().get("CPU", 0)
+        if free >= target or time.time() > deadline:
+            return free
+        time.sleep(2)
+
+
+# ---------------------------------------------------------------------------------------------
+
+
+def test_bad_space_key_fails_before_ray_starts(tmp_path):
+    path = _write_search(tmp_path, "/nonexistent", f"sqlite:///{tmp_path}/m.db", "bad", 2,
+                         space={"method.loss.lamda_photo": {"type": "uniform", "lower": 0.1, "upper": 1}})
+    started = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-m", "pipeline.cli", "tune", "--config", str(path)],
+                          cwd=REPO_ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    assert "unknown key 'method.loss.lamda_photo'" in proc.stderr and "lambda_photo" in proc.stderr
+    assert "Ray" not in proc.stdout + proc.stderr  # nothing started
+    assert not (tmp_path / "searches").exists() and not (tmp_path / "m.db").exists()
+    assert time.perf_counter() - started < 60
+
+    # The same checks in-process, for a bound the job refuses and a section instead of a field.
+    with pytest.raises(ConfigError, match=r"space\.method\.optim\.decay_factor: value 2\.0"):
+        load_tune_config(path, ["space.method.loss.lamda_photo=null",
+                                "space.method.optim.decay_factor={type: uniform, lower: 0.5, upper: 2.0}"])
+    with pytest.raises(ConfigError, match="'method.optim' is a section"):
+        load_tune_config(path, ["space.method.loss.lamda_photo=null",
+                                "space.method.optim={type: uniform, lower: 0.5, upper: 0.9}"])
+    with pytest.raises(ConfigError, match="'train.storage_path' is set by the search"):
+        load_tune_config(path, ["space.method.loss.lamda_photo=null",
+                                "space.train.storage_path={type: choice, values: [a]}"])
+
+
+def test_default_search_config_is_the_issues_space():
+    cfg = load_tune_config(os.path.join(REPO_ROOT, "jobs/configs/tune.yaml"))
+    expected = {"method.loss.lambda_photo", "method.loss.lambda_smooth", "method.loss.lambda_geom",
+                "method.loss.lambda_proj", "method.optim.lr_peak", "method.optim.warmup_steps",
+                "method.optim.decay_epochs", "method.optim.decay_factor", "method.loss.weight_g",
+                "method.loss.weight_d"}
+    assert set(cfg.space) == expected == set(DEFAULT_SPACE) == set(TuneConfig().space)
+    assert cfg.base == os.path.join(REPO_ROOT, "jobs/configs/demo.yaml") and cfg.search == "optuna"
+    for key, paper in [("lambda_photo", 0.7), ("lambda_smooth", 0.1), ("lambda_geom", 0.5), ("lambda_proj", 0.5)]:
+        for c in (cfg, TuneConfig()):
+            d = c.space[f"method.loss.{key}"]
+            assert d.type == "loguniform" and d.lower < paper < d.upper
+
+
+def test_search_stops_bad_trials_logs_parent_and_children_and_writes_best_yaml(
+        ray_local, mlflow_store, tiny_night, tmp_path, capsys):
+    import ray
+
+    free_before = ray.available_resources().get("CPU", 0)
+    cfg = load_tune_config(_write_search(tmp_path, tiny_night, mlflow_store, "asha", 4))
+    out = run_tune(cfg)
+    printed = capsys.readouterr().out
+
+    assert len(out.rows) == 4 and len({r.trial_id for r in out.rows}) == 4
+    stopped = [r for r in out.rows if r.status == "stopped early"]
+    completed = [r for r in out.rows if r.status == "completed"]
+    assert stopped, "ASHA stopped no trial"
+    assert all(r.step < STEPS and r.iterations == 1 for r in stopped)
+    assert all(r.step == STEPS and r.iterations == 2 for r in completed)
+    assert any(r.params["eval.min_depth"] == 0.001 for r in stopped)
+    best = out.rows[0]
+    assert best.params["eval.min_depth"] == 20.0 and best.status == "completed"
+    assert out.best_trial == best.trial_id and best.best == min(r.best for r in out.rows)
+    assert "best first" in printed and all(r.trial_id in printed for r in out.rows)
+    # ASHA's killed trials gave their CPUs back (Ray Train's PlacementGroupCleaner found the cluster).
+    assert _wait_cpus(free_before) >= free_before
+
+    # best.yaml: a complete training config; the best trial's own config but for name and storage.
+    best_yaml = Path(out.best_yaml)
+    assert best_yaml.parent == tmp_path / "searches" / "asha" and str(best_yaml) in printed
+    job = load_job_config(best_yaml)
+    assert job.name == "asha-best" and job.train.storage_path == str(tmp_path / "plain-runs")
+    assert job.method.optim.lr_peak == pytest.approx(best.params["method.optim.lr_peak"], rel=1e-12)
+    client = mlflow.MlflowClient(mlflow_store)
+    trial_cfg = yaml.safe_load(Path(client.download_artifacts(best.run_id, "config.yaml", str(tmp_path))).read_text())
+    mine = job.model_dump(mode="json")
+    assert trial_cfg["name"] == f"asha-{best.trial_id}"
+    for d in (mine, trial_cfg):
+        d.pop("name")
+        d["train"].pop("storage_path")
+    assert mine == trial_cfg
+
+    # MLflow: one parent with the space, the best config and the plot; a child per trial.
+    parent = client.get_run(out.parent_run_id)
+    assert parent.info.status == "FINISHED" and parent.data.tags["dasp.tune_search"] == "asha"
+    assert parent.data.params["space.method.optim.lr_peak"] == "loguniform(0.0001, 0.001)"
+    assert parent.data.params["space.eval.min_depth"] == "choice([0.001, 20.0])"
+    assert parent.data.metrics["best_val_abs_rel_60"] == pytest.approx(best.best)
+    assert parent.data.metrics["num_stopped_early"] == len(stopped)
+    assert parent.data.tags["dasp.best_trial"] == best.trial_id
+    arts = {a.path for a in client.list_artifacts(out.parent_run_id)}
+    assert {"best.yaml", "tune.yaml", "trials.txt", "plots"} <= arts
+    assert [a.path for a in client.list_artifacts(out.parent_run_id, "plots")] == ["plots/trials.png"]
+    (tmp_path / "dl").mkdir()
+    assert load_job_config(client.download_artifacts(out.parent_run_id, "best.yaml", str(tmp_path / "dl"))) == job
+    children = _children(mlflow_store, out.parent_run_id)
+    assert len(children) == 4
+    by_trial = {c.data.tags["dasp.tune_trial"]: c for c in children}
+    assert set(by_trial) == {r.trial_id for r in out.rows}
+    for r in out.rows:
+        child = by_trial[r.trial_id]
+        assert child.info.run_id == r.run_id and child.data.tags["dasp.tune_status"] == r.status
+        assert child.info.status == ("KILLED" if r.status == "stopped early" else "FINISHED")
+        assert child.data.params["eval.min_depth"] == str(r.params["eval.min_depth"])
+        assert child.data.params["train.num_workers"] == "1"
+
+
+def _finished_trials(folder: Path) -> set[str]:
+    done = set()
+    for f in glob.glob(str(folder / "experiment_state-*.json")):
+        try:
+            state = json.loads(Path(f).read_text())
+        except (OSError, ValueError):
+            continue  # being written
+        for trial_json, _ in state.get("trial_data", []):
+            trial = json.loads(trial_json)
+            if trial.get("status") == "TERMINATED":
+                done.add(trial["trial_id"])
+    return done
+
+
+def test_killed_search_resumes_with_every_trial_once(ray_local, mlflow_store, tiny_night, tmp_path):
+    import ray
+
+    n = 3
+    path = _write_search(tmp_path, tiny_night, mlflow_store, "resume", n)
+    folder = tmp_path / "searches" / "resume"
+    address = ray.get_runtime_context().gcs_address
+    log = open(tmp_path / "first.log", "w")
+    proc = subprocess.Popen([sys.executable, "-m", "pipeline.cli", "tune", "--config", str(path),
+                             "--address", address], cwd=REPO_ROOT, stdout=log, stderr=subprocess.STDOUT)
+    try:
+        deadline = time.time() + 300
+        while not _finished_trials(folder):
+            assert proc.poll() is None, (tmp_path / "first.log").read_text()[-3000:]
+            assert time.time() < deadline, "no trial finished in 300 s"
+            time.sleep(1)
+        proc.send_signal(signal.SIGKILL)  # as a crash: no chance to tidy up
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        log.close()
+    finished = _finished_trials(folder)
+    assert len(finished) < n, "the search ended before it could be killed"
+    lines_before = {t: _result_lines(folder, t) for t in finished}
+
+    cfg = load_tune_config(path)
+    with pytest.raises(ConfigError, match="already holds a search"):
+        run_tune(cfg)
+    out = run_tune(cfg, resume=True)
+
+    ids = [r.trial_id for r in out.rows]
+    assert len(ids) == n and len(set(ids)) == n and finished <= set(ids)
+    assert all(r.status in ("completed", "stopped early") for r in out.rows)
+    for t in finished:  # not run again
+        assert _result_lines(folder, t) == lines_before[t]
+    children = _children(mlflow_store, out.parent_run_id)
+    assert sorted(c.data.tags["dasp.tune_trial"] for c in children) == sorted(ids)
+    runs = mlflow.MlflowClient(mlflow_store).search_runs(
+        [children[0].info.experiment_id], filter_string="tags.`dasp.tune_search` = 'resume'")
+    parents = [r for r in runs if "mlflow.parentRunId" not in r.data.tags]
+    assert [p.info.run_id for p in parents] == [out.parent_run_id] and parents[0].info.status == "FINISHED"
+    assert len(runs) == n + 1
+    assert load_job_config(out.best_yaml).name == "resume-best"
+
+
+def _result_lines(folder: Path, trial_id: str) -> int:
+    (trial_dir,) = glob.glob(str(folder / f"_trial_{trial_id}_*"))
+    return len(Path(trial_dir, "result.json").read_text().splitlines())
