@@ -283,10 +283,17 @@ def prepare(study: Study) -> None:
     if not c.data.windows_url:
         from pipeline.sources.synthetic import SyntheticConfig, generate_dataset
 
-        if (Path(study.windows_url) / "manifest.json").exists():
+        syn = SyntheticConfig.model_validate({"height": c.height, "width": c.width, **c.data.synthetic})
+        manifest = Path(study.windows_url) / "manifest.json"
+        if manifest.exists():
+            made_by = json.loads(manifest.read_text()).get("config") or {}
+            wanted = syn.model_dump(mode="json")
+            differ = sorted(k for k in wanted if k != "num_workers" and k in made_by and made_by[k] != wanted[k])
+            if differ:
+                raise ConfigError(f"{study.windows_url} was made with other synthetic settings ({', '.join(differ)});"
+                                  f" delete it or set data.root to another folder")
             print(f"[study] reusing data {study.windows_url}", flush=True)
         else:
-            syn = SyntheticConfig.model_validate({"height": c.height, "width": c.width, **c.data.synthetic})
             print(f"[study] generating synthetic data -> {study.windows_url}", flush=True)
             generate_dataset(syn, study.windows_url)
     if not c.data.teacher_checkpoint and not Path(study.teacher_ckpt).exists():

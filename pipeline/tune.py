@@ -460,8 +460,11 @@ def _trainable(cfg: TuneConfig, spec: dict):
                                {"cpu": cfg.driver_cpus, **cfg.driver_resources})
 
 
-def run_tune(cfg: TuneConfig, resume: bool = False, ray_address: str | None = None) -> TuneOutcome:
-    """Run (or with ``resume``, continue) the search; write and log ``best.yaml``."""
+def run_tune(cfg: TuneConfig, resume: bool = False, ray_address: str | None = None,
+             callbacks: list | None = None) -> TuneOutcome:
+    """Run (or with ``resume``, continue) the search; write and log ``best.yaml``.
+
+    ``callbacks``: extra ``ray.tune.Callback`` objects of a fresh search (benchmarks use one)."""
     from ray import tune
     from ray.tune.schedulers import ASHAScheduler
 
@@ -508,7 +511,8 @@ def run_tune(cfg: TuneConfig, resume: bool = False, ray_address: str | None = No
         else:
             scheduler = ASHAScheduler(time_attr="training_iteration", max_t=max_t,
                                       grace_period=min(cfg.asha.grace_period, max_t),
-                                      reduction_factor=cfg.asha.reduction_factor)
+                                      reduction_factor=cfg.asha.reduction_factor,
+                                      stop_last_trials=False)  # a full trial ends itself: logs, final checkpoint
             if cfg.search == "optuna":
                 from ray.tune.search import ConcurrencyLimiter
                 from ray.tune.search.optuna import OptunaSearch
@@ -526,7 +530,7 @@ def run_tune(cfg: TuneConfig, resume: bool = False, ray_address: str | None = No
                                             max_concurrent_trials=max_conc),
                 run_config=tune.RunConfig(name=cfg.name, storage_path=storage, storage_filesystem=storage_fs,
                                           failure_config=tune.FailureConfig(max_failures=cfg.max_trial_failures),
-                                          verbose=1),
+                                          callbacks=callbacks, verbose=1),
             )
         grid = tuner.fit()
         outcome = _summarise(cfg, grid, base, trials_storage, steps, folder, parent_run_id, job)
