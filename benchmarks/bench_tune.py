@@ -64,6 +64,20 @@ class Timing:
         return _Timing()
 
 
+def _descends_from(pid: int, ancestor: int) -> bool:
+    """Ray workers are children of the raylet that this driver started."""
+    for _ in range(16):
+        try:
+            pid = int(open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[1])
+        except (OSError, IndexError, ValueError):
+            return False
+        if pid == ancestor:
+            return True
+        if pid <= 1:
+            return False
+    return False
+
+
 class MemorySampler(threading.Thread):
     """Peak summed RSS of the Ray processes of running trials, and the peak trial count."""
 
@@ -79,8 +93,8 @@ class MemorySampler(threading.Thread):
                 pid = status.split("/")[2]
                 try:
                     cmd = open(f"/proc/{pid}/cmdline", "rb").read().split(b"\0")[0].decode(errors="replace")
-                    if not cmd.startswith(RAY_PROCS):
-                        continue
+                    if not cmd.startswith(RAY_PROCS) or not _descends_from(int(pid), os.getpid()):
+                        continue  # another Ray on this shared machine
                     rss = next(int(x.split()[1]) for x in open(status) if x.startswith("VmRSS"))
                 except (OSError, StopIteration):
                     continue

@@ -106,3 +106,33 @@ def restore(state: dict, depth_net, pose_net, discriminator=None, opt_g=None, op
     if rng:
         set_rng_state(state["rng"])
     return int(state["step"])
+
+
+def fetch(uri: str, cache_dir: str | Path | None = None) -> str:
+    """A local path for a checkpoint URI (local path, or s3://... file or folder).
+
+    Remote files are copied once into ``cache_dir`` (default: a temp folder): a training
+    checkpoint (``checkpoint.pt``, or a folder holding it) or Monodepth2 release files.
+    """
+    if "://" not in uri:
+        return uri
+    import tempfile
+
+    from pipeline import storage
+
+    target = Path(cache_dir or tempfile.mkdtemp(prefix="dasp-ckpt-"))
+    target.mkdir(parents=True, exist_ok=True)
+    names = [FILENAME, "encoder.pth", "depth.pth", "pose_encoder.pth", "pose.pth"]
+    if uri.endswith((".pt", ".pth")):
+        local = target / uri.rstrip("/").rsplit("/", 1)[-1]
+        local.write_bytes(storage.read_bytes(uri))
+        return str(local)
+    found = False
+    for name in names:
+        remote = storage.join(uri, name)
+        if storage.exists(remote):
+            (target / name).write_bytes(storage.read_bytes(remote))
+            found = True
+    if not found:
+        raise FileNotFoundError(f"no {FILENAME} or Monodepth2 files at {uri}")
+    return str(target)

@@ -136,8 +136,10 @@ def evaluate_checkpoint(checkpoint: str, dataset_url: str, split: str = "test",
     """``dasp eval``: a training checkpoint file/dir or a Monodepth2 folder, on one process."""
     from dasp.inference import DepthPredictor
 
+    from pipeline.checkpoint import fetch
+
     eval_cfg = eval_cfg or EvalConfig()
-    predictor = DepthPredictor.load(checkpoint, device=device)
+    predictor = DepthPredictor.load(fetch(checkpoint), device=device)
     from pipeline.shards.reader import eval_loader
 
     loader = eval_loader(dataset_url, split=split, rank=0, world_size=1, batch_size=eval_cfg.batch_size)

@@ -42,7 +42,8 @@ class TeacherConfig(StrictModel):
     domain: str = Field("day", description="Domain of the source windows (the teacher sees day).")
     checkpoint: str = Field(
         "demo_runs/teacher/checkpoint.pt",
-        description="Day-stage checkpoint (file or folder) or a folder of Monodepth2 release files.",
+        description="Day-stage checkpoint (file or folder) or a folder of Monodepth2 release files; "
+        "local or s3:// (then the driver and every actor fetch it).",
     )
     out_url: str = Field("demo_runs/data/priors", description="Prior dataset written by the job.")
     batch_size: int = Field(16, ge=1, description="Frames per teacher forward pass.")
@@ -55,6 +56,7 @@ class TeacherConfig(StrictModel):
     tracking: TrackingConfig = Field(default_factory=TrackingConfig)
 
     def resolved(self) -> "TeacherConfig":
+        """Absolute local paths: Ray actors run in other working directories."""
         d = self.model_dump()
         for key in ("windows_url", "checkpoint", "out_url"):
             if "://" not in d[key]:
@@ -121,7 +123,9 @@ class PriorShardActor:
         torch.set_num_threads(self.cfg.torch_threads)
         storage.register_s3_gopen()
         device = "cuda" if self.cfg.num_gpus_per_actor > 0 and torch.cuda.is_available() else "cpu"
-        self.predictor = load_teacher(self.cfg.checkpoint, device=device)
+        from pipeline.checkpoint import fetch
+
+        self.predictor = load_teacher(fetch(self.cfg.checkpoint), device=device)
 
     def __call__(self, batch: dict) -> dict:
         out = {k: [] for k in ("name", "split", "domain", "num_samples", "sha256", "bytes", "frames", "seconds")}
@@ -198,8 +202,11 @@ def run_teacher(cfg: TeacherConfig, ray_address: str | None = None) -> dict:
     cfg = cfg.resolved()
     storage.register_s3_gopen()
     # Everything that can be wrong is checked before any work starts.
-    teacher_hash = teacher_sha256(cfg.checkpoint)
-    load_teacher(cfg.checkpoint, device="cpu")
+    from pipeline.checkpoint import fetch
+
+    local_checkpoint = fetch(cfg.checkpoint)
+    teacher_hash = teacher_sha256(local_checkpoint)
+    load_teacher(local_checkpoint, device="cpu")
     source = read_manifest(cfg.windows_url)
     source_hash = manifest_sha256(cfg.windows_url)
     shards = source.select(cfg.split, cfg.domain)
