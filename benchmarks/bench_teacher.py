@@ -58,11 +58,13 @@ def main() -> None:
     loop_s = time.perf_counter() - t0
     res = {
         "size": [H, W],
-        "ray_data_2_actors_batched": {"frames": summary["frames"], "frames_per_s_in_actors": summary["frames_per_s"],
-                                      "wall_s_including_startup": ray_wall},
+        "ray_data_2_actors_batched": {"frames": summary["frames"],
+                                      "frames_per_s_steady": summary["frames_per_s_steady"],
+                                      "frames_per_s_with_startup": summary["frames_per_s"],
+                                      "wall_s_including_ray_init": ray_wall},
         "per_frame_loop_1_process": {"frames": frames, "frames_per_s": frames / loop_s},
     }
-    res["speedup_in_actors"] = summary["frames_per_s"] / res["per_frame_loop_1_process"]["frames_per_s"]
+    res["speedup_steady"] = summary["frames_per_s_steady"] / res["per_frame_loop_1_process"]["frames_per_s"]
     qs = Path(__file__).resolve().parents[1] / "demo_runs" / "quickstart_results.json"
     if qs.exists():
         res["quickstart_stage_seconds"] = json.loads(qs.read_text())["timings_s"]

@@ -30,6 +30,7 @@ from pipeline.shards.manifest_hash import manifest_sha256
 from pipeline.shards.reader import ReaderConfig, decode_window, iter_tar_samples, read_manifest
 from pipeline.shards.schema import Manifest, ShardInfo
 from pipeline.shards.writer import write_manifest, write_shard
+from pipeline.tracking import local_ray_kwargs
 
 SIDECAR = ".info.json"
 
@@ -237,21 +238,25 @@ def run_teacher(cfg: TeacherConfig, ray_address: str | None = None) -> dict:
             todo.append(s)
     print(f"[teacher] {len(shards)} input shards: {len(done)} already complete, {len(todo)} to write")
     t0 = time.perf_counter()
-    frames = 0
+    frames, busy = 0, 0.0
     if todo:
         rows = _run_actors(cfg, todo, teacher_hash, ray_address)
         for row in rows:
             done[row["name"]] = ShardInfo(**{k: row[k] for k in ShardInfo.model_fields})
             frames += int(row["frames"])
+            busy += float(row["seconds"])
     seconds = time.perf_counter() - t0
+    # Throughput once the actors hold the model: frames over the busy time per actor.
+    steady = frames / (busy / min(cfg.concurrency, max(len(todo), 1))) if busy else 0.0
     manifest = Manifest(kind="priors", shards=[done[s.name] for s in shards], config=manifest_config,
                         created=time.strftime("%Y-%m-%dT%H:%M:%S"))
     write_manifest(cfg.out_url, manifest)
     summary = {"frames": frames, "seconds": seconds, "frames_per_s": frames / seconds if seconds else 0.0,
+               "frames_per_s_steady": steady,
                "shards_written": len(todo), "shards_skipped": len(shards) - len(todo),
                "teacher_sha256": teacher_hash, "source_manifest_sha256": source_hash, "out_url": cfg.out_url}
     print(f"[teacher] wrote {len(todo)} shards, {frames} frames in {seconds:.1f}s "
-          f"({summary['frames_per_s']:.1f} frames/s); manifest at {cfg.out_url}/manifest.json")
+          f"({summary['frames_per_s']:.1f} frames/s with start-up, {steady:.1f} in the actors); manifest at {cfg.out_url}/manifest.json")
     if cfg.tracking.enabled:
         _log(cfg, summary)
     return summary
@@ -262,7 +267,7 @@ def _run_actors(cfg: TeacherConfig, todo: list[ShardInfo], teacher_hash: str, ra
 
     if not ray.is_initialized():
         ray.init(address=ray_address, runtime_env={"env_vars": tracking.env_for_workers()},
-                 include_dashboard=False if ray_address is None else None)
+                 **local_ray_kwargs(ray_address))
     items = [{"name": s.name, "num_samples": s.num_samples, "source_sha256": s.sha256} for s in todo]
     ds = ray.data.from_items(items, override_num_blocks=len(items))
     ds = ds.map_batches(

@@ -177,3 +177,10 @@ def env_for_workers() -> dict[str, str]:
     keys = ["MLFLOW_TRACKING_URI", "MLFLOW_S3_ENDPOINT_URL", "AWS_ENDPOINT_URL", "AWS_ENDPOINT_URL_S3",
             "AWS_DEFAULT_REGION", "AWS_REGION"]
     return {k: os.environ[k] for k in keys if k in os.environ}
+
+
+def local_ray_kwargs(address: str | None) -> dict:
+    """``ray.init`` options for a local Ray: the dashboard on loopback. Ray's State API lives
+    in the dashboard; without it Train's placement-group cleaner cannot query the controller
+    and trials stopped by ASHA keep their CPUs (DESIGN.md)."""
+    return {} if address else {"include_dashboard": True, "dashboard_host": "127.0.0.1"}

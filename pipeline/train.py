@@ -30,6 +30,7 @@ from pipeline import checkpoint as ckpt_io
 from pipeline import tracking
 from pipeline.config import JobConfig, dump_yaml, flatten
 from pipeline.session import LocalSession, RaySession, Session
+from pipeline.tracking import local_ray_kwargs
 
 VAL_METRIC = "val_abs_rel_60"
 
@@ -142,9 +143,11 @@ def train_loop_per_worker(loop_config: dict) -> None:
     opt_g, opt_d = build_optimizers(depth_net, pose_net, discriminator, method)
     scheduler = make_scheduler(opt_g, per_epoch, method.optim)
     start_step = 0
+    best = float("inf")
     restored = session.latest_checkpoint()
     if restored is not None:
         state = ckpt_io.load(restored)
+        best = float(state["extra"].get("best", best))
         start_step = ckpt_io.restore(state, depth_net, pose_net, discriminator, opt_g, opt_d, scheduler)
         if rank == 0:
             print(f"[{job.stage}] resumed from step {start_step} ({restored})", flush=True)
@@ -174,8 +177,8 @@ def train_loop_per_worker(loop_config: dict) -> None:
             num_workers=job.data.loader_workers, rank=rank, world_size=world))
 
     progress = Progress(steps, bs, world, start_step, t_start=time.perf_counter())
-    best = loop_config.get("best", float("inf"))
     last_val: dict = {}
+    best_unsaved = False
     fault_marker = loop_config.get("fault_marker")
     for step in range(start_step, steps):
         t0 = time.perf_counter()
@@ -211,7 +214,9 @@ def train_loop_per_worker(loop_config: dict) -> None:
         metrics = {"step": step + 1, "loss_self": losses["loss_self"]}
         if (step + 1) % job.train.eval_every == 0 or is_last:
             last_val = _validate(job, unwrap(depth_net), method, session, logger, step + 1)
-            best = min(best, last_val.get(VAL_METRIC, float("inf")))
+            current = last_val.get(VAL_METRIC, float("inf"))
+            best_unsaved = best_unsaved or current < best
+            best = min(best, current)
         metrics.update(last_val)
         metrics["best_" + VAL_METRIC] = best
         if (step + 1) % job.train.checkpoint_every == 0 or is_last:
@@ -221,6 +226,10 @@ def train_loop_per_worker(loop_config: dict) -> None:
                                  depth_net=depth_net, pose_net=pose_net, discriminator=discriminator,
                                  opt_g=opt_g, opt_d=opt_d, scheduler=scheduler,
                                  extra={"mlflow_run_id": run_id or "", "best": best, "steps_per_epoch": per_epoch})
+                if rank == 0 and best_unsaved:
+                    # The best checkpoint so far (by validation abs_rel@60), replaced as it improves.
+                    logger.artifact(str(Path(tmp) / ckpt_io.FILENAME), "checkpoints/best")
+                    best_unsaved = False
                 session.report(metrics, tmp if rank == 0 else None)
             logger.flush()  # only what a checkpoint covers reaches MLflow: no step twice
         elif (step + 1) % job.train.eval_every == 0:
@@ -331,7 +340,7 @@ def _run_on_ray(job: JobConfig, loop_config: dict, ray_address: str | None, call
 
     if not ray.is_initialized():
         ray.init(address=ray_address, runtime_env={"env_vars": tracking.env_for_workers()},
-                 include_dashboard=False if ray_address is None else None, log_to_driver=True)
+                 **local_ray_kwargs(ray_address))
     storage_path, storage_fs = _ray_storage(job.train.storage_path)
     trainer = TorchTrainer(
         train_loop_per_worker,

@@ -68,6 +68,8 @@ def test_two_worker_dasp_run_on_s3_logs_everything(s3_data, mlflow_store, s3_ser
     assert 0 < run.data.metrics["val/abs_rel_60"] < 10
     artifacts = {a.path for a in client.list_artifacts(result.run_id)}
     assert {"config.yaml", "depth", "checkpoints"} <= artifacts
+    saved = {a.path for a in client.list_artifacts(result.run_id, "checkpoints")}
+    assert {"checkpoints/final", "checkpoints/best"} <= saved
     pictures = [a.path for a in client.list_artifacts(result.run_id, "depth")]
     assert any(p.endswith(".png") for p in pictures)
     # Checkpoints went to S3 through Ray's storage.
