@@ -208,6 +208,9 @@ def main() -> int:
     with open(RESULTS, "w") as f:
         json.dump(out, f, indent=2)
     print(json.dumps(out, indent=2))
+    import shutil
+
+    shutil.rmtree(root, ignore_errors=True)  # ~0.3 GB of checkpoints per trial
     return 0
 
 

@@ -86,6 +86,9 @@ class TrackingConfig(StrictModel):
         None, description="Artifact root of a new experiment (local path or s3://); None: next to the db."
     )
     log_model: bool = Field(True, description="Log the final depth net as an MLflow model.")
+    log_checkpoints: bool = Field(
+        True, description="Copy the final and best checkpoints into MLflow (~330 MB each at ResNet-18)."
+    )
     enabled: bool = Field(True, description="Log to MLflow at all.")
 
 

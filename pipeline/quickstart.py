@@ -35,13 +35,13 @@ class QuickstartConfig(StrictModel):
     day_sequences: int = Field(4, description="Synthetic day training sequences.")
     night_sequences: int = Field(4, description="Synthetic night training sequences.")
     test_sequences: int = Field(2, description="Synthetic night test sequences.")
-    teacher_steps: int = Field(150, description="Steps of the day teacher.")
-    steps: int = Field(100, description="Steps of DASP and of the baseline (equal budget).")
+    teacher_steps: int = Field(120, description="Steps of the day teacher.")
+    steps: int = Field(80, description="Steps of DASP and of the baseline (equal budget).")
     batch_size: int = Field(4, description="Windows per step per worker.")
     num_workers: int = Field(2, description="Ray Train workers for DASP and the baseline.")
     teacher_workers: int = Field(2, description="Ray Train workers for the day teacher (0: in-process).")
     warmup_steps: int = Field(20, description="Learning-rate warm-up (the paper's 500 is for 50 epochs).")
-    eval_every: int = Field(25, description="Validation cadence.")
+    eval_every: int = Field(20, description="Validation cadence.")
     experiment: str = Field("dasp-quickstart", description="MLflow experiment.")
 
 

@@ -332,9 +332,10 @@ def write_priors_in_process(windows_url: str, checkpoint: str, out_url: str, tra
         torch.set_num_threads(cfg_.torch_threads)
         predictor = teacher_mod.load_teacher(cfg_.checkpoint, device="cpu")
         rows = []
-        for s in todo:
+        for s in todo:  # the same row fields as PriorShardActor.__call__
+            t0 = time.perf_counter()
             info, frames = teacher_mod.process_shard(cfg_, predictor, s.name, s.num_samples, s.sha256, teacher_hash)
-            rows.append({**info.model_dump(), "frames": frames})
+            rows.append({**info.model_dump(), "frames": frames, "seconds": time.perf_counter() - t0})
         return rows
 
     original = teacher_mod._run_actors
@@ -791,14 +792,69 @@ def picture_grid(study: Study, results: dict[str, list[dict]], path: Path) -> bo
     return True
 
 
+def sanity_checks(study: Study, results: dict[str, list[dict]]) -> dict:
+    """References that tell a learned model from a degenerate one.
+
+    - ``constant_depth``: the test metrics of a constant-depth predictor (after the per-image
+      median scaling of the protocol, any spatially flat map scores exactly this). A row that
+      matches it has learned no structure.
+    - ``depth_cv``: per checkpoint, the mean over a few test frames of std/mean of the predicted
+      depth; ~0 means a flat (collapsed) map, e.g. a sigmoid disparity saturated at min_depth.
+      A collapsed *teacher* makes constant priors, which the discriminator then calls "real".
+    """
+    import torch
+
+    from dasp.inference import DepthPredictor
+    from pipeline.evaluate import evaluate_predictions
+    from pipeline.shards.reader import eval_loader
+
+    ev = study.eval_job()
+    torch.set_num_threads(study.cfg.runner.torch_threads)
+    const = evaluate_predictions(lambda x: torch.ones(x.shape[0], 1, *x.shape[-2:]),
+                                 eval_loader(study.windows_url, split=ev.data.test_split, batch_size=8), ev.eval)
+    frames = []
+    for i, batch in enumerate(eval_loader(study.windows_url, split=ev.data.test_split, batch_size=4)):
+        f = batch["frames"]
+        frames.append(f[:, f.shape[1] // 2] if f.dim() == 5 else f)
+        break
+    images = torch.cat(frames)
+    cv = {}
+    paths = [("teacher", study.teacher_ckpt)] + [
+        (f"{name}/s{r['seed']}", r["checkpoint"]) for name, rs in results.items() for r in rs
+        if r.get("kind") == "train" and r.get("checkpoint")]
+    for key, ckpt in paths:
+        if not ckpt or not Path(ckpt).exists():
+            continue
+        with torch.no_grad():
+            depth = DepthPredictor.load(ckpt, device="cpu")(images)[0].flatten(1)
+        cv[key] = float((depth.std(1) / depth.mean(1).clamp_min(1e-9)).mean())
+    return {"constant_depth": {f"{c:g}": m for c, m in const.metrics.items()}, "depth_cv": cv}
+
+
+def _sanity_markdown(checks: dict) -> str:
+    c60 = checks["constant_depth"].get("60", {})
+    lines = ["## Sanity references", "",
+             f"- A constant-depth predictor scores test abs_rel@60 **{c60.get('abs_rel', float('nan')):.4f}** "
+             f"(a1 {c60.get('a1', float('nan')):.3f}): a row at this value has learned no structure.",
+             "- Spread of the predicted depth (mean std/mean over 4 test frames; ~0 = flat, collapsed map):", ""]
+    lines += [f"  - {k}: {v:.4f}" + ("  **(collapsed)**" if v < 0.01 else "") for k, v in checks["depth_cv"].items()]
+    return "\n".join(lines + [""])
+
+
 def write_report(study: Study) -> dict:
     results = collect(study)
     summary = summarise(study, results)
     tabs = tables(study, summary)
     md = tables_markdown(study, tabs, summary)
+    checks = None
+    try:
+        checks = sanity_checks(study, results)
+        md += "\n" + _sanity_markdown(checks)
+    except Exception as err:  # noqa: BLE001 - references are a help, not the result
+        print(f"[study] sanity checks failed: {err!r}", file=sys.stderr)
     payload = {"study": study.cfg.name, "height": study.cfg.height, "width": study.cfg.width,
                "steps": study.cfg.steps, "seeds": study.cfg.seeds, "experiment": study.experiment,
-               "tracking_uri": study.tracking_uri, **tabs, "rows": summary,
+               "tracking_uri": study.tracking_uri, **tabs, "rows": summary, "sanity": checks,
                "written": time.strftime("%Y-%m-%dT%H:%M:%S")}
     atomic_write_text(study.out / "tables.json", json.dumps(payload, indent=2))
     atomic_write_text(study.out / "tables.md", md)

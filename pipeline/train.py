@@ -226,7 +226,7 @@ def train_loop_per_worker(loop_config: dict) -> None:
                                  depth_net=depth_net, pose_net=pose_net, discriminator=discriminator,
                                  opt_g=opt_g, opt_d=opt_d, scheduler=scheduler,
                                  extra={"mlflow_run_id": run_id or "", "best": best, "steps_per_epoch": per_epoch})
-                if rank == 0 and best_unsaved:
+                if rank == 0 and best_unsaved and job.tracking.log_checkpoints:
                     # The best checkpoint so far (by validation abs_rel@60), replaced as it improves.
                     logger.artifact(str(Path(tmp) / ckpt_io.FILENAME), "checkpoints/best")
                     best_unsaved = False
@@ -352,7 +352,8 @@ def _run_on_ray(job: JobConfig, loop_config: dict, ray_address: str | None, call
         torch_config=TorchConfig(backend="nccl" if job.train.use_gpu else "gloo"),
         run_config=RunConfig(
             name=job.name, storage_path=storage_path, storage_filesystem=storage_fs,
-            failure_config=FailureConfig(max_failures=job.train.max_failures),
+            # A controller failure ends the run instead of retrying forever (DESIGN.md).
+            failure_config=FailureConfig(max_failures=job.train.max_failures, controller_failure_limit=1),
             checkpoint_config=CheckpointConfig(num_to_keep=job.train.num_checkpoints_kept),
             callbacks=callbacks or None,
         ),
@@ -397,7 +398,8 @@ def _finalise(job: JobConfig, run_id: str | None, final) -> str | None:
         local_file = Path(final) / ckpt_io.FILENAME
     if run_id and job.tracking.enabled:
         logger = tracking.RunLogger(job.tracking.tracking_uri, run_id)
-        logger.artifact(str(local_file), "checkpoints/final")
+        if job.tracking.log_checkpoints:
+            logger.artifact(str(local_file), "checkpoints/final")
         state = ckpt_io.load(local_file)
         summary = {"step": state["step"], "best_" + VAL_METRIC: state["extra"].get("best")}
         logger.text(json.dumps(summary, indent=2), "checkpoints/final/summary.json")

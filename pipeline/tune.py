@@ -517,11 +517,13 @@ def run_tune(cfg: TuneConfig, resume: bool = False, ray_address: str | None = No
                 from ray.tune.search import ConcurrencyLimiter
                 from ray.tune.search.optuna import OptunaSearch
 
-                search_alg, max_conc = ConcurrencyLimiter(OptunaSearch(seed=cfg.seed), max_concurrent=concurrency), None
+                search_alg = ConcurrencyLimiter(OptunaSearch(seed=cfg.seed), max_concurrent=concurrency)
             else:
                 from ray.tune.search.basic_variant import BasicVariantGenerator
 
-                search_alg, max_conc = BasicVariantGenerator(random_state=cfg.seed), concurrency
+                # Tune ignores TuneConfig.max_concurrent_trials for a generator instance: set it here.
+                search_alg = BasicVariantGenerator(random_state=cfg.seed, max_concurrent=concurrency)
+            max_conc = None
             tuner = tune.Tuner(
                 trainable,
                 param_space={k: d.domain() for k, d in cfg.space.items()},

@@ -12,6 +12,9 @@ job:                            # overrides of the base for every trial (shorter
     checkpoint_every: 20        # a multiple of eval_every; killed trials resume from here
     num_checkpoints_kept: 1
     log_every: 10
+  tracking:
+    log_checkpoints: false      # trials keep their checkpoints in Ray storage; best.yaml is the result
+    log_model: false
 search: optuna                  # optuna (TPE) | random
 seed: 0
 num_samples: 8

@@ -58,6 +58,7 @@ def test_study_runs_reports_and_reuses(tmp_path, tiny_local_dataset, random_teac
     assert "| 8 | ✓ | ✓ | ✓ |" in md and "| Frame(3) |" in md
     assert json.loads((st.out / "tables.json").read_text())["table3"][0]["row"] == "full"
     assert (st.out / "val_curve.png").stat().st_size > 0 and (st.out / "grid.png").stat().st_size > 0
+    assert "## Sanity references" in md and out["sanity"]["constant_depth"]["60"]["abs_rel"] > 0
 
     # One MLflow experiment; every run tagged with its row and seed.
     runs = _runs(st)
