@@ -396,7 +396,7 @@ def run_unit(study: Study, row: RowConfig, seed: int, rerun: bool = False) -> di
     _tag_run(study, run_id, row.name, seed)
     t_train = time.perf_counter() - t0
 
-    val = evaluate_checkpoint(checkpoint, study.windows_url, ev.data.val_split, ev.eval)
+    val = _evaluate_val(checkpoint, study.windows_url, ev)  # same sample cap as the training curve
     test = evaluate_checkpoint(checkpoint, study.windows_url, ev.data.test_split, ev.eval)
     print(test.table(f"{row.label or row.name} (seed {seed}, test)"), flush=True)
     if run_id:
@@ -419,6 +419,16 @@ def run_unit(study: Study, row: RowConfig, seed: int, rerun: bool = False) -> di
     }
     atomic_write_text(study.result_path(row.name, seed), json.dumps(res, indent=2))
     return res
+
+
+def _evaluate_val(checkpoint: str, url: str, ev: JobConfig):
+    from dasp.inference import DepthPredictor
+    from pipeline.evaluate import evaluate_predictions
+    from pipeline.shards.reader import eval_loader
+
+    predictor = DepthPredictor.load(checkpoint, device="cpu")
+    loader = eval_loader(url, split=ev.data.val_split, batch_size=ev.eval.batch_size)
+    return evaluate_predictions(lambda x: predictor(x)[0], loader, ev.eval, max_samples=ev.eval.max_val_samples)
 
 
 def _unit_in_child(cfg_json: str, config_dir: str, row: str, seed: int, rerun: bool) -> dict:
