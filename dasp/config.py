@@ -64,6 +64,10 @@ class LossConfig(StrictModel):
         True, description="Divide L_proj by the mean target depth (see ProjectionConsistencyLoss)."
     )
     ssim_alpha: float = Field(0.85, ge=0, le=1, description="alpha of the photometric loss.")
+    consistency_warmup_steps: int = Field(
+        0, ge=0, description="Ramp lambda_3 and lambda_4 linearly from 0 over these steps (0: off). "
+        "From random weights the consistency terms alone pull depth flat (see SelfSupervisedLoss)."
+    )
     weight_g: float = Field(1.0, ge=0, description="Weight of L_G (Eq. 20) in the G step.")
     weight_d: float = Field(1.0, ge=0, description="Weight of L_D (Eq. 19) in the D step.")
 

@@ -112,6 +112,12 @@ class ViewInputs:
 class SelfSupervisedLoss(nn.Module):
     """L_self (Eq. 6) = l1 * L_p (x) M_s + l2 * L_ds + l3 * L_geom + l4 * L_proj.
 
+    Geometric consistency and 3D projection are both zero for a flat depth map with no
+    motion; measured here, from random weights they pull the depth net to exactly that within
+    ~50 steps (the smoothness term falls to 0), while the photometric term alone keeps
+    structure. ``consistency_warmup_steps`` ramps lambda_3 and lambda_4 in (the paper is silent
+    on it and starts from an ImageNet encoder).
+
     Per pixel, the photometric error is the minimum over source frames (Monodepth2), the
     auto-mask keeps pixels whose warped error beats the unwarped one, and M_s is taken from
     the source frame that won the minimum. The paper is silent on how M_s meets the
@@ -132,8 +138,16 @@ class SelfSupervisedLoss(nn.Module):
         disp = F.interpolate(disp, size, mode="bilinear", align_corners=False)
         return geometry.disp_to_depth(disp, self.min_depth, self.max_depth)[1]
 
-    def forward(self, views: ViewInputs) -> dict[str, torch.Tensor]:
+    def consistency_scale(self, step: int | None) -> float:
+        """Factor on lambda_3 and lambda_4 at ``step`` (linear ramp; 1 without warm-up)."""
+        warm = self.cfg.consistency_warmup_steps
+        if not warm or step is None:
+            return 1.0
+        return min(1.0, step / warm)
+
+    def forward(self, views: ViewInputs, step: int | None = None) -> dict[str, torch.Tensor]:
         cfg = self.cfg
+        ramp = self.consistency_scale(step)
         size = views.target.shape[-2:]
         num_scales = len(views.target_disps)
         terms = {k: views.target.new_zeros(()) for k in ("photo", "smooth", "geom", "proj")}
@@ -173,8 +187,10 @@ class SelfSupervisedLoss(nn.Module):
             num_identity = combined.shape[1] - reprojection.shape[1]
             from_warp = best_idx >= num_identity
             chosen_weight = torch.gather(weights, 1, (best_idx - num_identity).clamp_min(0))
-            photo = best * chosen_weight * from_warp.float()
-            terms["photo"] = terms["photo"] + photo.sum() / from_warp.float().sum().clamp_min(1.0)
+            # As Monodepth2: the mean over all pixels, auto-masked ones contributing their
+            # (gradient-free) identity error, so that masking a pixel is never a reward.
+            photo = torch.where(from_warp, best * chosen_weight, best)
+            terms["photo"] = terms["photo"] + photo.mean()
             disp_full = views.target_disps[scale]
             image_at_scale = F.interpolate(
                 views.target, disp_full.shape[-2:], mode="bilinear", align_corners=False
@@ -188,8 +204,8 @@ class SelfSupervisedLoss(nn.Module):
         total = (
             cfg.lambda_photo * terms["photo"]
             + cfg.lambda_smooth * terms["smooth"]
-            + (cfg.lambda_geom * terms["geom"] if cfg.use_geom else 0.0)
-            + (cfg.lambda_proj * terms["proj"] if cfg.use_proj else 0.0)
+            + (ramp * cfg.lambda_geom * terms["geom"] if cfg.use_geom else 0.0)
+            + (ramp * cfg.lambda_proj * terms["proj"] if cfg.use_proj else 0.0)
         )
         out = {"loss_self": total, "loss_photo": terms["photo"], "loss_smooth": terms["smooth"]}
         if cfg.use_geom:

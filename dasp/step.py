@@ -91,7 +91,7 @@ def predict_window(depth_net, pose_net, frames: torch.Tensor, K3: torch.Tensor, 
     return disps, poses, sources
 
 
-def self_supervised_losses(disps, poses, sources, frames, K3, frame_ids, loss_fn):
+def self_supervised_losses(disps, poses, sources, frames, K3, frame_ids, loss_fn, step=None):
     target = frame_ids.index(0)
     K = geometry.K_to_4x4(K3)
     views = ViewInputs(
@@ -103,7 +103,7 @@ def self_supervised_losses(disps, poses, sources, frames, K3, frame_ids, loss_fn
         K=K,
         inv_K=torch.linalg.inv(K),
     )
-    return loss_fn(views)
+    return loss_fn(views, step=step)
 
 
 def depth_sequence(disps, indices, cfg: MethodConfig) -> torch.Tensor:
@@ -144,6 +144,7 @@ def training_step(
     loss_fn: SelfSupervisedLoss | None = None,
     autocast: contextlib.AbstractContextManager | None = None,
     scaler: torch.amp.GradScaler | None = None,
+    step: int | None = None,
 ) -> dict[str, float]:
     """G step (L_self + weight_g * L_G), then D step (weight_d * L_D) on detached fakes.
 
@@ -164,7 +165,7 @@ def training_step(
     # Geometry (matrix inverse, warping) in float32 regardless of AMP.
     disps32 = [[d.float() for d in per_frame] for per_frame in disps]
     poses32 = [p.float() for p in poses]
-    losses = self_supervised_losses(disps32, poses32, sources, frames, K3, frame_ids, loss_fn)
+    losses = self_supervised_losses(disps32, poses32, sources, frames, K3, frame_ids, loss_fn, step)
     total_g = losses["loss_self"]
     fake = None
     if adversarial:

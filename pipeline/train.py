@@ -189,7 +189,7 @@ def train_loop_per_worker(loop_config: dict) -> None:
         depth_net.train()
         pose_net.train()
         losses = training_step(depth_net, pose_net, discriminator, opt_g, opt_d, batch, prior,
-                               method, loss_fn=loss_fn, autocast=autocast, scaler=scaler)
+                               method, loss_fn=loss_fn, autocast=autocast, scaler=scaler, step=step)
         lr = opt_g.param_groups[0]["lr"]
         scheduler.step()
         progress.data_time += t_data

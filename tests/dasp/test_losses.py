@@ -148,3 +148,17 @@ def test_schedule_warmup_then_step_decay():
     assert seen[0] == pytest.approx(3e-5) and seen[500] == pytest.approx(1e-4)
     assert all(a <= b + 1e-12 for a, b in zip(seen[:500], seen[1:501], strict=False))
     assert not math.isnan(seen[-1])
+
+
+def test_consistency_warmup_ramps_geom_and_proj_in():
+    views = _views()
+    views.source_disps = [[_disp_for_depth(torch.full((2, 1, H, W), 7.0))] * 2]  # inconsistent
+    fn = SelfSupervisedLoss(LossConfig(consistency_warmup_steps=100), 0.1, 100)
+    at0 = fn(views, step=0)
+    assert at0["loss_geom"].item() > 0 and at0["loss_proj"].item() > 0
+    base = 0.7 * at0["loss_photo"] + 0.1 * at0["loss_smooth"]
+    assert at0["loss_self"].item() == pytest.approx(base.item(), rel=1e-5)
+    half = fn(views, step=50)
+    expected = 0.7 * half["loss_photo"] + 0.1 * half["loss_smooth"] + 0.5 * 0.5 * (half["loss_geom"] + half["loss_proj"])
+    assert half["loss_self"].item() == pytest.approx(expected.item(), rel=1e-5)
+    assert fn.consistency_scale(500) == 1.0 and fn.consistency_scale(None) == 1.0
