@@ -13,7 +13,12 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pipeline.study import (  # noqa: E402,F401
-    RowConfig, StudyConfig, load_study_config, main, run_study, write_report,
+    RowConfig,
+    StudyConfig,
+    load_study_config,
+    main,
+    run_study,
+    write_report,
 )
 
 if __name__ == "__main__":

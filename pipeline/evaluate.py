@@ -135,7 +135,6 @@ def evaluate_checkpoint(checkpoint: str, dataset_url: str, split: str = "test",
                         eval_cfg: EvalConfig | None = None, device: str | None = None) -> EvalResult:
     """``dasp eval``: a training checkpoint file/dir or a Monodepth2 folder, on one process."""
     from dasp.inference import DepthPredictor
-
     from pipeline.checkpoint import fetch
 
     eval_cfg = eval_cfg or EvalConfig()

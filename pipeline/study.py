@@ -678,7 +678,7 @@ def tables_markdown(study: Study, tabs: dict, summary: dict) -> str:
     out += ["## Every row (abs_rel @ 60 m)", "",
             "| Row | Stage | Proj | STLM | ASLM | T | seeds | test abs_rel@60 | val abs_rel@60 | s/run |",
             "|---|---|---|---|---|---|---|---|---|---|"]
-    for name, s in summary.items():
+    for s in summary.values():
         test = s["test"].get("60", {}).get("abs_rel", {"mean": None, "n": 0})
         sec = s["seconds_per_run"]
         out.append(f"| {s['label']} | {s['stage']} | {tick(s['proj'])} | {tick(s['stlm'])} | {tick(s['aslm'])} | "
@@ -700,7 +700,7 @@ def plot_val_curves(study: Study, summary: dict, path: Path) -> bool:
     client = mlflow.MlflowClient(study.tracking_uri)
     fig, ax = plt.subplots(figsize=(7, 4.2), dpi=120)
     drawn = False
-    for name, s in summary.items():
+    for s in summary.values():
         histories = []
         for run_id in s["run_ids"]:
             if not run_id:
@@ -789,7 +789,7 @@ def picture_grid(study: Study, results: dict[str, list[dict]], path: Path) -> bo
         with torch.no_grad():
             pred = predictor(images)[0][:, 0].numpy()
         cells = []
-        for p, gt in zip(pred, gts):
+        for p, gt in zip(pred, gts, strict=True):
             p = F.interpolate(torch.from_numpy(p)[None, None], gt.shape, mode="nearest")[0, 0].numpy()
             valid = (gt > ev.eval.min_depth) & (gt < cap)
             scale = np.median(gt[valid]) / max(np.median(p[valid]), 1e-6) if valid.any() else 1.0
@@ -823,7 +823,7 @@ def sanity_checks(study: Study, results: dict[str, list[dict]]) -> dict:
     const = evaluate_predictions(lambda x: torch.ones(x.shape[0], 1, *x.shape[-2:]),
                                  eval_loader(study.windows_url, split=ev.data.test_split, batch_size=8), ev.eval)
     frames = []
-    for i, batch in enumerate(eval_loader(study.windows_url, split=ev.data.test_split, batch_size=4)):
+    for batch in eval_loader(study.windows_url, split=ev.data.test_split, batch_size=4):
         f = batch["frames"]
         frames.append(f[:, f.shape[1] // 2] if f.dim() == 5 else f)
         break

@@ -123,7 +123,7 @@ def test_evaluation_of_perfect_and_scaled_predictors(tiny_local_dataset):
 
     for scale in (1.0, 2.0):
         peek = Peek(eval_loader(tiny_local_dataset, split="test", batch_size=3))
-        result = evaluate_predictions(lambda images: scale * peek.current["depth"], peek, EvalConfig())
+        result = evaluate_predictions(lambda images, s=scale, p=peek: s * p.current["depth"], peek, EvalConfig())
         assert result.count == read_manifest(tiny_local_dataset).counts()[("test", "night")] > 0
         for cap in (40.0, 60.0):
             assert result.metrics[cap]["abs_rel"] == pytest.approx(0.0, abs=1e-6)
