@@ -313,6 +313,13 @@ def train(job: JobConfig, ray_address: str | None = None, parent_run_id: str | N
         else:
             final_dir, metrics = _run_on_ray(job, loop_config, ray_address, callbacks)
         status = "FINISHED"
+    except (SystemExit, KeyboardInterrupt):
+        status = "KILLED"  # stopped from outside (Ctrl-C, or Tune reclaiming a trial)
+        raise
+    except BaseException as err:
+        if run_id:  # the reason, where the user looks first
+            tracking.RunLogger(job.tracking.tracking_uri, run_id).tag("dasp.error", f"{type(err).__name__}: {err}"[:4000])
+        raise
     finally:
         if run_id:
             tracking.RunLogger(job.tracking.tracking_uri, run_id).finish(status)

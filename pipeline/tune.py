@@ -355,6 +355,10 @@ def trial_job(cfg: TuneConfig, base: dict, sample: dict, trial_id: str, trials_s
     data["name"] = f"{cfg.name}-{trial_id}"
     data["train"].update(storage_path=trials_storage, num_workers=cfg.workers_per_trial,
                          use_gpu=cfg.use_gpu, cpus_per_worker=cfg.cpus_per_worker, resume=True)
+    # A trial's checkpoints stay in its Ray storage and best.yaml is the search's product;
+    # copying ~330 MB per trial into MLflow (and pickling a model) only lengthens the
+    # tear-down, during which Tune may already be reclaiming the trial.
+    data.setdefault("tracking", {}).update(log_model=False, log_checkpoints=False)
     return JobConfig.model_validate(data)
 
 
@@ -578,8 +582,10 @@ def _tag_children(rows: list[TrialRow], uri: str, name: str) -> None:
         client.set_tag(r.run_id, "dasp.tune_trial", r.trial_id)
         client.set_tag(r.run_id, "dasp.tune_search", name)
         client.set_tag(r.run_id, "dasp.tune_status", r.status)
-        if client.get_run(r.run_id).info.status == "RUNNING":
-            client.set_terminated(r.run_id, status="KILLED" if r.status == "stopped early" else "FAILED")
+        # Tune may stop a trial's actor during its tear-down, after the last step was reported.
+        if client.get_run(r.run_id).info.status in ("RUNNING", "KILLED"):
+            final = {"stopped early": "KILLED", "completed": "FINISHED"}.get(r.status, "FAILED")
+            client.set_terminated(r.run_id, status=final)
 
 
 def format_table(rows: list[TrialRow], keys: list[str]) -> str:
