@@ -75,6 +75,13 @@ class EvalConfig(StrictModel):
     num_pictures: int = Field(4, ge=0, description="Fixed test frames logged as depth pictures.")
 
 
+def absolute_url(url: str | None, base: str | os.PathLike | None = None) -> str | None:
+    """A local path made absolute against ``base`` (default: the working directory); URLs as they are."""
+    if url is None or "://" in url:
+        return url
+    return str((Path(base or os.getcwd()) / url).resolve())
+
+
 class TrackingConfig(StrictModel):
     """MLflow."""
 
@@ -90,6 +97,14 @@ class TrackingConfig(StrictModel):
         True, description="Copy the final and best checkpoints into MLflow (~330 MB each at ResNet-18)."
     )
     enabled: bool = Field(True, description="Log to MLflow at all.")
+
+    def resolved(self, base: str | os.PathLike | None = None) -> "TrackingConfig":
+        """Absolute sqlite database and artifact paths (Ray workers run elsewhere)."""
+        uri = self.tracking_uri
+        if uri.startswith("sqlite:///") and not uri.startswith("sqlite:////"):
+            uri = "sqlite:///" + absolute_url(uri[len("sqlite:///"):], base)
+        return self.model_copy(update={"tracking_uri": uri,
+                                       "artifact_location": absolute_url(self.artifact_location, base)})
 
 
 class JobConfig(StrictModel):
@@ -108,22 +123,11 @@ class JobConfig(StrictModel):
 
     def resolved(self, base: str | os.PathLike | None = None) -> "JobConfig":
         """A copy whose local paths are absolute: Ray workers run in another directory."""
-        base = Path(base or os.getcwd())
         data = self.model_dump()
-
-        def fix(url):
-            if url is None or "://" in url:
-                return url
-            return str((base / url).resolve())
-
-        data["data"]["windows_url"] = fix(data["data"]["windows_url"])
-        data["data"]["prior_url"] = fix(data["data"]["prior_url"])
-        data["train"]["storage_path"] = fix(data["train"]["storage_path"])
-        uri = data["tracking"]["tracking_uri"]
-        if uri.startswith("sqlite:///") and not uri.startswith("sqlite:////"):
-            data["tracking"]["tracking_uri"] = "sqlite:///" + fix(uri[len("sqlite:///") :])
-        if data["tracking"]["artifact_location"]:
-            data["tracking"]["artifact_location"] = fix(data["tracking"]["artifact_location"])
+        for key in ("windows_url", "prior_url"):
+            data["data"][key] = absolute_url(data["data"][key], base)
+        data["train"]["storage_path"] = absolute_url(data["train"]["storage_path"], base)
+        data["tracking"] = self.tracking.resolved(base).model_dump()
         return JobConfig.model_validate(data)
 
 

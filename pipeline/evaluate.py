@@ -17,10 +17,13 @@ import torch.nn.functional as F
 
 from dasp.config import MethodConfig
 from dasp.geometry import disp_to_depth
-from dasp.metrics import compute_depth_metrics, format_metrics_table
+from dasp.metrics import (
+    METRIC_NAMES,
+    MetricAccumulator,
+    compute_depth_metrics,
+    format_metrics_table,
+)
 from pipeline.config import EvalConfig
-
-METRIC_NAMES = ["abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3"]
 
 
 @dataclass
@@ -56,8 +59,8 @@ def evaluate_predictions(
 ) -> EvalResult:
     """Score ``predict(images B3HW) -> depth B1hw`` on a loader of test windows with GT depth."""
     caps = list(eval_cfg.caps)
-    sums = torch.zeros(len(caps), len(METRIC_NAMES), dtype=torch.float64)
-    count = torch.zeros(1, dtype=torch.float64)
+    per_cap = {cap: MetricAccumulator() for cap in caps}
+    count = 0
     pictures, keys = [], []
     for batch in loader:
         if "depth" not in batch:
@@ -67,26 +70,24 @@ def evaluate_predictions(
         pred = predict(images).float().cpu()
         gt_all = batch["depth"].float()
         for i in range(pred.shape[0]):
-            if max_samples is not None and count.item() >= max_samples:
+            if max_samples is not None and count >= max_samples:
                 break
             gt = gt_all[i, 0]
             p = F.interpolate(pred[i : i + 1], gt.shape, mode="nearest")[0, 0]
-            for c, cap in enumerate(caps):
-                m = compute_depth_metrics(gt.numpy(), p.numpy(), eval_cfg.min_depth, cap)
-                sums[c] += torch.tensor([m[n] for n in METRIC_NAMES], dtype=torch.float64)
+            for cap in caps:
+                per_cap[cap].add(compute_depth_metrics(gt.numpy(), p.numpy(), eval_cfg.min_depth, cap))
             count += 1
             keys.append(batch["key"][i])
             if len(pictures) < num_pictures:
                 pictures.append((target[i].cpu(), p, gt))
-        if max_samples is not None and count.item() >= max_samples:
+        if max_samples is not None and count >= max_samples:
             break
     if all_reduce is not None:
-        packed = torch.cat([sums.flatten(), count])
-        packed = all_reduce(packed)
-        sums, count = packed[:-1].view_as(sums), packed[-1:]
-    n = max(count.item(), 1.0)
-    metrics = {cap: {name: float(sums[c, j] / n) for j, name in enumerate(METRIC_NAMES)} for c, cap in enumerate(caps)}
-    return EvalResult(metrics, int(count.item()), _picture_sheet(pictures, max(caps)) if pictures else None, keys)
+        per_cap = {cap: MetricAccumulator.from_tensor(all_reduce(acc.to_tensor())) for cap, acc in per_cap.items()}
+    count = per_cap[caps[0]].count
+    # An empty split scores zeros rather than raising, as before (callers check ``count``).
+    metrics = {cap: acc.mean() if acc.count else dict.fromkeys(METRIC_NAMES, 0.0) for cap, acc in per_cap.items()}
+    return EvalResult(metrics, count, _picture_sheet(pictures, max(caps)) if pictures else None, keys)
 
 
 def _picture_sheet(pictures, max_depth: float) -> np.ndarray:

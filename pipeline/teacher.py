@@ -25,7 +25,7 @@ from pydantic import Field
 
 from dasp.config import StrictModel
 from pipeline import storage, tracking
-from pipeline.config import TrackingConfig, load_config
+from pipeline.config import TrackingConfig, absolute_url, load_config
 from pipeline.shards.manifest_hash import manifest_sha256
 from pipeline.shards.reader import ReaderConfig, decode_window, iter_tar_samples, read_manifest
 from pipeline.shards.schema import Manifest, ShardInfo
@@ -58,14 +58,8 @@ class TeacherConfig(StrictModel):
 
     def resolved(self) -> "TeacherConfig":
         """Absolute local paths: Ray actors run in other working directories."""
-        d = self.model_dump()
-        for key in ("windows_url", "checkpoint", "out_url"):
-            if "://" not in d[key]:
-                d[key] = str(Path(d[key]).resolve())
-        uri = d["tracking"]["tracking_uri"]
-        if uri.startswith("sqlite:///") and not uri.startswith("sqlite:////"):
-            d["tracking"]["tracking_uri"] = "sqlite:///" + str(Path(uri[len("sqlite:///"):]).resolve())
-        return TeacherConfig.model_validate(d)
+        update = {key: absolute_url(getattr(self, key)) for key in ("windows_url", "checkpoint", "out_url")}
+        return self.model_copy(update={**update, "tracking": self.tracking.resolved()})
 
 
 def load_teacher_config(path=None, overrides=None, extra=None) -> TeacherConfig:

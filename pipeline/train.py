@@ -111,12 +111,18 @@ class Progress:
     data_time: float = 0.0
     step_time: float = 0.0
 
+    def samples_per_s(self, step: int) -> float:
+        done = step + 1 - self.start_step
+        return done * self.batch_size * self.world / max(time.perf_counter() - self.t_start, 1e-9)
+
+    def data_wait_frac(self) -> float:
+        return self.data_time / max(self.step_time, 1e-9)
+
     def line(self, stage: str, step: int, losses: dict, lr: float) -> str:
         elapsed = time.perf_counter() - self.t_start
-        done = step + 1 - self.start_step
-        rate = done * self.batch_size * self.world / max(elapsed, 1e-9)
-        eta = (self.total - step - 1) * elapsed / max(done, 1)
-        wait = 100 * self.data_time / max(self.step_time, 1e-9)
+        rate = self.samples_per_s(step)
+        eta = (self.total - step - 1) * elapsed / max(step + 1 - self.start_step, 1)
+        wait = 100 * self.data_wait_frac()
         terms = " ".join(f"{k.removeprefix('loss_')}={v:.4f}" for k, v in losses.items() if k.startswith("loss_"))
         return (f"[{stage}] step {step + 1}/{self.total} | {terms} | lr {lr:.2e} | "
                 f"{rate:.1f} samples/s | data wait {wait:.0f}% | ETA {eta:.0f}s")
@@ -205,9 +211,8 @@ def train_loop_per_worker(loop_config: dict) -> None:
                 print(progress.line(job.stage, step, losses, lr), flush=True)
             logger.metrics({f"train/{k}": v for k, v in losses.items()} | {
                 "train/lr": lr,
-                "train/samples_per_s": progress.total and (step + 1 - start_step) * bs * world
-                / max(time.perf_counter() - progress.t_start, 1e-9),
-                "train/data_wait_frac": progress.data_time / max(progress.step_time, 1e-9),
+                "train/samples_per_s": progress.samples_per_s(step),
+                "train/data_wait_frac": progress.data_wait_frac(),
             }, step=step + 1)
 
         is_last = step + 1 == steps

@@ -654,30 +654,9 @@ def train_loader(
     """Endless, resampled, shuffled window batches; exactly ``steps_per_epoch`` per epoch
     on every rank (see the module docstring for rank discovery)."""
     cfg = reader_cfg or ReaderConfig()
-    if batch_size < 1 or steps_per_epoch < 1:
-        raise ValueError("batch_size and steps_per_epoch must be >= 1")
-    storage.register_s3_gopen()
-    manifest = read_manifest(dataset_url)
-    if manifest.kind != "windows":
-        raise DatasetError(f"{dataset_url} holds {manifest.kind}, not windows")
-    selected = select_shards(dataset_url, manifest, split, domain)
-    _require(selected, dataset_url, split, domain)
-    nw = _resolve_workers(num_workers, cfg)
-    state = _State(cfg)
-    pipeline, resampler = _train_pipeline(
-        [u for u, _ in selected],
-        {u: s.num_samples for u, s in selected},
-        state,
-        functools.partial(decode_window, cfg=cfg),
-        collate_windows,
-        batch_size,
-        steps_per_epoch,
-        seed,
-        rank,
-        world_size,
-        nw,
-    )
-    return TrainLoader(pipeline, state, nw, _identity, steps_per_epoch, resampler)
+    return _train_loader(dataset_url, "windows", split, domain, functools.partial(decode_window, cfg=cfg),
+                         collate_windows, _identity, batch_size, steps_per_epoch, cfg, seed, num_workers,
+                         rank, world_size)
 
 
 def prior_train_loader(
@@ -696,20 +675,30 @@ def prior_train_loader(
     """Endless batches of teacher priors, ``B x T x 1 x H x W`` float32 (T = num_frames,
     a centred sub-window of the stored frames; None = all stored frames)."""
     cfg = reader_cfg or ReaderConfig()
+    return _train_loader(prior_url, "priors", split, domain,
+                         functools.partial(decode_prior, cfg=cfg, num_frames=num_frames), collate_priors,
+                         _prior_output, batch_size, steps_per_epoch, cfg, seed, num_workers, rank, world_size)
+
+
+def _train_loader(dataset_url, kind, split, domain, decode, collate, output, batch_size, steps_per_epoch,
+                  cfg, seed, num_workers, rank, world_size) -> TrainLoader:
+    """The endless, rank-balanced loader shared by windows and priors."""
+    if batch_size < 1 or steps_per_epoch < 1:
+        raise ValueError("batch_size and steps_per_epoch must be >= 1")
     storage.register_s3_gopen()
-    manifest = read_manifest(prior_url)
-    if manifest.kind != "priors":
-        raise DatasetError(f"{prior_url} holds {manifest.kind}, not priors")
-    selected = select_shards(prior_url, manifest, split, domain)
-    _require(selected, prior_url, split, domain)
+    manifest = read_manifest(dataset_url)
+    if manifest.kind != kind:
+        raise DatasetError(f"{dataset_url} holds {manifest.kind}, not {kind}")
+    selected = select_shards(dataset_url, manifest, split, domain)
+    _require(selected, dataset_url, split, domain)
     nw = _resolve_workers(num_workers, cfg)
     state = _State(cfg)
     pipeline, resampler = _train_pipeline(
         [u for u, _ in selected],
         {u: s.num_samples for u, s in selected},
         state,
-        functools.partial(decode_prior, cfg=cfg, num_frames=num_frames),
-        collate_priors,
+        decode,
+        collate,
         batch_size,
         steps_per_epoch,
         seed,
@@ -717,7 +706,7 @@ def prior_train_loader(
         world_size,
         nw,
     )
-    return TrainLoader(pipeline, state, nw, _prior_output, steps_per_epoch, resampler)
+    return TrainLoader(pipeline, state, nw, output, steps_per_epoch, resampler)
 
 
 def _identity(batch):
