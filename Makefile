@@ -34,6 +34,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_data.py
 	$(PY) benchmarks/bench_train.py
 	$(PY) benchmarks/bench_teacher.py
+	$(PY) benchmarks/bench_tune.py
 
 clean-demo:
 	rm -rf demo_runs

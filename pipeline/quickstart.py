@@ -23,7 +23,7 @@ from pipeline.config import JobConfig, load_config
 
 
 class QuickstartConfig(StrictModel):
-    """Sizes chosen for a 2-core laptop: about 10 minutes in all (``--tiny``: about a minute)."""
+    """Sizes chosen for a 2-core laptop: 12 minutes measured here (``--tiny``: 2-4 minutes, mostly Ray start-up)."""
 
     root: str = Field("demo_runs", description="Local folder for runs, checkpoints and the MLflow store.")
     data_root: str | None = Field(

@@ -7,7 +7,7 @@ import sys
 
 def register(sub) -> None:
     p = sub.add_parser("quickstart", help="Data, teacher, priors, DASP, baseline and evaluation, locally.")
-    p.add_argument("--tiny", action="store_true", help="The same chain at toy sizes (about a minute).")
+    p.add_argument("--tiny", action="store_true", help="The same chain at toy sizes (a few minutes, mostly Ray start-up).")
     p.add_argument("--fresh", action="store_true", help="Delete the root folder first; reuse nothing.")
     p.add_argument("--config", help="YAML of QuickstartConfig keys.")
     p.add_argument("overrides", nargs="*", help="key=value, e.g. root=/tmp/demo steps=300")
