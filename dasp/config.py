@@ -23,8 +23,9 @@ class ModelConfig(StrictModel):
     num_layers: Literal[18, 50] = Field(18, description="ResNet depth of both encoders.")
     imagenet_weights: str | None = Field(
         None,
-        description="Local path of torchvision ImageNet weights for the encoders; None starts "
-        "from random weights. Nothing is downloaded at run time.",
+        description="ImageNet weights for both encoders: a torchvision weight name (IMAGENET1K_V1, "
+        "downloaded once into torch.hub's cache), a local .pth file, or an s3:// URL (fetched by the "
+        "pipeline); None starts from random weights.",
     )
     height: int = Field(192, description="Training image height (pixels); divisible by 32.")
     width: int = Field(640, description="Training image width (pixels); divisible by 32.")
@@ -34,6 +35,18 @@ class ModelConfig(StrictModel):
         [-1, 0, 1], description="Frames of a training window relative to the target 0."
     )
     num_scales: int = Field(4, description="Decoder output scales used by the losses.")
+    pose_translation_scale: float = Field(
+        0.01, gt=0,
+        description="Factor on the pose decoder's translation output (Monodepth2: 0.01, as for "
+        "rotation). With loss.lambda_velocity the translation is metric (0.5 m a frame on the "
+        "synthetic world), which Adam reaches ~100x sooner from a factor of 1 (docs/learning.md).",
+    )
+    init_depth: float | None = Field(
+        None, gt=0,
+        description="Initialise the disparity convs' bias so that a fresh net predicts about this "
+        "depth (metres); None keeps PyTorch's init (sigmoid 0.5, ~2 x min_depth). Useful with "
+        "loss.lambda_velocity, whose metric scale needs depths of metres from step 0.",
+    )
 
     @field_validator("height", "width")
     @classmethod
@@ -68,8 +81,35 @@ class LossConfig(StrictModel):
         0, ge=0, description="Ramp lambda_3 and lambda_4 linearly from 0 over these steps (0: off). "
         "From random weights the consistency terms alone pull depth flat (see SelfSupervisedLoss)."
     )
+    lambda_velocity: float = Field(
+        0.0, ge=0,
+        description="Weak scale supervision from known ego-motion (packnet-sfm's velocity loss, "
+        "weight 0.1 there): | ||t_pred|| - ||t_gt|| | per source frame. Not in the paper; 0 is off. "
+        "Needs windows that carry GT poses; gives metric-scale depth.",
+    )
+    velocity_target: Literal["norm", "vector"] = Field(
+        "norm",
+        description="What lambda_velocity ties to the GT ego-motion: the translation's length "
+        "(packnet-sfm) or the whole translation vector (its direction too).",
+    )
+    baseline_loss: Literal["monodepth2", "dasp"] = Field(
+        "monodepth2",
+        description="L_self of the stages without a discriminator (the day teacher and the night "
+        "baseline): Monodepth2's own (MONODEPTH2_LOSS), as the paper's teacher and 'Monodepth2' row, "
+        "or DASP's full L_self with the weights above.",
+    )
     weight_g: float = Field(1.0, ge=0, description="Weight of L_G (Eq. 20) in the G step.")
     weight_d: float = Field(1.0, ge=0, description="Weight of L_D (Eq. 19) in the D step.")
+
+
+MONODEPTH2_LOSS = {"lambda_photo": 1.0, "lambda_smooth": 1e-3, "use_geom": False, "use_proj": False}
+"""Monodepth2's own L_self (photometric + 1e-3 x smoothness, auto-mask, min reprojection):
+the loss of the paper's day teacher ("another Monodepth2") and of its "Monodepth2" row."""
+
+
+def monodepth2_loss(loss: LossConfig) -> LossConfig:
+    """``loss`` with Monodepth2's terms and weights (:data:`MONODEPTH2_LOSS`); other knobs kept."""
+    return loss.model_copy(update=MONODEPTH2_LOSS)
 
 
 class DiscriminatorConfig(StrictModel):
@@ -94,7 +134,10 @@ class DiscriminatorConfig(StrictModel):
 class OptimConfig(StrictModel):
     """Adam with the paper's schedule: warm-up 3e-5 -> 1e-4 over 500 iterations, halved at epoch 15."""
 
-    batch_size: int = Field(8, ge=1, description="Windows per step per worker.")
+    batch_size: int = Field(
+        8, ge=1, description="Global batch: windows per step over all workers (the paper's 8); "
+        "each of train.num_workers workers takes batch_size / num_workers."
+    )
     epochs: int = Field(50, ge=1, description="Training epochs.")
     lr_start: float = Field(3e-5, gt=0, description="Learning rate at step 0.")
     lr_peak: float = Field(1e-4, gt=0, description="Learning rate after warm-up.")
@@ -107,6 +150,18 @@ class OptimConfig(StrictModel):
     grad_clip: float | None = Field(None, description="Max gradient norm; None disables clipping.")
 
 
+class AugmentConfig(StrictModel):
+    """Monodepth2's training augmentation (dasp.augment); on by default, as Monodepth2 trains."""
+
+    enabled: bool = Field(True, description="Augment training windows (and flip the priors).")
+    flip_probability: float = Field(0.5, ge=0, le=1, description="Chance of a horizontal flip per window.")
+    jitter_probability: float = Field(0.5, ge=0, le=1, description="Chance of colour jitter per window.")
+    brightness: float = Field(0.2, ge=0, le=1, description="Brightness factor drawn in 1 +- this.")
+    contrast: float = Field(0.2, ge=0, le=1, description="Contrast factor drawn in 1 +- this.")
+    saturation: float = Field(0.2, ge=0, le=1, description="Saturation factor drawn in 1 +- this.")
+    hue: float = Field(0.1, ge=0, le=0.5, description="Hue shift drawn in +- this.")
+
+
 class MethodConfig(StrictModel):
     """The whole DASP method."""
 
@@ -114,3 +169,4 @@ class MethodConfig(StrictModel):
     loss: LossConfig = LossConfig()
     discriminator: DiscriminatorConfig = DiscriminatorConfig()
     optim: OptimConfig = OptimConfig()
+    augment: AugmentConfig = AugmentConfig()

@@ -161,7 +161,7 @@ class WarpResult(NamedTuple):
 
 def warp(
     src_img: torch.Tensor,
-    src_depth: torch.Tensor,
+    src_depth: torch.Tensor | None,
     tgt_depth: torch.Tensor,
     K: torch.Tensor,
     inv_K: torch.Tensor,
@@ -172,6 +172,7 @@ def warp(
     ``src_img`` B x C x H x W, ``src_depth`` and ``tgt_depth`` B x 1 x H x W, ``K`` and
     ``inv_K`` B x 3 x 3 or B x 4 x 4 at this resolution, ``T_t2s`` B x 4 x 4.
     Images are sampled with border padding (Monodepth2); the mask marks samples outside.
+    ``src_depth`` None (no loss needs it) leaves ``sampled_depth`` and ``points_src_cam`` None.
     """
     b, _, h, w = tgt_depth.shape
     K4, inv_K4 = K_to_4x4(K), K_to_4x4(inv_K)
@@ -184,9 +185,11 @@ def warp(
     grid = pixels_to_grid(pix, h, w)
 
     image = F.grid_sample(src_img, grid, mode="bilinear", padding_mode="border", align_corners=True)
-    sampled_depth = F.grid_sample(
-        src_depth, grid, mode="bilinear", padding_mode="border", align_corners=True
-    )
+    sampled_depth = None
+    if src_depth is not None:
+        sampled_depth = F.grid_sample(
+            src_depth, grid, mode="bilinear", padding_mode="border", align_corners=True
+        )
 
     # Inside the image, with a tolerance of 1e-3 px so that rounding at the border
     # (an identity warp lands exactly on it) does not drop the edge pixels.
@@ -201,15 +204,17 @@ def warp(
     valid = (inside & (computed_depth > _EPS)).to(tgt_depth.dtype)
 
     # p_hat_s is the continuous reprojected pixel; lift it with the depth sampled there (Eq. L_proj).
-    pix_h = torch.cat([pix.reshape(b, 2, -1), torch.ones_like(pix[:, :1].reshape(b, 1, -1))], 1)
-    points_src = inv_K4[:, :3, :3] @ pix_h * sampled_depth.reshape(b, 1, -1)
+    points_src = None
+    if sampled_depth is not None:
+        pix_h = torch.cat([pix.reshape(b, 2, -1), torch.ones_like(pix[:, :1].reshape(b, 1, -1))], 1)
+        points_src = (inv_K4[:, :3, :3] @ pix_h * sampled_depth.reshape(b, 1, -1)).reshape(b, 3, h, w)
 
     return WarpResult(
         image=image,
         sampled_depth=sampled_depth,
         computed_depth=computed_depth,
         valid_mask=valid,
-        points_src_cam=points_src.reshape(b, 3, h, w),
+        points_src_cam=points_src,
         points_tgt_in_src=points_in_src.reshape(b, 3, h, w),
         grid=grid,
     )

@@ -86,6 +86,33 @@ class ProjectionConsistencyLoss(nn.Module):
         return (dist * valid).sum() / valid.sum().clamp_min(1.0)
 
 
+class VelocityLoss(nn.Module):
+    """Weak scale supervision from known ego-motion (packnet-sfm's velocity loss; not in the paper).
+
+    mean over sources of | ||t_pred|| - ||t_gt|| | (``target="norm"``), or of ||t_pred - t_gt||
+    (``"vector"``, direction too), with t the translation of T_t->s. Photometric
+    and geometric terms are blind to the joint scale of depth and pose; this term fixes it to
+    the metric one, so depth comes out in metres and cannot shrink to fake parallax.
+    """
+
+    def __init__(self, target: str = "norm"):
+        super().__init__()
+        if target not in ("norm", "vector"):
+            raise ValueError(f"velocity target must be 'norm' or 'vector', got {target!r}")
+        self.target = target
+
+    def forward(self, poses: list[torch.Tensor], gt_poses: list[torch.Tensor]) -> torch.Tensor:
+        """poses, gt_poses: T_t->s per source, each B x 4 x 4."""
+        terms = []
+        for p, g in zip(poses, gt_poses, strict=True):
+            t, t_gt = p[:, :3, 3], g[:, :3, 3]
+            if self.target == "norm":
+                terms.append((t.norm(dim=1) - t_gt.norm(dim=1)).abs().mean())
+            else:
+                terms.append((t - t_gt).norm(dim=1).mean())
+        return torch.stack(terms).mean()
+
+
 def lsgan_d_loss(real_logits: torch.Tensor, fake_logits: torch.Tensor) -> torch.Tensor:
     """L_D (Eq. 19): 1/2 E[(D(day) - 1)^2] + 1/2 E[D(night)^2]."""
     return 0.5 * ((real_logits - 1) ** 2).mean() + 0.5 * (fake_logits**2).mean()
@@ -103,7 +130,7 @@ class ViewInputs:
     target: torch.Tensor  # B x 3 x H x W
     sources: list[torch.Tensor]  # each B x 3 x H x W
     target_disps: list[torch.Tensor]  # one per scale, B x 1 x h x w, finest first
-    source_disps: list[list[torch.Tensor]]  # [source][scale]
+    source_disps: list[list[torch.Tensor]] | None  # [source][scale]; None when no loss needs them
     poses: list[torch.Tensor]  # T_t->s per source, B x 4 x 4
     K: torch.Tensor  # B x 4 x 4
     inv_K: torch.Tensor  # B x 4 x 4
@@ -111,6 +138,9 @@ class ViewInputs:
 
 class SelfSupervisedLoss(nn.Module):
     """L_self (Eq. 6) = l1 * L_p (x) M_s + l2 * L_ds + l3 * L_geom + l4 * L_proj.
+
+    Source-frame depth is used only by L_geom (with M_s) and L_proj; with both off (Monodepth2's
+    loss) ``source_disps`` may be None.
 
     Geometric consistency and 3D projection are both zero for a flat depth map with no
     motion; measured here, from random weights they pull the depth net to exactly that within
@@ -155,7 +185,9 @@ class SelfSupervisedLoss(nn.Module):
             target_depth = self._depth(views.target_disps[scale], size)
             errors, masks, geoms, projs, valids = [], [], [], [], []
             for src_idx, source in enumerate(views.sources):
-                source_depth = self._depth(views.source_disps[src_idx][scale], size)
+                source_depth = None
+                if cfg.use_geom or cfg.use_proj:
+                    source_depth = self._depth(views.source_disps[src_idx][scale], size)
                 warped = geometry.warp(
                     source, source_depth, target_depth, views.K, views.inv_K, views.poses[src_idx]
                 )

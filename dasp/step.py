@@ -15,7 +15,7 @@ from torch import nn
 
 from dasp import geometry
 from dasp.config import MethodConfig
-from dasp.losses import SelfSupervisedLoss, ViewInputs, lsgan_d_loss, lsgan_g_loss
+from dasp.losses import SelfSupervisedLoss, VelocityLoss, ViewInputs, lsgan_d_loss, lsgan_g_loss
 from dasp.nets.discriminator import Discriminator, normalize_depth_sequence
 
 
@@ -50,7 +50,9 @@ def build_models(cfg: MethodConfig, with_discriminator: bool | None = None):
     from dasp.nets.depth_net import DepthNet, PoseNet
 
     depth_net = DepthNet.create(cfg.model.num_layers, weights_path=cfg.model.imagenet_weights)
-    pose_net = PoseNet.create(cfg.model.num_layers, weights_path=cfg.model.imagenet_weights)
+    if cfg.model.init_depth is not None:
+        depth_net.decoder.init_depth(cfg.model.init_depth, cfg.model.min_depth, cfg.model.max_depth)
+    pose_net = PoseNet.from_config(cfg.model)
     use_d = cfg.discriminator.enabled if with_discriminator is None else with_discriminator
     discriminator = Discriminator(cfg.discriminator) if use_d else None
     return depth_net, pose_net, discriminator
@@ -67,16 +69,34 @@ def build_optimizers(depth_net, pose_net, discriminator, cfg: MethodConfig):
     return opt_g, opt_d
 
 
-def predict_window(depth_net, pose_net, frames: torch.Tensor, K3: torch.Tensor, frame_ids: list[int]):
-    """Disparities for all frames and T_t->s for every source, batched.
+def depth_frame_indices(cfg: MethodConfig, adversarial: bool) -> list[int]:
+    """Indices into ``frame_ids`` whose depth some loss needs: the target always; every frame
+    for L_geom / L_proj; the discriminator's T frames for L_G. Monodepth2's loss needs only
+    the target's, which makes its step about 1.5x faster on a 3-frame window."""
+    frame_ids = cfg.model.frame_ids
+    if cfg.loss.use_geom or cfg.loss.use_proj:
+        return list(range(len(frame_ids)))
+    needed = {frame_ids.index(0)}
+    if adversarial:
+        needed.update(temporal_indices(frame_ids, cfg.discriminator.num_frames))
+    return sorted(needed)
 
-    frames: B x F x 3 x H x W. Returns (disps[frame][scale], poses[source], source_indices).
+
+def predict_window(depth_net, pose_net, frames: torch.Tensor, K3: torch.Tensor, frame_ids: list[int],
+                   depth_frames: list[int] | None = None):
+    """Disparities for the ``depth_frames`` (default: all) and T_t->s for every source, batched.
+
+    frames: B x F x 3 x H x W. Returns (disps[frame][scale], poses[source], source_indices);
+    ``disps[i]`` is None for a frame outside ``depth_frames``.
     """
     b, f = frames.shape[:2]
     target = frame_ids.index(0)
-    flat = frames.flatten(0, 1)
+    chosen = list(range(f)) if depth_frames is None else list(depth_frames)
+    flat = frames[:, chosen].flatten(0, 1)
     disps_flat = depth_net(flat)
-    disps = [[d.unflatten(0, (b, f))[:, i] for d in disps_flat] for i in range(f)]
+    disps: list = [None] * f
+    for j, i in enumerate(chosen):
+        disps[i] = [d.unflatten(0, (b, len(chosen)))[:, j] for d in disps_flat]
     sources = [i for i in range(f) if i != target]
     # Monodepth2 order: the pose net always sees the temporally earlier frame first.
     first = torch.cat([frames[:, min(i, target)] for i in sources])
@@ -98,7 +118,7 @@ def self_supervised_losses(disps, poses, sources, frames, K3, frame_ids, loss_fn
         target=frames[:, target],
         sources=[frames[:, i] for i in sources],
         target_disps=disps[target],
-        source_disps=[disps[i] for i in sources],
+        source_disps=[disps[i] for i in sources] if all(disps[i] is not None for i in sources) else None,
         poses=poses,
         K=K,
         inv_K=torch.linalg.inv(K),
@@ -148,7 +168,9 @@ def training_step(
 ) -> dict[str, float]:
     """G step (L_self + weight_g * L_G), then D step (weight_d * L_D) on detached fakes.
 
-    batch: {"frames": B x F x 3 x H x W in [0, 1], "K": B x 3 x 3}; prior: B x T x 1 x H x W
+    batch: {"frames": B x F x 3 x H x W in [0, 1], "K": B x 3 x 3, optional "frames_aug" (the
+    jittered net input of dasp.augment), and with
+    loss.lambda_velocity "pose_gt": B x F x 4 x 4 GT T_t->s per frame}; prior: B x T x 1 x H x W
     teacher depth, or None when there is no adversarial branch (stages day, night_baseline).
     During the G step D's parameters do not require grad and D is called unwrapped, so D
     receives no gradient and DDP sees no D forward without a backward.
@@ -161,12 +183,25 @@ def training_step(
     d_inner = unwrap(discriminator)
 
     with autocast:
-        disps, poses, sources = predict_window(depth_net, pose_net, frames, K3, frame_ids)
+        # The nets see the colour-jittered frames where there are some; the losses the plain ones.
+        disps, poses, sources = predict_window(
+            depth_net, pose_net, batch.get("frames_aug", frames), K3, frame_ids,
+            depth_frame_indices(cfg, adversarial),
+        )
     # Geometry (matrix inverse, warping) in float32 regardless of AMP.
-    disps32 = [[d.float() for d in per_frame] for per_frame in disps]
+    disps32 = [None if per_frame is None else [d.float() for d in per_frame] for per_frame in disps]
     poses32 = [p.float() for p in poses]
     losses = self_supervised_losses(disps32, poses32, sources, frames, K3, frame_ids, loss_fn, step)
     total_g = losses["loss_self"]
+    if cfg.loss.lambda_velocity > 0:
+        if "pose_gt" not in batch:
+            raise ValueError(
+                "loss.lambda_velocity > 0 needs GT ego-motion: windows whose json carries 'poses' "
+                "(batch key 'pose_gt'); set loss.lambda_velocity: 0 for data without it"
+            )
+        gt = batch["pose_gt"].float()
+        losses["loss_velocity"] = VelocityLoss(cfg.loss.velocity_target)(poses32, [gt[:, i] for i in sources])
+        total_g = total_g + cfg.loss.lambda_velocity * losses["loss_velocity"]
     fake = None
     if adversarial:
         indices = temporal_indices(frame_ids, cfg.discriminator.num_frames)

@@ -33,6 +33,9 @@ class DataConfig(StrictModel):
     train_split: str = Field("train", description="Split trained on.")
     val_split: str = Field("val", description="Split evaluated during training.")
     test_split: str = Field("test", description="Split of the final evaluation.")
+    val_domain: Literal["day", "night"] | None = Field(
+        None, description="Domain validated during training; None: the stage's own (day for the teacher)."
+    )
     loader_workers: int = Field(1, ge=0, description="DataLoader worker processes per rank.")
     reader: ReaderConfig = Field(default_factory=ReaderConfig, description="Decoding and error policy.")
 

@@ -15,6 +15,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from dasp import health
 from dasp.config import MethodConfig
 from dasp.geometry import disp_to_depth
 from dasp.metrics import (
@@ -32,9 +33,15 @@ class EvalResult:
     count: int
     picture: np.ndarray | None = None  # image | prediction | GT contact sheet (uint8)
     keys: list[str] = field(default_factory=list)
+    health: dict[str, float] = field(default_factory=dict)  # dasp.health signals, mean over images
 
     def flat_metrics(self, prefix: str = "") -> dict[str, float]:
-        return {f"{prefix}{name}_{cap:g}": value for cap, m in self.metrics.items() for name, value in m.items()}
+        flat = {f"{prefix}{name}_{cap:g}": value for cap, m in self.metrics.items() for name, value in m.items()}
+        return flat | {f"{prefix}{name}": value for name, value in self.health.items()}
+
+    def collapse(self) -> str | None:
+        """'flat' or 'saturated' when the predicted depth has collapsed (dasp.health), else None."""
+        return health.collapse_reason(self.health) if self.health else None
 
     def table(self, title: str = "") -> str:
         return format_metrics_table({f"{cap:g}": m for cap, m in self.metrics.items()}, method=title or "model")
@@ -55,11 +62,18 @@ def predict_depth(depth_net, images: torch.Tensor, method: MethodConfig) -> torc
 @torch.no_grad()
 def evaluate_predictions(
     predict, loader, eval_cfg: EvalConfig, max_samples: int | None = None, num_pictures: int = 0,
-    all_reduce=None, device=None,
+    all_reduce=None, device=None, depth_range: tuple[float, float] | None = None,
 ) -> EvalResult:
-    """Score ``predict(images B3HW) -> depth B1hw`` on a loader of test windows with GT depth."""
+    """Score ``predict(images B3HW) -> depth B1hw`` on a loader of test windows with GT depth.
+
+    Beside the metrics, the learning-health signals of :mod:`dasp.health` per image, averaged:
+    spread, log_corr and each cap's constant-predictor abs_rel; with ``depth_range`` (the
+    net's min/max depth) also the share of saturated sigmoid disparity."""
     caps = list(eval_cfg.caps)
     per_cap = {cap: MetricAccumulator() for cap in caps}
+    names = ["spread", "log_corr"] + [f"const_abs_rel_{cap:g}" for cap in caps]
+    names += ["saturated"] if depth_range else []
+    signals = MetricAccumulator(names)
     count = 0
     pictures, keys = [], []
     for batch in loader:
@@ -74,8 +88,16 @@ def evaluate_predictions(
                 break
             gt = gt_all[i, 0]
             p = F.interpolate(pred[i : i + 1], gt.shape, mode="nearest")[0, 0]
+            gt_np, p_np = gt.numpy(), p.numpy()
             for cap in caps:
-                per_cap[cap].add(compute_depth_metrics(gt.numpy(), p.numpy(), eval_cfg.min_depth, cap))
+                per_cap[cap].add(compute_depth_metrics(gt_np, p_np, eval_cfg.min_depth, cap))
+            image = {"spread": health.depth_spread(p_np[None]),
+                     "log_corr": health.log_correlation(p_np[None], gt_np[None], eval_cfg.min_depth, max(caps))}
+            image |= {f"const_abs_rel_{cap:g}": health.constant_abs_rel(gt_np[None], eval_cfg.min_depth, cap)
+                      for cap in caps}
+            if depth_range:
+                image["saturated"] = health.saturated_share(health.sigmoid_of_depth(pred[i], *depth_range))
+            signals.add(image)
             count += 1
             keys.append(batch["key"][i])
             if len(pictures) < num_pictures:
@@ -84,10 +106,12 @@ def evaluate_predictions(
             break
     if all_reduce is not None:
         per_cap = {cap: MetricAccumulator.from_tensor(all_reduce(acc.to_tensor())) for cap, acc in per_cap.items()}
+        signals = MetricAccumulator.from_tensor(all_reduce(signals.to_tensor()), names)
     count = per_cap[caps[0]].count
     # An empty split scores zeros rather than raising, as before (callers check ``count``).
     metrics = {cap: acc.mean() if acc.count else dict.fromkeys(METRIC_NAMES, 0.0) for cap, acc in per_cap.items()}
-    return EvalResult(metrics, count, _picture_sheet(pictures, max(caps)) if pictures else None, keys)
+    return EvalResult(metrics, count, _picture_sheet(pictures, max(caps)) if pictures else None, keys,
+                      signals.mean() if signals.count else {})
 
 
 def _picture_sheet(pictures, max_depth: float) -> np.ndarray:
@@ -114,27 +138,30 @@ def _resize_like(img: np.ndarray, ref: np.ndarray) -> np.ndarray:
 def evaluate_depth_net(
     depth_net, dataset_url: str, split: str, method: MethodConfig, eval_cfg: EvalConfig,
     rank: int = 0, world_size: int = 1, device=None, max_samples: int | None = None,
-    num_pictures: int = 0, all_reduce=None, reader_cfg=None,
+    num_pictures: int = 0, all_reduce=None, reader_cfg=None, domain: str | None = None,
 ) -> EvalResult:
-    """Evaluate a depth net on ``split`` of a window dataset; each rank scores its share."""
+    """Evaluate a depth net on ``split`` (of ``domain``, or all) of a window dataset; each rank scores its share."""
     from pipeline.shards.reader import eval_loader
 
     device = device or next(depth_net.parameters()).device
     was_training = depth_net.training
     depth_net.eval()
     loader = eval_loader(dataset_url, split=split, rank=rank, world_size=world_size,
-                         batch_size=eval_cfg.batch_size, reader_cfg=reader_cfg)
+                         batch_size=eval_cfg.batch_size, reader_cfg=reader_cfg, domain=domain)
     per_rank = None if max_samples is None else max(1, max_samples // world_size)
     try:
         return evaluate_predictions(lambda x: predict_depth(depth_net, x, method), loader, eval_cfg,
-                                    per_rank, num_pictures, all_reduce, device)
+                                    per_rank, num_pictures, all_reduce, device,
+                                    depth_range=(method.model.min_depth, method.model.max_depth))
     finally:
         depth_net.train(was_training)
 
 
 def evaluate_checkpoint(checkpoint: str, dataset_url: str, split: str = "test",
-                        eval_cfg: EvalConfig | None = None, device: str | None = None) -> EvalResult:
-    """``dasp eval``: a training checkpoint file/dir or a Monodepth2 folder, on one process."""
+                        eval_cfg: EvalConfig | None = None, device: str | None = None,
+                        domain: str | None = "night") -> EvalResult:
+    """``dasp eval``: a training checkpoint file/dir or a Monodepth2 folder, on one process,
+    on the ``domain`` windows of ``split`` (None: every domain)."""
     from dasp.inference import DepthPredictor
     from pipeline.checkpoint import fetch
 
@@ -142,6 +169,8 @@ def evaluate_checkpoint(checkpoint: str, dataset_url: str, split: str = "test",
     predictor = DepthPredictor.load(fetch(checkpoint), device=device)
     from pipeline.shards.reader import eval_loader
 
-    loader = eval_loader(dataset_url, split=split, rank=0, world_size=1, batch_size=eval_cfg.batch_size)
+    loader = eval_loader(dataset_url, split=split, rank=0, world_size=1, batch_size=eval_cfg.batch_size,
+                         domain=domain)
     return evaluate_predictions(lambda x: predictor(x)[0], loader, eval_cfg,
-                                num_pictures=eval_cfg.num_pictures, device=predictor.device)
+                                num_pictures=eval_cfg.num_pictures, device=predictor.device,
+                                depth_range=(predictor.min_depth, predictor.max_depth))

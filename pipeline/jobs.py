@@ -10,19 +10,20 @@ from pipeline.config import JobConfig
 
 
 def evaluate_job(job: JobConfig, checkpoint: str, data_url: str, split: str = "test",
-                 name: str | None = None, log: bool = True, title: str = "") -> "EvalResult":  # noqa: F821
+                 name: str | None = None, log: bool = True, title: str = "",
+                 domain: str = "night") -> "EvalResult":  # noqa: F821
     """Evaluate, print the paper-style table, and log it (and the pictures) to MLflow."""
     from pipeline.evaluate import evaluate_checkpoint
 
     job = job.resolved()
-    result = evaluate_checkpoint(checkpoint, data_url, split, job.eval)
+    result = evaluate_checkpoint(checkpoint, data_url, split, job.eval, domain=domain)
     print(result.table(title or os.path.basename(os.path.dirname(os.path.abspath(checkpoint)))))
-    print(f"({result.count} images, split {split} of {data_url})")
+    print(f"({result.count} images, split {split}/{domain} of {data_url})")
     if log and job.tracking.enabled:
         exp = tracking.setup(job.tracking.tracking_uri, job.tracking.experiment, job.tracking.artifact_location)
         run_name = name or f"eval-{os.path.basename(os.path.normpath(checkpoint))}"
-        run_id = tracking.start_run(job.tracking.tracking_uri, exp, run_name, run_key=f"eval/{run_name}/{split}",
-                                    params={"checkpoint": checkpoint, "data": data_url, "split": split,
+        run_id = tracking.start_run(job.tracking.tracking_uri, exp, run_name, run_key=f"eval/{run_name}/{split}/{domain}",
+                                    params={"checkpoint": checkpoint, "data": data_url, "split": split, "domain": domain,
                                             "eval.caps": job.eval.caps, "eval.min_depth": job.eval.min_depth},
                                     tags={"stage": "eval"}, resume=False)
         logger = tracking.RunLogger(job.tracking.tracking_uri, run_id)

@@ -97,7 +97,8 @@ def run_quickstart(qs: QuickstartConfig, fresh: bool = False) -> dict:
     else:
         syn = SyntheticConfig(height=qs.height, width=qs.width, frames_per_sequence=qs.frames_per_sequence,
                               num_train_day_sequences=qs.day_sequences, num_train_night_sequences=qs.night_sequences,
-                              num_val_sequences=1, num_test_sequences=qs.test_sequences)
+                              num_val_sequences=1, num_test_sequences=qs.test_sequences,
+                              num_val_day_sequences=1, num_test_day_sequences=qs.test_sequences)
         generate_dataset(syn, str(data_url))
     timings["data"] = time.perf_counter() - t
 
@@ -118,7 +119,7 @@ def run_quickstart(qs: QuickstartConfig, fresh: bool = False) -> dict:
                                                        "experiment": qs.experiment}))
     timings["priors"] = time.perf_counter() - t
 
-    checkpoints = {"teacher on night": str(teacher_ckpt)}
+    checkpoints = {"teacher (day test)": (str(teacher_ckpt), "day"), "teacher (night test)": (str(teacher_ckpt), "night")}
     for label, name, stage_name, prior in [("DASP", "dasp", "dasp", str(prior_url)),
                                            ("night-only Monodepth2", "night-baseline", "night_baseline", None)]:
         t = stage(f"{4 if stage_name == 'dasp' else 5}/6 {label} ({stage_name}) on {qs.num_workers} workers")
@@ -129,15 +130,18 @@ def run_quickstart(qs: QuickstartConfig, fresh: bool = False) -> dict:
             result = train(_job(qs, root, name, stage_name, qs.steps, qs.num_workers, prior))
             final.parent.mkdir(parents=True, exist_ok=True)
             shutil.copy(result.checkpoint_path, final)
-        checkpoints[label] = str(final)
+        checkpoints[label] = (str(final), "night")
         timings[name] = time.perf_counter() - t
 
-    t = stage("6/6 evaluation on the night test split")
+    t = stage("6/6 evaluation on the test split (the teacher on day and night)")
     eval_job = _job(qs, root, "eval", "night_baseline", 1, 0)
     rows = {}
-    for label, ckpt in checkpoints.items():
-        res = evaluate_job(eval_job, ckpt, str(data_url), "test", name=f"eval-{label}", title=label)
-        rows[label] = {f"{cap:g}": m for cap, m in res.metrics.items()}
+    for label, (ckpt, domain) in checkpoints.items():
+        res = evaluate_job(eval_job, ckpt, str(data_url), "test", name=f"eval-{label}", title=label, domain=domain)
+        rows[label] = {f"{cap:g}": m | {"const_abs_rel": res.health[f"const_abs_rel_{cap:g}"]}
+                       for cap, m in res.metrics.items()}
+        rows[label]["domain"] = domain
+        rows[label]["health"] = res.health
     timings["evaluation"] = time.perf_counter() - t
 
     print("\n" + summary_table(rows))
@@ -150,15 +154,21 @@ def run_quickstart(qs: QuickstartConfig, fresh: bool = False) -> dict:
 
 
 def summary_table(rows: dict) -> str:
+    """The paper's columns, plus each row's ratio to a constant-depth predictor on the same frames
+    (below 1: the net learned depth) and its log-depth correlation with GT."""
     from dasp.metrics import METRIC_NAMES
 
-    head = "| Method | Cap | Abs Rel | Sq Rel | RMSE | RMSE log | δ<1.25 | δ<1.25² | δ<1.25³ |"
-    lines = [head, "|" + "---|" * 9]
+    head = ("| Method | Cap | Abs Rel | Sq Rel | RMSE | RMSE log | δ<1.25 | δ<1.25² | δ<1.25³ "
+            "| Abs Rel of a constant | ratio | log-corr |")
+    lines = [head, "|" + "---|" * 12]
     for cap in ("40", "60"):
         for label, per_cap in rows.items():
             if cap in per_cap:
                 m = per_cap[cap]
-                lines.append(f"| {label} | {cap} m | " + " | ".join(f"{m[k]:.3f}" for k in METRIC_NAMES) + " |")
+                const = m.get("const_abs_rel", float("nan"))
+                corr = per_cap.get("health", {}).get("log_corr", float("nan"))
+                lines.append(f"| {label} | {cap} m | " + " | ".join(f"{m[k]:.3f}" for k in METRIC_NAMES)
+                             + f" | {const:.3f} | {m['abs_rel'] / max(const, 1e-9):.2f}x | {corr:.2f} |")
     return "\n".join(lines)
 
 

@@ -22,7 +22,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from dasp.config import MethodConfig
+from dasp.augment import augment_windows, flip_priors
+from dasp.config import MethodConfig, monodepth2_loss
 from dasp.losses import SelfSupervisedLoss
 from dasp.schedule import make_scheduler
 from dasp.step import build_models, build_optimizers, training_step, unwrap
@@ -47,10 +48,26 @@ def stage_settings(job: JobConfig) -> tuple[str, bool]:
 
 
 def method_for_stage(job: JobConfig) -> MethodConfig:
+    """The method a stage trains: the discriminator on for ``dasp`` only; the stages without it
+    (the day teacher, "another Monodepth2", and the "Monodepth2" night row) get Monodepth2's own
+    L_self unless ``method.loss.baseline_loss`` is ``dasp``."""
     _, adversarial = stage_settings(job)
     method = job.method.model_copy(deep=True)
     method.discriminator.enabled = adversarial
+    if not adversarial and method.loss.baseline_loss == "monodepth2":
+        method.loss = monodepth2_loss(method.loss)
     return method
+
+
+def per_worker_batch(job: JobConfig, world_size: int) -> int:
+    """``optim.batch_size`` is the global batch; each of ``world_size`` workers takes its share."""
+    bs, world = job.method.optim.batch_size, max(1, world_size)
+    if bs % world:
+        raise ValueError(
+            f"method.optim.batch_size={bs} (the global batch) must be divisible by "
+            f"train.num_workers={world}"
+        )
+    return bs // world
 
 
 def steps_per_epoch(job: JobConfig, world_size: int) -> int:
@@ -67,7 +84,8 @@ def steps_per_epoch(job: JobConfig, world_size: int) -> int:
         raise ValueError(
             f"{job.data.windows_url} has no {job.data.train_split}/{domain} windows for stage {job.stage}"
         )
-    return max(1, count // (job.method.optim.batch_size * max(1, world_size)))
+    per_worker_batch(job, world_size)
+    return max(1, count // job.method.optim.batch_size)
 
 
 def total_steps(job: JobConfig, per_epoch: int) -> int:
@@ -141,6 +159,8 @@ def train_loop_per_worker(loop_config: dict) -> None:
     rank, world, device = session.rank, session.world_size, session.device
     domain, adversarial = stage_settings(job)
     method = method_for_stage(job)
+    if method.model.imagenet_weights and "://" in method.model.imagenet_weights:
+        method.model.imagenet_weights = ckpt_io.fetch(method.model.imagenet_weights)  # s3:// ImageNet file
     per_epoch = loop_config["steps_per_epoch"]
     steps = loop_config["total_steps"]
 
@@ -169,7 +189,7 @@ def train_loop_per_worker(loop_config: dict) -> None:
     loss_fn = SelfSupervisedLoss(method.loss, method.model.min_depth, method.model.max_depth)
     logger = tracking.RunLogger(job.tracking.tracking_uri, run_id, enabled=(rank == 0 and bool(run_id)))
 
-    bs = method.optim.batch_size
+    bs = per_worker_batch(job, world)
     shuffle_seed = job.seed + 7919 * start_step
     windows = _infinite(lambda epoch: train_loader(
         job.data.windows_url, split=job.data.train_split, domain=domain, batch_size=bs,
@@ -188,8 +208,8 @@ def train_loop_per_worker(loop_config: dict) -> None:
     fault_marker = loop_config.get("fault_marker")
     for step in range(start_step, steps):
         t0 = time.perf_counter()
-        batch = _to_device(next(windows), device)
-        prior = next(priors).to(device) if priors is not None else None
+        batch = augment_windows(_to_device(next(windows), device), method.augment)
+        prior = flip_priors(next(priors).to(device), method.augment) if priors is not None else None
         t_data = time.perf_counter() - t0
 
         depth_net.train()
@@ -249,15 +269,25 @@ def _validate(job: JobConfig, depth_net, method: MethodConfig, session: Session,
         depth_net, job.data.windows_url, job.data.val_split, method, job.eval,
         rank=session.rank, world_size=session.world_size, device=session.device,
         max_samples=job.eval.max_val_samples, num_pictures=job.eval.num_pictures if session.rank == 0 else 0,
-        all_reduce=session.all_reduce,
+        all_reduce=session.all_reduce, domain=job.data.val_domain or stage_settings(job)[0],
     )
     flat = result.flat_metrics(prefix="val_")
     if session.rank == 0:
         logger.metrics({k.replace("val_", "val/", 1): v for k, v in flat.items()}, step=step)
         if result.picture is not None:
             logger.image(result.picture, f"depth/val_step_{step:06d}.png")
-        print(f"[{job.stage}] validation at step {step}: abs_rel@60 {flat.get(VAL_METRIC, float('nan')):.4f}"
-              f" a1@60 {flat.get('val_a1_60', float('nan')):.3f} over {result.count} images", flush=True)
+        nan = float("nan")
+        const = flat.get("val_const_abs_rel_60", nan)
+        print(f"[{job.stage}] validation at step {step}: abs_rel@60 {flat.get(VAL_METRIC, nan):.4f} "
+              f"(constant depth {const:.4f}, ratio {flat.get(VAL_METRIC, nan) / max(const, 1e-9):.2f}) "
+              f"a1@60 {flat.get('val_a1_60', nan):.3f} | log-corr {flat.get('val_log_corr', nan):.2f} "
+              f"spread {flat.get('val_spread', nan):.3f} saturated {flat.get('val_saturated', nan):.2f} "
+              f"over {result.count} images", flush=True)
+        collapse = result.collapse()
+        if collapse and step > method.optim.warmup_steps:
+            print(f"[{job.stage}] WARNING: the predicted depth has collapsed ({collapse}) at step {step}: "
+                  f"see docs/learning.md", flush=True)
+            logger.tag("dasp.collapse", f"{collapse} at step {step}")
     return flat
 
 
@@ -302,12 +332,13 @@ def train(job: JobConfig, ray_address: str | None = None, parent_run_id: str | N
         run_id = tracking.start_run(
             job.tracking.tracking_uri, exp_id, run_name=job.name,
             run_key=f"{job.tracking.experiment}/{run_dir}",
-            params=flatten(job.model_dump(mode="json")),
+            params=flatten(job.model_dump(mode="json")) | {"batch_per_worker": per_worker_batch(job, world)},
             tags={"stage": job.stage, **_manifest_hashes(job)}, resume=job.train.resume,
             parent_run_id=parent_run_id,
         )
         tracking.RunLogger(job.tracking.tracking_uri, run_id).text(dump_yaml(job), "config.yaml")
-    print(f"[{job.stage}] {job.name}: {steps} steps ({per_epoch}/epoch) on {world} worker(s); "
+    print(f"[{job.stage}] {job.name}: {steps} steps ({per_epoch}/epoch) on {world} worker(s), batch "
+          f"{job.method.optim.batch_size} ({per_worker_batch(job, world)} per worker); "
           f"storage {run_dir}" + (f"; MLflow run {run_id}" if run_id else ""), flush=True)
     loop_config = {"job": job.model_dump(mode="json"), "run_id": run_id, "steps_per_epoch": per_epoch,
                    "total_steps": steps, "fault_marker": _fault_marker(job, run_dir)}

@@ -21,11 +21,14 @@ def test_quickstart_tiny_end_to_end(tmp_path):
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
     table = [line for line in out.stdout.splitlines() if line.startswith("| ") and " m |" in line]
     labels = {line.split("|")[1].strip() for line in table}
-    assert labels == {"teacher on night", "DASP", "night-only Monodepth2"}
+    assert labels == {"teacher (day test)", "teacher (night test)", "DASP", "night-only Monodepth2"}
     results = json.loads((root / "quickstart_results.json").read_text())
+    assert {row["domain"] for row in results["rows"].values()} == {"day", "night"}
     for row in results["rows"].values():
         for cap in ("40", "60"):
             assert all(math.isfinite(v) for v in row[cap].values())
+            assert row[cap]["const_abs_rel"] > 0
+        assert {"spread", "log_corr", "saturated"} <= set(row["health"])
     assert "mlflow ui --backend-store-uri" in out.stdout
 
     client = mlflow.MlflowClient(f"sqlite:///{root / 'mlflow.db'}")
@@ -33,7 +36,11 @@ def test_quickstart_tiny_end_to_end(tmp_path):
     runs = {r.info.run_name: r for r in client.search_runs([exp.experiment_id])}
     assert {"teacher-day", "dasp", "night-baseline", "teacher"} <= set(runs)
     dasp_run = runs["dasp"]
-    assert {"train/loss_g", "train/loss_d", "val/abs_rel_60"} <= set(dasp_run.data.metrics)
+    assert {"train/loss_g", "train/loss_d", "val/abs_rel_60", "val/const_abs_rel_60", "val/log_corr",
+            "val/spread", "val/saturated"} <= set(dasp_run.data.metrics)
+    teacher_run = runs["teacher-day"]
+    assert teacher_run.data.params["method.optim.batch_size"] == "2"
+    assert "train/loss_geom" not in teacher_run.data.metrics  # the teacher is a Monodepth2
     assert any(a.path.endswith(".png") for a in client.list_artifacts(dasp_run.info.run_id, "depth"))
 
     again = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600, stdin=subprocess.DEVNULL)

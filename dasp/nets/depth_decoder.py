@@ -8,6 +8,7 @@ key for key (``decoder.0.conv.conv.weight``, ..., ``decoder.13.conv.bias``).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 
 import torch
@@ -71,6 +72,17 @@ class DepthDecoder(nn.Module):
             self._index[("dispconv", s)] = len(modules)
             modules.append(Conv3x3(NUM_CH_DEC[s], num_output_channels))
         self.decoder = nn.ModuleList(modules)
+
+    def init_depth(self, depth: float, min_depth: float, max_depth: float) -> None:
+        """Set every disparity conv's bias so that a zero input gives ``depth`` metres through
+        :func:`dasp.geometry.disp_to_depth`: bias = logit((1/depth - 1/max) / (1/min - 1/max))."""
+        if not min_depth < depth < max_depth:
+            raise ValueError(f"init_depth must lie in (min_depth, max_depth) = ({min_depth}, {max_depth}), got {depth}")
+        sig = (1 / depth - 1 / max_depth) / (1 / min_depth - 1 / max_depth)
+        bias = math.log(sig / (1 - sig))
+        with torch.no_grad():
+            for s in self.scales:
+                self.module_at("dispconv", s).conv.bias.fill_(bias)
 
     def module_at(self, *key) -> nn.Module:
         """The module Monodepth2 names ``convs[key]``, e.g. ``module_at("upconv", 4, 0)``."""

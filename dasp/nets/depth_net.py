@@ -67,16 +67,19 @@ class PoseNet(nn.Module):
         self.decoder = decoder
 
     @classmethod
-    def create(cls, num_layers: int = 18, weights_path: str | None = None) -> "PoseNet":
+    def create(
+        cls, num_layers: int = 18, weights_path: str | None = None, translation_scale: float = 0.01
+    ) -> "PoseNet":
         encoder = ResnetEncoder(num_layers, 2, weights_path)
         return cls(
             encoder,
-            PoseDecoder(encoder.num_ch_enc, num_input_features=1, num_frames_to_predict_for=2),
+            PoseDecoder(encoder.num_ch_enc, num_input_features=1, num_frames_to_predict_for=2,
+                        translation_scale=translation_scale),
         )
 
     @classmethod
     def from_config(cls, model_cfg) -> "PoseNet":
-        return cls.create(model_cfg.num_layers, model_cfg.imagenet_weights)
+        return cls.create(model_cfg.num_layers, model_cfg.imagenet_weights, model_cfg.pose_translation_scale)
 
     def forward(
         self, img_a: torch.Tensor, img_b: torch.Tensor

@@ -11,15 +11,54 @@ import torch.nn as nn
 from torchvision import models
 
 _RESNETS = {18: models.resnet18, 50: models.resnet50}
+_SETTING = "method.model.imagenet_weights"
+
+
+def torchvision_weights(name: str, num_layers: int):
+    """torchvision's weights entry for ``name`` (``IMAGENET1K_V1``, ``DEFAULT`` or the full
+    ``ResNet18_Weights.IMAGENET1K_V1``) of the ResNet with ``num_layers``; nothing is downloaded.
+    A wrong name raises ValueError listing the valid ones."""
+    enum = models.get_model_weights(f"resnet{num_layers}")
+    short = name.split(".", 1)[1] if name.startswith(enum.__name__ + ".") else name
+    try:
+        return enum[short] if short != "DEFAULT" else enum.DEFAULT
+    except KeyError:
+        valid = ", ".join(["DEFAULT"] + [w.name for w in enum])
+        raise ValueError(
+            f"{_SETTING}={name!r} is neither a local file nor a torchvision weight of "
+            f"resnet{num_layers}; valid names: {valid}"
+        ) from None
+
+
+def load_imagenet_state(spec: str, num_layers: int) -> dict:
+    """The ImageNet state dict ``spec`` names: a local file (loaded with weights_only), or a
+    torchvision weight name, fetched through torchvision's API into torch.hub's cache
+    (``$TORCH_HOME``). Offline, the error names the setting and how to pass a local file."""
+    from pathlib import Path
+
+    if Path(spec).is_file():
+        return torch.load(spec, map_location="cpu", weights_only=True)
+    if "/" in spec or spec.endswith((".pth", ".pt")):
+        raise FileNotFoundError(f"{_SETTING}: no such file {spec!r}")
+    weights = torchvision_weights(spec, num_layers)
+    try:
+        return weights.get_state_dict(progress=False)
+    except OSError as err:  # URLError is an OSError: no network, DNS, proxy
+        raise RuntimeError(
+            f"{_SETTING}={spec!r}: could not download {weights.url} ({err}). On a machine without "
+            f"internet, download that file elsewhere and pass its local path (or an s3:// URL) "
+            f"as {_SETTING}"
+        ) from err
 
 
 class ResnetEncoder(nn.Module):
     """ResNet-18/50 feature pyramid: 5 maps at 1/2, 1/4, 1/8, 1/16, 1/32 of the input.
 
     ``num_input_images`` > 1 stacks images along channels (the pose net takes 2); conv1 then
-    has ``3 * num_input_images`` input channels. ``weights_path`` is a local torchvision
-    ImageNet state dict; for several input images its conv1 weight is repeated and divided by
-    their number, as Monodepth2 does. Nothing is downloaded.
+    has ``3 * num_input_images`` input channels. ``weights_path`` names torchvision
+    ImageNet weights, a local file or a torchvision weight name (:func:`load_imagenet_state`);
+    for several input images its conv1 weight is repeated and divided by their number, as
+    Monodepth2 does.
     """
 
     def __init__(
@@ -49,8 +88,8 @@ class ResnetEncoder(nn.Module):
             self.load_imagenet(weights_path)
 
     def load_imagenet(self, weights_path: str) -> None:
-        """Load a local torchvision ImageNet state dict (strict), adapting conv1 to N images."""
-        state = torch.load(weights_path, map_location="cpu", weights_only=True)
+        """Load a torchvision ImageNet state dict (strict), adapting conv1 to N images."""
+        state = load_imagenet_state(weights_path, self.num_layers)
         n = self.num_input_images
         if n > 1:
             state = dict(state)

@@ -1,4 +1,5 @@
-"""Monodepth2's pose decoder: ``net.0`` squeeze, ``net.1..3`` pose convs, output scaled by 0.01."""
+"""Monodepth2's pose decoder: ``net.0`` squeeze, ``net.1..3`` pose convs, output scaled by 0.01
+(the translation by ``translation_scale``, 0.01 by default as Monodepth2)."""
 
 from __future__ import annotations
 
@@ -21,8 +22,10 @@ class PoseDecoder(nn.Module):
         num_input_features: int = 1,
         num_frames_to_predict_for: int = 2,
         stride: int = 1,
+        translation_scale: float = 0.01,
     ):
         super().__init__()
+        self.translation_scale = float(translation_scale)
         self.num_ch_enc = [int(c) for c in num_ch_enc]
         self.num_input_features = num_input_features
         self.num_frames_to_predict_for = num_frames_to_predict_for
@@ -46,6 +49,7 @@ class PoseDecoder(nn.Module):
             if i != 3:
                 out = self.relu(out)
         out = out.mean(3).mean(2)
-        # Monodepth2 scales by 0.01 so that the initial poses are near identity.
-        out = 0.01 * out.view(-1, self.num_frames_to_predict_for, 1, 6)
-        return out[..., :3], out[..., 3:]
+        # Monodepth2 scales by 0.01 so that the initial poses are near identity. Metric
+        # translation (loss.lambda_velocity) may need a larger factor: see ModelConfig.
+        out = out.view(-1, self.num_frames_to_predict_for, 1, 6)
+        return 0.01 * out[..., :3], self.translation_scale * out[..., 3:]

@@ -3,10 +3,11 @@ name: nuscenes-dasp
 stage: dasp
 method:
   model:
+    imagenet_weights: IMAGENET1K_V1   # torchvision's ResNet-18 ImageNet weights, as the paper and Monodepth2 (or a local .pth / s3:// URL offline)
     height: 384            # 1536x768 crop resized to 768x384
     width: 768
   optim:
-    batch_size: 8
+    batch_size: 8          # the paper's batch: global, 2 per worker on 4 workers
     epochs: 50
     warmup_steps: 500
     decay_epochs: [15]

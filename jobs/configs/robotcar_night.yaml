@@ -3,10 +3,11 @@ name: robotcar-dasp
 stage: dasp
 method:
   model:
+    imagenet_weights: IMAGENET1K_V1   # torchvision's ResNet-18 ImageNet weights, as the paper and Monodepth2 (or a local .pth / s3:// URL offline)
     height: 320            # 1152x640 centre crop resized to 576x320 (RNW/STEPS)
     width: 576
   optim:
-    batch_size: 8          # the paper's batch
+    batch_size: 8          # the paper's batch: global, 2 per worker on 4 workers
     epochs: 50
     lr_start: 3.0e-5       # warmed up linearly ...
     lr_peak: 1.0e-4        # ... to 1e-4 over 500 iterations

@@ -17,6 +17,8 @@ def register(sub) -> None:
     e.add_argument("--checkpoint", required=True, help="checkpoint.pt, its folder, or a Monodepth2 folder.")
     e.add_argument("--data", required=True, help="Window dataset URL (local path or s3://).")
     e.add_argument("--split", default="test", help="Split to score (default: test).")
+    e.add_argument("--domain", default="night", choices=["day", "night"],
+                   help="Domain to score (default: night; day scores a teacher in its own domain).")
     e.add_argument("--config", help="Job YAML whose eval and tracking sections apply.")
     e.add_argument("--name", default=None, help="MLflow run name (default: eval-<checkpoint folder>).")
     e.add_argument("--no-mlflow", dest="mlflow", action="store_false", help="Print only.")
@@ -52,5 +54,6 @@ def run_eval(args) -> int:
     from pipeline.jobs import evaluate_job
 
     job = _load(args)
-    evaluate_job(job, args.checkpoint, args.data, args.split, name=args.name, log=args.mlflow)
+    evaluate_job(job, args.checkpoint, args.data, args.split, name=args.name, log=args.mlflow,
+                 domain=args.domain)
     return 0

@@ -387,6 +387,7 @@ def decode_window(sample: dict[str, Any], cfg: ReaderConfig) -> dict[str, Any]:
             )
         frames.append(arr)
     stack = np.stack(frames)  # F H W 3 uint8
+    pose_gt = relative_poses(meta, frame_ids, url, key)
     out: dict[str, Any] = {
         "frames": torch.from_numpy(stack).permute(0, 3, 1, 2).float().div_(255.0),
         "K": torch.tensor(meta.K, dtype=torch.float32),
@@ -400,7 +401,23 @@ def decode_window(sample: dict[str, Any], cfg: ReaderConfig) -> dict[str, Any]:
                 url, key, f"depth.npy is {depth.dtype} {list(depth.shape)}, expected float32 {[h, w]}"
             )
         out["depth"] = torch.from_numpy(np.ascontiguousarray(depth))[None]
+    if pose_gt is not None:
+        out["pose_gt"] = pose_gt
     return out
+
+
+def relative_poses(meta, frame_ids: list[int], url: str, key: Optional[str]) -> Optional[torch.Tensor]:
+    """GT T_t->s (F x 4 x 4 float32, identity for the target) from the json's camera-to-world
+    poses, for the read ``frame_ids``; None when the window carries no poses."""
+    if meta.poses is None:
+        return None
+    by_id = dict(zip(meta.frame_ids, meta.poses, strict=True))
+    missing = [f for f in frame_ids if f not in by_id]
+    if missing:
+        raise ShardError(url, key, f"json.poses lacks frames {missing} (json.frame_ids {meta.frame_ids})")
+    target = np.asarray(by_id[0], dtype=np.float64)
+    rel = [np.linalg.solve(np.asarray(by_id[f], dtype=np.float64), target) for f in frame_ids]
+    return torch.from_numpy(np.stack(rel).astype(np.float32))
 
 
 def decode_prior(sample: dict[str, Any], cfg: ReaderConfig, num_frames: Optional[int]) -> dict[str, Any]:
@@ -454,6 +471,8 @@ def collate_windows(samples: list[dict[str, Any]]) -> dict[str, Any]:
     }
     if all("depth" in s for s in samples):
         batch["depth"] = torch.stack([s["depth"] for s in samples])
+    if all("pose_gt" in s for s in samples):
+        batch["pose_gt"] = torch.stack([s["pose_gt"] for s in samples])
     return batch
 
 

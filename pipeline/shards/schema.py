@@ -12,7 +12,7 @@ import json
 import re
 from typing import Any, Literal, Optional
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 SCHEMA_VERSION = 1
 SUPPORTED_SCHEMA_VERSIONS = (1,)
@@ -66,6 +66,23 @@ class WindowMeta(_Model):
     timestamps: list[float]
     K: list[list[float]]
     image_size: tuple[int, int]
+    poses: Optional[list[list[list[float]]]] = Field(
+        None, description="Optional camera-to-world 4x4 pose per frame, in frame_ids order "
+        "(metres): GT ego-motion for loss.lambda_velocity and pose evaluation.",
+    )
+
+    @field_validator("poses")
+    @classmethod
+    def _poses_are_4x4(cls, v):
+        if v is not None and any(len(m) != 4 or any(len(row) != 4 for row in m) for m in v):
+            raise ValueError("poses must be a list of 4x4 matrices")
+        return v
+
+    @model_validator(mode="after")
+    def _one_pose_per_frame(self):
+        if self.poses is not None and len(self.poses) != len(self.frame_ids):
+            raise ValueError(f"poses has {len(self.poses)} matrices, frame_ids has {len(self.frame_ids)}")
+        return self
 
     @field_validator("K")
     @classmethod

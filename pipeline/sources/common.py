@@ -209,9 +209,11 @@ def make_sample(
     K: np.ndarray,
     images: Sequence[np.ndarray],
     depth: np.ndarray | None = None,
+    poses: Sequence[np.ndarray] | None = None,
 ) -> dict:
     """The window sample of ``docs/INTERFACES.md``; its key is
-    ``<dataset>/<sequence>/<timestamp of frame 0>``."""
+    ``<dataset>/<sequence>/<timestamp of frame 0>``. ``poses`` (camera-to-world 4x4 per frame,
+    metres) are stored when the source has them: GT ego-motion for ``loss.lambda_velocity``."""
     frame_ids = list(frame_ids)
     if len(images) != len(frame_ids) or len(timestamps) != len(frame_ids):
         raise ValueError("one image and one timestamp per frame id")
@@ -231,6 +233,10 @@ def make_sample(
             "image_size": [int(h), int(w)],
         },
     }
+    if poses is not None:
+        if len(poses) != len(frame_ids):
+            raise ValueError("one pose per frame id")
+        sample["json"]["poses"] = [np.round(np.asarray(p, dtype=np.float64), 6).tolist() for p in poses]
     for fid, img in zip(frame_ids, images, strict=True):
         sample[f"frame{fid}.png"] = encode_png(img, sample["__key__"])
     if depth is not None:

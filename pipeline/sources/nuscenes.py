@@ -216,6 +216,7 @@ def convert_unit(unit: WorkUnit) -> list[dict]:
                 K=unit.geom.adjust_K(c.K),
                 images=[image(f) for f in window],
                 depth=depth,
+                poses=[f.ego_T @ f.cam_T for f in window],  # global <- camera
             )
         )
     return samples

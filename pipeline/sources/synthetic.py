@@ -55,6 +55,8 @@ class SyntheticConfig(BaseModel):
     num_train_night_sequences: int = Field(6, ge=0, description="Night sequences in train/night.")
     num_val_sequences: int = Field(1, ge=0, description="Night sequences in val/night (with depth).")
     num_test_sequences: int = Field(2, ge=0, description="Night sequences in test/night (with depth).")
+    num_val_day_sequences: int = Field(1, ge=0, description="Day sequences in val/day (with depth): the teacher's own domain.")
+    num_test_day_sequences: int = Field(1, ge=0, description="Day sequences in test/day (with depth).")
     frames_per_sequence: int = Field(120, ge=1, description="Rendered frames per sequence.")
     frame_ids: list[int] = Field([-1, 0, 1], description="Window offsets; must contain 0, e.g. [-2..2].")
     window_stride: int = Field(1, ge=1, description="Frames between consecutive window centres.")
@@ -1079,8 +1081,8 @@ def _windows(cfg: SyntheticConfig, split: str, domain: str, enc: dict) -> Iterat
 def _num_sequences(cfg: SyntheticConfig, split: str, domain: str) -> int:
     if split == "train":
         return cfg.num_train_day_sequences if domain == "day" else cfg.num_train_night_sequences
-    if domain != "night":
-        return 0  # val and test are night only, as in the paper's setting
+    if domain == "day":  # the day teacher is scored in its own domain too
+        return cfg.num_val_day_sequences if split == "val" else cfg.num_test_day_sequences
     return cfg.num_val_sequences if split == "val" else cfg.num_test_sequences
 
 
@@ -1117,7 +1119,9 @@ def iter_window_samples(cfg: SyntheticConfig, split: Split, domain: Domain, incl
         yield from _windows(cfg, split, domain, enc)
 
 
-SPLITS: tuple[tuple[str, str], ...] = (("train", "day"), ("train", "night"), ("val", "night"), ("test", "night"))
+SPLITS: tuple[tuple[str, str], ...] = (
+    ("train", "day"), ("train", "night"), ("val", "day"), ("val", "night"), ("test", "day"), ("test", "night")
+)
 
 
 def generate_dataset(cfg: SyntheticConfig, out_url: str, overwrite: bool = False, progress: bool = True) -> dict:

@@ -162,3 +162,44 @@ def test_consistency_warmup_ramps_geom_and_proj_in():
     expected = 0.7 * half["loss_photo"] + 0.1 * half["loss_smooth"] + 0.5 * 0.5 * (half["loss_geom"] + half["loss_proj"])
     assert half["loss_self"].item() == pytest.approx(expected.item(), rel=1e-5)
     assert fn.consistency_scale(500) == 1.0 and fn.consistency_scale(None) == 1.0
+
+
+def _pose(tx, tz, yaw=0.0):
+    rot = geometry.rot_from_axisangle(torch.tensor([[0.0, yaw, 0.0]]))
+    rot[:, :3, 3] = torch.tensor([tx, 0.0, tz])
+    return rot
+
+
+def test_velocity_loss_is_zero_for_the_gt_translation_and_grows_with_a_wrong_one():
+    from dasp.losses import VelocityLoss
+
+    gt = [_pose(0.1, -0.56, 0.01), _pose(-0.1, 0.56, -0.01)]
+    for target in ("norm", "vector"):
+        loss = VelocityLoss(target)
+        assert loss(gt, gt).item() == pytest.approx(0.0, abs=1e-7)
+        short = [_pose(0.05, -0.28, 0.01), _pose(-0.05, 0.28, -0.01)]  # half the length
+        longer = [_pose(0.3, -1.68, 0.01), _pose(-0.3, 1.68, -0.01)]  # three times
+        assert 0 < loss(short, gt).item() < loss(longer, gt).item()
+        assert loss(short, gt).item() == pytest.approx(0.5 * math.hypot(0.1, 0.56), rel=1e-4)
+    # The norm ignores the direction; the vector does not.
+    reversed_ = [_pose(-0.1, 0.56, 0.01), _pose(0.1, -0.56, -0.01)]
+    assert VelocityLoss("norm")(reversed_, gt).item() == pytest.approx(0.0, abs=1e-6)
+    assert VelocityLoss("vector")(reversed_, gt).item() == pytest.approx(2 * math.hypot(0.1, 0.56), rel=1e-4)
+    with pytest.raises(ValueError, match="norm"):
+        VelocityLoss("speed")
+
+
+def test_monodepth2_loss_without_source_depths_equals_the_loss_with_them():
+    from dasp.config import monodepth2_loss
+
+    cfg = monodepth2_loss(LossConfig())
+    assert (cfg.lambda_photo, cfg.lambda_smooth, cfg.use_geom, cfg.use_proj) == (1.0, 1e-3, False, False)
+    views = _views()
+    torch.manual_seed(0)
+    full = SelfSupervisedLoss(cfg)(views)
+    views.source_disps = None  # what the step passes when no loss needs source depth
+    torch.manual_seed(0)
+    target_only = SelfSupervisedLoss(cfg)(views)
+    assert set(full) == set(target_only) == {"loss_self", "loss_photo", "loss_smooth"}
+    for k in full:
+        assert torch.allclose(full[k], target_only[k])

@@ -91,3 +91,37 @@ def test_pose_net_output_is_first_frame_scaled_by_a_hundredth():
 def test_decoder_rejects_bad_scales():
     with pytest.raises(ValueError, match="scales"):
         DepthDecoder([64, 64, 128, 256, 512], scales=[4])
+
+
+def test_imagenet_weights_by_torchvision_name_resolve_without_downloading():
+    from dasp.nets.encoder import torchvision_weights
+
+    w = torchvision_weights("IMAGENET1K_V1", 18)
+    assert w is models.ResNet18_Weights.IMAGENET1K_V1
+    assert torchvision_weights("ResNet50_Weights.IMAGENET1K_V2", 50) is models.ResNet50_Weights.IMAGENET1K_V2
+    assert torchvision_weights("DEFAULT", 18) is models.ResNet18_Weights.DEFAULT
+    assert w.url.startswith("https://download.pytorch.org/")
+
+
+def test_wrong_imagenet_weight_name_lists_the_valid_ones():
+    with pytest.raises(ValueError, match="IMAGENET1K_V1") as err:
+        ResnetEncoder(18, 1, "IMAGENET_V9")
+    assert "method.model.imagenet_weights" in str(err.value)
+
+
+def test_missing_local_weights_file_names_the_setting(tmp_path):
+    with pytest.raises(FileNotFoundError, match="method.model.imagenet_weights"):
+        ResnetEncoder(18, 1, str(tmp_path / "absent.pth"))
+
+
+def test_offline_download_error_says_how_to_pass_a_local_file(monkeypatch, tmp_path):
+    # An empty torch.hub cache and a proxy that refuses connections: the download really fails,
+    # as on a machine without internet.
+    monkeypatch.setenv("TORCH_HOME", str(tmp_path))
+    for var in ("https_proxy", "HTTPS_PROXY", "http_proxy", "HTTP_PROXY"):
+        monkeypatch.setenv(var, "http://127.0.0.1:9")
+    monkeypatch.delenv("no_proxy", raising=False)
+    monkeypatch.delenv("NO_PROXY", raising=False)
+    with pytest.raises(RuntimeError, match="local path") as err:
+        ResnetEncoder(18, 1, "IMAGENET1K_V1")
+    assert "method.model.imagenet_weights" in str(err.value) and "resnet18" in str(err.value)

@@ -96,3 +96,46 @@ def test_five_frame_window_with_t5():
     opt_g, opt_d = build_optimizers(depth_net, pose_net, disc, cfg)
     losses = training_step(depth_net, pose_net, disc, opt_g, opt_d, _batch(f=5), 5 + torch.rand(2, 5, 1, H, W), cfg)
     assert all(torch.isfinite(torch.tensor(v)) for v in losses.values())
+
+
+def test_depth_is_computed_only_for_frames_a_loss_needs():
+    from dasp.config import monodepth2_loss
+    from dasp.step import depth_frame_indices
+
+    cfg = MethodConfig()
+    cfg.model.frame_ids = [-2, -1, 0, 1, 2]
+    assert depth_frame_indices(cfg, adversarial=False) == [0, 1, 2, 3, 4]  # L_geom / L_proj on
+    cfg.loss = monodepth2_loss(cfg.loss)
+    assert depth_frame_indices(cfg, adversarial=False) == [2]  # the target only
+    cfg.discriminator.num_frames = 3
+    assert depth_frame_indices(cfg, adversarial=True) == [1, 2, 3]  # D's T frames
+
+
+def test_velocity_term_needs_gt_poses_and_is_logged():
+    cfg = _cfg()
+    cfg.loss.lambda_velocity = 0.1
+    torch.manual_seed(0)
+    depth_net, pose_net, _ = build_models(cfg, with_discriminator=False)
+    opt_g, _ = build_optimizers(depth_net, pose_net, None, cfg)
+    batch = _batch()
+    with pytest.raises(ValueError, match="lambda_velocity"):
+        training_step(depth_net, pose_net, None, opt_g, None, batch, None, cfg)
+    pose_gt = torch.eye(4).expand(2, 3, 4, 4).clone()
+    pose_gt[:, 0, 2, 3], pose_gt[:, 2, 2, 3] = 0.5, -0.5
+    losses = training_step(depth_net, pose_net, None, opt_g, None, batch | {"pose_gt": pose_gt}, None, cfg)
+    # The pose net starts near identity, so the term starts near the GT length 0.5.
+    assert losses["loss_velocity"] == pytest.approx(0.5, abs=0.05)
+
+
+def test_init_depth_sets_the_initial_prediction():
+    cfg = _cfg()
+    cfg.model.init_depth = 10.0
+    torch.manual_seed(0)
+    depth_net, _, _ = build_models(cfg, with_discriminator=False)
+    from dasp.geometry import disp_to_depth
+
+    with torch.no_grad():
+        depth = disp_to_depth(depth_net.eval()(torch.rand(2, 3, H, W))[0], 0.1, 100.0)[1]
+    assert 3.0 < depth.median().item() < 30.0  # 10 m, give or take the random convs' output
+    with pytest.raises(ValueError, match="init_depth"):
+        depth_net.decoder.init_depth(500.0, 0.1, 100.0)

@@ -72,6 +72,13 @@ def test_lists_night_test_day_train_with_gt(nu, lists, tmp_path):
         assert m["domain"] == "day" and m["frame_ids"] == [-1, 0, 1]
         assert np.all(np.diff(m["timestamps"]) == fx.NU_DT_US)
         assert decode_png(samples[k]["frame0.png"]).shape == (38, 76, 3)
+    # GT ego-motion: each frame's camera-to-world pose, whose translation is the camera's position.
+    k = train[0]
+    i = day_ts.index(int(k.rsplit("/", 1)[1]))
+    poses = np.array(meta(samples[k])["poses"])
+    assert poses.shape == (3, 4, 4)
+    for j, offset in enumerate((-1, 0, 1)):
+        np.testing.assert_allclose(poses[j][:3, 3], fx.nu_camera_position(nu, DAY, i + offset), atol=1e-5)
 
     geom = CropResize.make(fx.NU_W, fx.NU_H, 152, 76, 76, 38, "bottom")
     assert (geom.x0, geom.y0) == (4, 14)

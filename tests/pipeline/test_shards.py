@@ -478,3 +478,38 @@ def test_data_inspect_and_verify_commands(s3_bucket, tmp_path, capsys):
     assert "test-night-000000.tar: sha256" in capsys.readouterr().err
     assert main(["data", "inspect", s3_bucket + "/nothing"]) == 1
     assert "no manifest.json" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ GT ego-motion
+
+
+def _pose(x, z, yaw=0.0):
+    c, s = np.cos(yaw), np.sin(yaw)
+    return [[c, 0.0, s, x], [0.0, 1.0, 0.0, -1.65], [-s, 0.0, c, z], [0.0, 0.0, 0.0, 1.0]]
+
+
+def test_windows_carry_gt_relative_poses_and_stay_readable_without(tmp_path):
+    url = str(tmp_path / "poses")
+    with_poses, _ = make_window(0, "train", "night")
+    cam_to_world = [_pose(0.1, 10.0, 0.01), _pose(0.12, 10.56, 0.015), _pose(0.15, 11.1, 0.02)]
+    with_poses["json"]["poses"] = cam_to_world
+    without, _ = make_window(1, "train", "night")
+    _single_shard_dataset(url, [with_poses, without])
+    batches = list(eval_loader(url, "train", 0, 1, 1))
+    by_key = {b["key"][0]: b for b in batches}
+    got = by_key[with_poses["__key__"]]["pose_gt"][0]
+    P = [np.array(p) for p in cam_to_world]
+    for j in range(3):  # T_t->s = inv(P_s) @ P_t, identity for the target
+        np.testing.assert_allclose(got[j].numpy(), np.linalg.inv(P[j]) @ P[1], atol=1e-5)
+    assert np.isclose(float(got[2][:3, 3].norm()), np.linalg.norm(P[2][:3, 3] - P[1][:3, 3]), atol=1e-5)
+    assert "pose_gt" not in by_key[without["__key__"]]
+
+
+def test_malformed_poses_name_the_shard_key_and_field(tmp_path):
+    url = str(tmp_path / "bad-poses")
+    bad, _ = make_window(0, "train", "night")
+    bad["json"]["poses"] = [_pose(0, 0)] * 2  # 2 poses for 3 frames
+    shard = _single_shard_dataset(url, [bad])
+    with pytest.raises(ShardError, match="poses") as err:
+        _eval_all(url)
+    assert shard in str(err.value) and bad["__key__"] in str(err.value)
