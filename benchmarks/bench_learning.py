@@ -69,6 +69,11 @@ RECIPES: dict[str, dict] = {
     "dasp_paper_vel": dasp_recipe(VEL),
     "dasp_md2_vel": dasp_recipe(MD2 | VEL),
     "md2_vel_best": MD2 | VEL,
+    "dasp_md2_vel_advwarm": dasp_recipe(MD2 | VEL | {"loss.adversarial_warmup_steps": 100}),
+    "dasp_paper_vel_advwarm": dasp_recipe(VEL | {"loss.adversarial_warmup_steps": 100}),
+    "dasp_md2_vel_g01": dasp_recipe(MD2 | VEL | {"loss.weight_g": 0.1}),
+    "dasp_md2_vel_far": dasp_recipe(MD2 | VEL | {"model.max_depth": 1000.0}),
+    "dasp_paper_vel_g01": dasp_recipe(VEL | {"loss.weight_g": 0.1}),
     "md2_tvec_init_far": MD2 | {"loss.lambda_velocity": 0.1, "loss.velocity_target": "vector",
                                 "model.init_depth": 10.0, "model.min_depth": 0.5, "model.max_depth": 300.0},
 }
@@ -142,7 +147,7 @@ def picture(depth_net, data: dict, cfg: MethodConfig, path: Path, rows: int = 4)
         sheet.append([data["frames"][i, 1], colorize_depth(np.clip(pred, 0, 60), max_depth=60),
                       colorize_depth(gt, max_depth=60)])
     depth_net.train()
-    save_png(path, contact_sheet(sheet, labels=["image", "prediction (median-scaled)", "ground truth"]))
+    save_png(path, contact_sheet(sheet, labels=[["image", "prediction (median-scaled)", "ground truth"]]))
 
 
 @torch.no_grad()
@@ -206,16 +211,18 @@ def run(recipe: str, seed: int, steps: int, eval_every: int, train: dict, val: d
         losses = training_step(depth_net, pose_net, disc, opt_g, opt_d, batch, prior, cfg, step=step)
         sched.step()
         if (step + 1) % eval_every == 0 or step + 1 == steps:
-            ev = evaluate(depth_net, val, cfg)
+            ev = evaluate(depth_net, val["val"], cfg)
+            ev["test"] = evaluate(depth_net, val["test"], cfg)
             ev |= {"step": step + 1, "seconds": round(time.perf_counter() - t0, 1),
                    **{k: round(v, 5) for k, v in losses.items()}}
             curve.append(ev)
-            print(f"  {recipe} seed {seed} step {step + 1}: ratio {ev['ratio']:.3f} metric {ev['metric_ratio']:.3f} "
+            print(f"  {recipe} seed {seed} step {step + 1}: ratio {ev['ratio']:.3f} (test {ev['test']['ratio']:.3f}) "
+                  f"metric {ev['metric_ratio']:.3f} "
                   f"corr {ev['log_corr']:.2f} spread {ev['spread']:.3f} sat {ev['saturated']:.2f} "
                   f"photo {losses['loss_photo']:.4f} ({ev['seconds']:.0f}s)", flush=True)
     if picture_dir is not None:
         picture_dir.mkdir(parents=True, exist_ok=True)
-        picture(depth_net, val, cfg, picture_dir / f"{recipe}_seed{seed}.png")
+        picture(depth_net, val["test"], cfg, picture_dir / f"{recipe}_seed{seed}.png")
     return {"recipe": recipe, "overrides": RECIPES[recipe], "seed": seed, "curve": curve, "final": curve[-1],
             "depth_net": depth_net}
 
@@ -227,7 +234,6 @@ def main(argv=None) -> None:
     ap.add_argument("--steps", type=int, default=300)
     ap.add_argument("--eval-every", type=int, default=100)
     ap.add_argument("--domain", choices=["day", "night"], default="day")
-    ap.add_argument("--split", choices=["val", "test"], default="val", help="test: the final report only")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--fps", type=float, default=16.0, help="synthetic frame rate: ego-motion per frame = speed / fps")
     ap.add_argument("--tag", default="")
@@ -241,19 +247,28 @@ def main(argv=None) -> None:
         return
     h, w = BASE["model.height"], BASE["model.width"]
     train = render(TRAIN_SEED, "train", args.domain, 4, 60, h, w, args.fps)
-    held_seed = VAL_SEED if args.split == "val" else TEST_SEED
-    held = render(held_seed, "val", args.domain, 2, 40, h, w, args.fps)
+    held = {"val": render(VAL_SEED, "val", args.domain, 2, 40, h, w, args.fps),
+            "test": render(TEST_SEED, "val", args.domain, 2, 40, h, w, args.fps)}
     rows, teachers = [], {}
     for seed in args.seeds if args.teacher_recipe else []:
         day = render(TRAIN_SEED, "train", "day", 4, 60, h, w, args.fps)
-        day_val = render(held_seed, "val", "day", 2, 40, h, w, args.fps)
+        day_held = {"val": render(VAL_SEED, "val", "day", 2, 40, h, w, args.fps),
+                    "test": render(TEST_SEED, "val", "day", 2, 40, h, w, args.fps)}
+        cached = CACHE / f"teacher_{args.teacher_recipe}_{seed}_{args.teacher_steps}_{args.fps:g}fps.npz"
         print(f"teacher {args.teacher_recipe} seed {seed} on day", flush=True)
-        row = run(args.teacher_recipe, seed, args.teacher_steps, args.eval_every, day, day_val, args.threads)
-        row["role"] = "teacher (day held-out)"
-        night_score = evaluate(row["depth_net"], held, method_config(RECIPES[args.teacher_recipe]))
-        rows.append(row | {"teacher_on_held_out_domain": night_score})
-        teachers[seed] = teacher_priors(row["depth_net"], day, method_config(RECIPES[args.teacher_recipe]))
-        print(f"  teacher on held-out {args.domain}: ratio {night_score['ratio']:.3f}", flush=True)
+        if cached.exists():
+            teachers[seed] = np.load(cached)["priors"]
+            print(f"  priors reused from {cached}", flush=True)
+            continue
+        tcfg = method_config(RECIPES[args.teacher_recipe])
+        row = run(args.teacher_recipe, seed, args.teacher_steps, args.eval_every, day, day_held, args.threads)
+        row["role"] = "teacher"
+        row["on_night"] = {name: evaluate(row["depth_net"], data, tcfg) for name, data in held.items()}
+        rows.append(row)
+        teachers[seed] = teacher_priors(row["depth_net"], day, tcfg)
+        np.savez(cached, priors=teachers[seed])
+        print(f"  teacher on held-out night: val {row['on_night']['val']['ratio']:.3f} "
+              f"test {row['on_night']['test']['ratio']:.3f}", flush=True)
     for recipe in args.recipes:
         for seed in args.seeds:
             rows.append(run(recipe, seed, args.steps, args.eval_every, train, held, args.threads, args.pictures,
@@ -263,12 +278,14 @@ def main(argv=None) -> None:
     name = "bench_learning" + (f"_{args.tag}" if args.tag else "")
     RESULTS.mkdir(exist_ok=True)
     out = RESULTS / f"{name}.json"
-    out.write_text(json.dumps({"machine": machine(), "domain": args.domain, "split": args.split, "fps": args.fps,
-                               "held_out_seed": held_seed, "steps": args.steps, "rows": rows}, indent=1))
-    print("\n| recipe | seed | ratio | metric ratio | log corr | spread |\n|---|---|---|---|---|---|")
+    out.write_text(json.dumps({"machine": machine(), "domain": args.domain, "fps": args.fps,
+                               "seeds": {"train": TRAIN_SEED, "val": VAL_SEED, "test": TEST_SEED},
+                               "steps": args.steps, "rows": rows}, indent=1))
+    print("\n| recipe | seed | val ratio | test ratio | test metric ratio | test log corr |\n|---|---|---|---|---|---|")
     for r in rows:
         f = r["final"]
-        print(f"| {r['recipe']} | {r['seed']} | {f['ratio']:.3f} | {f['metric_ratio']:.3f} | {f['log_corr']:.2f} | {f['spread']:.3f} |")
+        t = f["test"]
+        print(f"| {r['recipe']} | {r['seed']} | {f['ratio']:.3f} | {t['ratio']:.3f} | {t['metric_ratio']:.3f} | {t['log_corr']:.2f} |")
     print(f"wrote {out}")
 
 

@@ -99,6 +99,12 @@ class LossConfig(StrictModel):
         "or DASP's full L_self with the weights above.",
     )
     weight_g: float = Field(1.0, ge=0, description="Weight of L_G (Eq. 20) in the G step.")
+    adversarial_warmup_steps: int = Field(
+        0, ge=0,
+        description="Ramp weight_g linearly from 0 over these steps (0: off; not in the paper). "
+        "Measured on the small protocol: a 100-step ramp did not stop the flat collapse that "
+        "weight_g 1 gave from random weights; weight_g 0.1 did (docs/learning.md).",
+    )
     weight_d: float = Field(1.0, ge=0, description="Weight of L_D (Eq. 19) in the D step.")
 
 

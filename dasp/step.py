@@ -126,6 +126,14 @@ def self_supervised_losses(disps, poses, sources, frames, K3, frame_ids, loss_fn
     return loss_fn(views, step=step)
 
 
+def adversarial_weight(cfg: MethodConfig, step: int | None) -> float:
+    """weight_g at ``step``, ramped linearly over ``loss.adversarial_warmup_steps``."""
+    warm = cfg.loss.adversarial_warmup_steps
+    if not warm or step is None:
+        return cfg.loss.weight_g
+    return cfg.loss.weight_g * min(1.0, step / warm)
+
+
 def depth_sequence(disps, indices, cfg: MethodConfig) -> torch.Tensor:
     """B x T x 1 x H x W full-resolution depth for the discriminator's frames."""
     seq = [
@@ -211,7 +219,7 @@ def training_step(
             loss_g = lsgan_g_loss(d_inner(fake).float())
         d_inner.requires_grad_(True)
         losses["loss_g"] = loss_g
-        total_g = total_g + cfg.loss.weight_g * loss_g
+        total_g = total_g + adversarial_weight(cfg, step) * loss_g
     losses["loss_total_g"] = total_g
 
     _optimise(total_g, opt_g, cfg.optim.grad_clip, scaler)

@@ -125,7 +125,7 @@ def _picture_sheet(pictures, max_depth: float) -> np.ndarray:
         scale = np.median(gt_np[valid]) / max(np.median(pred.numpy()[valid]), 1e-6) if valid.any() else 1.0
         pred_img = colorize_depth(np.clip(pred.numpy() * scale, 0, max_depth), max_depth=max_depth)
         rows.append([rgb, _resize_like(pred_img, rgb), _resize_like(colorize_depth(gt_np, max_depth=max_depth), rgb)])
-    return contact_sheet(rows, labels=["image", "prediction (median-scaled)", "ground truth"])
+    return contact_sheet(rows, labels=[["image", "prediction (median-scaled)", "ground truth"]])
 
 
 def _resize_like(img: np.ndarray, ref: np.ndarray) -> np.ndarray:

@@ -19,13 +19,21 @@ from pydantic import Field
 
 from dasp.config import StrictModel
 from pipeline import tracking
-from pipeline.config import JobConfig, load_config
+from pipeline.config import JobConfig, deep_update, load_config, load_yaml
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 class QuickstartConfig(StrictModel):
     """Sizes chosen for a 2-core laptop: 12 minutes measured here (``--tiny``: 2-4 minutes, mostly Ray start-up)."""
 
     root: str = Field("demo_runs", description="Local folder for runs, checkpoints and the MLflow store.")
+    base: str = Field(
+        "jobs/configs/demo.yaml",
+        description="Job config (relative to the repository) whose method tree every stage trains: "
+        "the small-protocol recipe that learns from random weights (docs/learning.md).",
+    )
+    seed: int = Field(0, description="Seed of every stage (weights, data order, augmentation).")
     data_root: str | None = Field(
         None, description="Where the shards go: a local folder or s3://bucket/prefix; None: <root>/data."
     )
@@ -35,13 +43,14 @@ class QuickstartConfig(StrictModel):
     day_sequences: int = Field(4, description="Synthetic day training sequences.")
     night_sequences: int = Field(4, description="Synthetic night training sequences.")
     test_sequences: int = Field(2, description="Synthetic night test sequences.")
-    teacher_steps: int = Field(120, description="Steps of the day teacher.")
-    steps: int = Field(80, description="Steps of DASP and of the baseline (equal budget).")
-    batch_size: int = Field(4, description="Windows per step per worker.")
+    teacher_steps: int = Field(200, description="Steps of the day teacher (0.40-0.44x a constant predictor "
+                               "by 200 steps in docs/learning.md).")
+    steps: int = Field(200, description="Steps of DASP and of the baseline (equal budget).")
+    batch_size: int = Field(8, description="Global batch, split over the workers (4 each on 2).")
     num_workers: int = Field(2, description="Ray Train workers for DASP and the baseline.")
     teacher_workers: int = Field(2, description="Ray Train workers for the day teacher (0: in-process).")
     warmup_steps: int = Field(20, description="Learning-rate warm-up (the paper's 500 is for 50 epochs).")
-    eval_every: int = Field(20, description="Validation cadence.")
+    eval_every: int = Field(50, description="Validation cadence.")
     experiment: str = Field("dasp-quickstart", description="MLflow experiment.")
 
 
@@ -57,8 +66,10 @@ def _data_url(qs: QuickstartConfig, root: Path) -> str:
 
 
 def _job(qs: QuickstartConfig, root: Path, name: str, stage: str, steps: int, workers: int, prior=None) -> JobConfig:
-    return JobConfig.model_validate({
-        "name": name, "stage": stage, "seed": 0,
+    """A stage's job: ``qs.base``'s method (the small-protocol recipe) at the quickstart's sizes."""
+    base = load_yaml(REPO / qs.base)
+    return JobConfig.model_validate(deep_update(base, {
+        "name": name, "stage": stage, "seed": qs.seed,
         "method": {"model": {"height": qs.height, "width": qs.width},
                    "optim": {"batch_size": qs.batch_size, "warmup_steps": qs.warmup_steps, "decay_epochs": []}},
         "data": {"windows_url": _data_url(qs, root), "prior_url": prior,
@@ -68,7 +79,7 @@ def _job(qs: QuickstartConfig, root: Path, name: str, stage: str, steps: int, wo
                   "storage_path": str(root / "ray")},
         "eval": {"max_val_samples": 32, "num_pictures": 3},
         "tracking": {"tracking_uri": f"sqlite:///{root / 'mlflow.db'}", "experiment": qs.experiment},
-    })
+    }))
 
 
 def run_quickstart(qs: QuickstartConfig, fresh: bool = False) -> dict:

@@ -427,7 +427,7 @@ def _evaluate_val(checkpoint: str, url: str, ev: JobConfig):
     from pipeline.shards.reader import eval_loader
 
     predictor = DepthPredictor.load(checkpoint, device="cpu")
-    loader = eval_loader(url, split=ev.data.val_split, batch_size=ev.eval.batch_size)
+    loader = eval_loader(url, split=ev.data.val_split, batch_size=ev.eval.batch_size, domain="night")
     return evaluate_predictions(lambda x: predictor(x)[0], loader, ev.eval, max_samples=ev.eval.max_val_samples)
 
 
@@ -756,7 +756,7 @@ def picture_grid(study: Study, results: dict[str, list[dict]], path: Path) -> bo
     ev = study.eval_job()
     cap = max(ev.eval.caps)
     frames, gts = [], []
-    for i, batch in enumerate(eval_loader(study.windows_url, split=ev.data.test_split, batch_size=1)):
+    for i, batch in enumerate(eval_loader(study.windows_url, split=ev.data.test_split, batch_size=1, domain="night")):
         if i % g.stride:
             continue
         f = batch["frames"]
@@ -821,9 +821,9 @@ def sanity_checks(study: Study, results: dict[str, list[dict]]) -> dict:
     ev = study.eval_job()
     torch.set_num_threads(study.cfg.runner.torch_threads)
     const = evaluate_predictions(lambda x: torch.ones(x.shape[0], 1, *x.shape[-2:]),
-                                 eval_loader(study.windows_url, split=ev.data.test_split, batch_size=8), ev.eval)
+                                 eval_loader(study.windows_url, split=ev.data.test_split, batch_size=8, domain="night"), ev.eval)
     frames = []
-    for batch in eval_loader(study.windows_url, split=ev.data.test_split, batch_size=4):
+    for batch in eval_loader(study.windows_url, split=ev.data.test_split, batch_size=4, domain="night"):
         f = batch["frames"]
         frames.append(f[:, f.shape[1] // 2] if f.dim() == 5 else f)
         break

@@ -235,8 +235,7 @@ def test_submit_data_follow_succeeds(ray_head, tiny_config, tmp_path):
     manifest = json.loads((out / "manifest.json").read_text())
     per_split = {(s["split"], s["domain"]): s["num_samples"] for s in manifest["shards"]}
     # 5 frames, windows [-1, 0, 1]: 3 windows per sequence; one sequence per split/domain.
-    assert per_split == {("train", "day"): 3, ("train", "night"): 3, ("val", "night"): 3,
-                         ("test", "night"): 3}
+    assert per_split == {(split, domain): 3 for split in ("train", "val", "test") for domain in ("day", "night")}
     assert manifest["config"]["frames_per_sequence"] == 5  # the override reached the job
 
     status = dasp("jobs", "status", job_id, "--address", ray_head)

@@ -46,7 +46,7 @@ rows:
     label: "#2 Proj only"
     overrides:
       stage: night_baseline
-      method: {loss: {use_proj: true}}
+      method: {loss: {baseline_loss: dasp, use_proj: true}}
     table3: 2
   - name: p5_splb_only
     label: "#5 SPLB only"

@@ -27,9 +27,9 @@ data:
 runner: {kind: local, parallel: 2, torch_threads: 1}
 rows:
   - {name: p1, label: "#1 (none)", table3: 1,
-     overrides: {stage: night_baseline, method: {loss: {use_proj: false}}}}
+     overrides: {stage: night_baseline, method: {loss: {baseline_loss: dasp, use_proj: false}}}}
   - {name: p2, label: "#2 Proj", table3: 2,
-     overrides: {stage: night_baseline, method: {loss: {use_proj: true}}}}
+     overrides: {stage: night_baseline, method: {loss: {baseline_loss: dasp, use_proj: true}}}}
   - {name: p3, label: "#3 STLM", table3: 3,
      overrides: {stage: dasp, method: {loss: {use_proj: false}, discriminator: {use_stlm: true, use_aslm: false}}}}
   - {name: p4, label: "#4 ASLM", table3: 4,

@@ -1,25 +1,37 @@
-# The synthetic demo on a CPU laptop (what `dasp quickstart` runs per stage, spelled out).
+# The synthetic demo on a CPU laptop, and the small protocol's recipe: `dasp quickstart`
+# (`make demo`) and the study's small protocol train every stage with this method tree.
 # Every key is optional: omitted keys take the defaults documented in pipeline/config.py
 # and dasp/config.py. Override any key on the command line: `dasp train --config demo.yaml train.max_steps=50`.
+# The recipe's deviations from the paper (marked "small protocol") were each measured by
+# benchmarks/bench_learning.py on held-out validation sequences: see docs/learning.md.
 name: demo-dasp            # Ray run folder and MLflow run name
 stage: dasp                # day | dasp | night_baseline
 seed: 0
 method:
   model:
     num_layers: 18         # ResNet-18 encoders (Monodepth2)
-    imagenet_weights: null # local torchvision weights file, or null for random init
+    imagenet_weights: null # random init here; IMAGENET1K_V1 (torchvision) on a cluster, as the paper
     height: 64             # training size (multiple of 32); the paper uses 320x576 on RobotCar
     width: 192
     min_depth: 0.1
     max_depth: 100.0
     frame_ids: [-1, 0, 1]
+    init_depth: 10.0       # small protocol: a fresh net predicts ~10 m, the metric scale the velocity term asks for
+    pose_translation_scale: 1.0  # small protocol: metric translation reachable in tens of steps (Monodepth2: 0.01)
   loss:
-    lambda_photo: 0.7      # lambda_1 (Eq. 6)
-    lambda_smooth: 0.1     # lambda_2
-    lambda_geom: 0.5       # lambda_3
-    lambda_proj: 0.5       # lambda_4
-    use_proj: true         # Table III "Proj"
-    weight_g: 1.0          # L_G weight in the G step
+    # Small protocol: DASP's L_self uses Monodepth2's terms and weights. With the paper's
+    # (0.7 / 0.1 / 0.5 / 0.5, L_geom and L_proj on) night depth went flat from random weights
+    # for both seeds, with or without the velocity term (docs/learning.md).
+    lambda_photo: 1.0      # lambda_1 (Eq. 6); the paper: 0.7
+    lambda_smooth: 0.001   # lambda_2; the paper: 0.1
+    lambda_geom: 0.5       # lambda_3 (off below)
+    lambda_proj: 0.5       # lambda_4 (off below)
+    use_geom: false        # L_geom and M_s; the paper: on
+    use_proj: false        # Table III "Proj"; the paper: on
+    baseline_loss: monodepth2  # the teacher and the night baseline train Monodepth2's own loss (the paper's)
+    lambda_velocity: 0.1   # small protocol: weak scale supervision from GT ego-motion (packnet-sfm's weight)
+    velocity_target: vector  # small protocol: the translation vector; its length alone left seed 0 in a bad basin
+    weight_g: 0.1          # small protocol: L_G weight in the G step (the paper: 1); at 1 night depth went flat
     weight_d: 1.0          # L_D weight in the D step
   discriminator:
     use_stlm: true         # Table III "STLM"
@@ -27,13 +39,15 @@ method:
     num_frames: 3          # T (Table II)
     base_channels: 32
   optim:
-    batch_size: 4
+    batch_size: 8          # global batch (4 per worker on 2 workers); the paper's 8
     epochs: 50
     lr_start: 3.0e-5
     lr_peak: 1.0e-4
     warmup_steps: 20       # the paper's 500 assumes 50 long epochs
     decay_epochs: []       # the paper halves at epoch 15
     decay_factor: 0.5
+  augment:
+    enabled: true          # Monodepth2's flips and colour jitter
 data:
   windows_url: demo_runs/data/synthetic
   prior_url: demo_runs/data/priors

@@ -114,7 +114,18 @@ def test_missing_local_weights_file_names_the_setting(tmp_path):
         ResnetEncoder(18, 1, str(tmp_path / "absent.pth"))
 
 
-def test_offline_download_error_says_how_to_pass_a_local_file(monkeypatch, tmp_path):
+@pytest.fixture
+def fresh_url_opener():
+    """urllib builds its global opener (with the proxies of that moment) on first use: reset it
+    around the test, so the test's proxy applies and no later test inherits it."""
+    import urllib.request
+
+    urllib.request.install_opener(None)
+    yield
+    urllib.request.install_opener(None)
+
+
+def test_offline_download_error_says_how_to_pass_a_local_file(monkeypatch, tmp_path, fresh_url_opener):
     # An empty torch.hub cache and a proxy that refuses connections: the download really fails,
     # as on a machine without internet.
     monkeypatch.setenv("TORCH_HOME", str(tmp_path))

@@ -230,11 +230,16 @@ def test_generate_dataset_writes_every_split(tmp_path):
     url = str(tmp_path / "synthetic")
     summary = generate_dataset(cfg, url, progress=False)
     per_seq = cfg.frames_per_sequence - 2
-    assert summary["samples"] == {"train/day": per_seq, "train/night": per_seq, "val/night": per_seq,
-                                  "test/night": per_seq}
+    splits = [(split, domain) for split in ("train", "val", "test") for domain in ("day", "night")]
+    assert summary["samples"] == {f"{split}/{domain}": per_seq for split, domain in splits}
     manifest = read_manifest(url)
-    assert {(s.split, s.domain) for s in manifest.shards} == {("train", "day"), ("train", "night"),
-                                                              ("val", "night"), ("test", "night")}
-    assert sum(s.num_samples for s in manifest.shards) == 4 * per_seq
+    assert {(s.split, s.domain) for s in manifest.shards} == set(splits)
+    assert sum(s.num_samples for s in manifest.shards) == 6 * per_seq
+    # Day val/test carry depth, so that the teacher is scored in its own domain.
+    from pipeline.shards import eval_loader
+
+    day_test = list(eval_loader(url, split="test", domain="day", batch_size=per_seq))
+    assert day_test[0]["depth"].shape[0] == per_seq and {m["domain"] for m in day_test[0]["meta"]} == {"day"}
+    assert day_test[0]["pose_gt"].shape == (per_seq, 3, 4, 4)
     with pytest.raises(Exception, match="(?i)exist|overwrite"):
         generate_dataset(cfg, url, progress=False)

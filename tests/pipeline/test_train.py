@@ -122,7 +122,7 @@ def test_evaluation_of_perfect_and_scaled_predictors(tiny_local_dataset):
                 yield batch
 
     for scale in (1.0, 2.0):
-        peek = Peek(eval_loader(tiny_local_dataset, split="test", batch_size=3))
+        peek = Peek(eval_loader(tiny_local_dataset, split="test", batch_size=3, domain="night"))
         result = evaluate_predictions(lambda images, s=scale, p=peek: s * p.current["depth"], peek, EvalConfig())
         assert result.count == read_manifest(tiny_local_dataset).counts()[("test", "night")] > 0
         for cap in (40.0, 60.0):
@@ -130,7 +130,7 @@ def test_evaluation_of_perfect_and_scaled_predictors(tiny_local_dataset):
             assert result.metrics[cap]["rmse"] == pytest.approx(0.0, abs=1e-4)
             assert result.metrics[cap]["a1"] == 1.0
     # A wrong predictor scores worse, and finitely.
-    peek = Peek(eval_loader(tiny_local_dataset, split="test", batch_size=3))
+    peek = Peek(eval_loader(tiny_local_dataset, split="test", batch_size=3, domain="night"))
     bad = evaluate_predictions(lambda images: 1.0 / (peek.current["depth"] + 1.0), peek, EvalConfig())
     assert bad.metrics[60.0]["abs_rel"] > 0.2 and math.isfinite(bad.metrics[60.0]["rmse"])
 
