@@ -16,7 +16,6 @@ Writes ``benchmarks/results/bench_learning[_TAG].json`` and prints a table.
 from __future__ import annotations
 
 import argparse
-import copy
 import json
 import sys
 import time
@@ -165,7 +164,7 @@ def evaluate(depth_net, data: dict, cfg: MethodConfig, every: int = 4) -> dict:
     out = {}
     for name, median in (("", True), ("metric_", False)):
         out[f"{name}abs_rel_60"] = float(np.mean(
-            [compute_depth_metrics(g, p, 1e-3, 60.0, median_scaling=median)["abs_rel"] for g, p in zip(gts, preds)]))
+            [compute_depth_metrics(g, p, 1e-3, 60.0, median_scaling=median)["abs_rel"] for g, p in zip(gts, preds, strict=True)]))
     out["const_abs_rel_60"] = float(np.mean(
         [compute_depth_metrics(g, np.ones_like(g), 1e-3, 60.0)["abs_rel"] for g in gts]))
     out["ratio"] = out["abs_rel_60"] / out["const_abs_rel_60"]

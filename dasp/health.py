@@ -72,14 +72,13 @@ def depth_health(depth: np.ndarray, gt: np.ndarray, disp=None, min_depth: float 
 
 
 def collapse_reason(signals: dict) -> str | None:
-    """'flat' or 'saturated' when the signals say the depth has collapsed, else None.
+    """'flat' (or 'saturated', a flat map pinned at the sigmoid's end) when the predicted depth
+    has collapsed, else None.
 
-    Saturation alone is called a collapse only when nearly every pixel is saturated: with
-    metric depth (loss.lambda_velocity) and min_depth 0.1, every pixel beyond 10 m has a
-    sigmoid below 0.01, which was 60 % of the pixels of a net that learned (bench_learning).
+    Saturation alone is not a collapse: with metric depth (loss.lambda_velocity) and
+    min_depth 0.1, every pixel beyond 10 m has a sigmoid below 0.01, which was 60-75 % of the
+    pixels of the nets that learned in docs/learning.md, and all of them at init_depth 10 m.
     """
-    if signals.get("saturated", 0.0) > SATURATED_SHARE:
-        return "saturated"
-    if signals.get("spread", 1.0) < FLAT_SPREAD:
-        return "flat"
-    return None
+    if signals.get("spread", 1.0) >= FLAT_SPREAD:
+        return None
+    return "saturated" if signals.get("saturated", 0.0) > SATURATED_SHARE else "flat"

@@ -25,7 +25,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 class QuickstartConfig(StrictModel):
-    """Sizes chosen for a 2-core laptop: 12 minutes measured here (``--tiny``: 2-4 minutes, mostly Ray start-up)."""
+    """Sizes chosen for a 2-core laptop: 14.7 minutes measured here on 2026-12-15 (``--tiny``: 2-4 minutes, mostly Ray start-up)."""
 
     root: str = Field("demo_runs", description="Local folder for runs, checkpoints and the MLflow store.")
     base: str = Field(
@@ -43,14 +43,14 @@ class QuickstartConfig(StrictModel):
     day_sequences: int = Field(4, description="Synthetic day training sequences.")
     night_sequences: int = Field(4, description="Synthetic night training sequences.")
     test_sequences: int = Field(2, description="Synthetic night test sequences.")
-    teacher_steps: int = Field(200, description="Steps of the day teacher (0.40-0.44x a constant predictor "
-                               "by 200 steps in docs/learning.md).")
-    steps: int = Field(200, description="Steps of DASP and of the baseline (equal budget).")
+    teacher_steps: int = Field(150, description="Steps of the day teacher (0.44x a constant predictor on "
+                               "day validation at step 150 of a 200-step demo run, 2026-12-15).")
+    steps: int = Field(160, description="Steps of DASP and of the baseline (equal budget).")
     batch_size: int = Field(8, description="Global batch, split over the workers (4 each on 2).")
     num_workers: int = Field(2, description="Ray Train workers for DASP and the baseline.")
     teacher_workers: int = Field(2, description="Ray Train workers for the day teacher (0: in-process).")
     warmup_steps: int = Field(20, description="Learning-rate warm-up (the paper's 500 is for 50 epochs).")
-    eval_every: int = Field(50, description="Validation cadence.")
+    eval_every: int = Field(40, description="Validation cadence.")
     experiment: str = Field("dasp-quickstart", description="MLflow experiment.")
 
 

@@ -582,8 +582,13 @@ def _tag_children(rows: list[TrialRow], uri: str, name: str) -> None:
         client.set_tag(r.run_id, "dasp.tune_trial", r.trial_id)
         client.set_tag(r.run_id, "dasp.tune_search", name)
         client.set_tag(r.run_id, "dasp.tune_status", r.status)
-        # Tune may stop a trial's actor during its tear-down, after the last step was reported.
-        if client.get_run(r.run_id).info.status in ("RUNNING", "KILLED"):
+        # Tune may stop a trial's actor during its tear-down, after the last step was reported;
+        # the stop can then surface in train() as an exception of Ray's, closing the run FAILED
+        # before it could record dasp.error (seen once in 2 runs of test_tune). A run that
+        # recorded no error is closed by its row's status.
+        run = client.get_run(r.run_id)
+        unexplained_failure = run.info.status == "FAILED" and "dasp.error" not in run.data.tags
+        if run.info.status in ("RUNNING", "KILLED") or unexplained_failure:
             final = {"stopped early": "KILLED", "completed": "FINISHED"}.get(r.status, "FAILED")
             client.set_terminated(r.run_id, status=final)
 

@@ -44,8 +44,9 @@ def test_saturation_counts_are_exact_on_a_hand_made_map():
     disp = torch.tensor([[0.001, 0.5, 0.995, 0.3], [0.01, 0.99, 0.2, 0.0]])
     # Outside (0.01, 0.99): 0.001, 0.995, 0.0 -> 3 of 8 (the bounds themselves are not saturated).
     assert health.saturated_share(disp) == 3 / 8
-    assert health.collapse_reason({"spread": 0.3, "saturated": 0.995}) == "saturated"
-    assert health.collapse_reason({"spread": 0.3, "saturated": 0.9}) is None
+    assert health.collapse_reason({"spread": 0.001, "saturated": 0.995}) == "saturated"
+    # A saturated map with structure is not collapsed (metric depth beyond 10 m saturates).
+    assert health.collapse_reason({"spread": 0.3, "saturated": 1.0}) is None
     assert health.collapse_reason({"spread": 0.3, "saturated": 0.1}) is None
 
 

@@ -46,7 +46,8 @@ def test_two_worker_dasp_run_on_s3_logs_everything(s3_data, mlflow_store, s3_ser
 
     job = _job("dasp-s3", [
         "stage=dasp", f"data.windows_url={windows}", f"data.prior_url={priors}",
-        "train.num_workers=2", "train.max_steps=8", "train.eval_every=4", "train.checkpoint_every=4",
+        "train.num_workers=2", "method.optim.batch_size=4",  # global: 2 per worker
+        "train.max_steps=8", "train.eval_every=4", "train.checkpoint_every=4",
         "train.log_every=1", f"train.storage_path=s3://{bucket}/runs", f"tracking.tracking_uri={mlflow_store}",
         "method.optim.lr_start=5e-4", "method.optim.lr_peak=5e-4", "method.optim.warmup_steps=0",
     ])
@@ -92,6 +93,7 @@ def test_worker_failure_restarts_from_checkpoint_in_the_same_run(tiny_local_data
 
     job = _job("faulty", [
         "stage=night_baseline", f"data.windows_url={tiny_local_dataset}", "train.num_workers=2",
+        "method.optim.batch_size=4",  # global: 2 per worker
         "train.max_steps=8", "train.checkpoint_every=3", "train.eval_every=4", "train.log_every=1",
         "train.fail_at_step=4", "train.max_failures=1", f"train.storage_path={tmp_path}",
         f"tracking.tracking_uri={mlflow_store}", "tracking.log_model=false",
@@ -144,3 +146,26 @@ def test_config_errors_name_the_field_before_ray_starts():
         load_job_config(None, ["train.num_workers=-1"])
     with pytest.raises(ConfigError, match=r"method\.model\.height"):
         load_job_config(None, ["method.model.height=100"])
+
+
+def test_batch_size_is_global_and_split_across_workers():
+    from pipeline.train import per_worker_batch
+
+    job = load_job_config(None, ["method.optim.batch_size=8", "train.num_workers=4"])
+    assert per_worker_batch(job, 4) == 2 and per_worker_batch(job, 1) == 8
+    with pytest.raises(ValueError, match=r"batch_size=8.*num_workers=3"):
+        per_worker_batch(job, 3)
+
+
+def test_teacher_and_baseline_train_monodepth2_loss_unless_asked_otherwise():
+    from pipeline.train import method_for_stage
+
+    for stage in ("day", "night_baseline"):
+        method = method_for_stage(load_job_config(None, [f"stage={stage}"]))
+        loss = method.loss
+        assert (loss.lambda_photo, loss.lambda_smooth, loss.use_geom, loss.use_proj) == (1.0, 1e-3, False, False)
+        assert not method.discriminator.enabled
+        dasp_terms = method_for_stage(load_job_config(None, [f"stage={stage}", "method.loss.baseline_loss=dasp"]))
+        assert dasp_terms.loss.lambda_smooth == 0.1 and dasp_terms.loss.use_proj
+    dasp = method_for_stage(load_job_config(None, ["stage=dasp", "data.prior_url=somewhere"]))
+    assert dasp.discriminator.enabled and dasp.loss.use_proj and dasp.loss.lambda_smooth == 0.1
