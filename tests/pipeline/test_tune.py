@@ -218,7 +218,10 @@ def test_killed_search_resumes_with_every_trial_once(ray_local, mlflow_store, ti
                              "--address", address], cwd=REPO_ROOT, stdout=log, stderr=subprocess.STDOUT)
     try:
         deadline = time.time() + 300
-        while not _finished_trials(folder):
+        # Finished on disk: TERMINATED in the experiment state *and* its results flushed. A kill
+        # between the two left a trial TERMINATED with an empty result.json, which the resumed
+        # search rightly ran again (seen once in CI, 2026-12-15).
+        while not (_finished_trials(folder) and all(_result_lines(folder, t) for t in _finished_trials(folder))):
             assert proc.poll() is None, (tmp_path / "first.log").read_text()[-3000:]
             assert time.time() < deadline, "no trial finished in 300 s"
             time.sleep(1)
