@@ -15,6 +15,7 @@ from torch import nn
 
 from dasp import geometry
 from dasp.config import LossConfig
+from dasp.schedule import linear_ramp
 
 
 class PhotometricLoss(nn.Module):
@@ -170,10 +171,7 @@ class SelfSupervisedLoss(nn.Module):
 
     def consistency_scale(self, step: int | None) -> float:
         """Factor on lambda_3 and lambda_4 at ``step`` (linear ramp; 1 without warm-up)."""
-        warm = self.cfg.consistency_warmup_steps
-        if not warm or step is None:
-            return 1.0
-        return min(1.0, step / warm)
+        return linear_ramp(step, self.cfg.consistency_warmup_steps)
 
     def forward(self, views: ViewInputs, step: int | None = None) -> dict[str, torch.Tensor]:
         cfg = self.cfg

@@ -12,6 +12,13 @@ import torch
 from dasp.config import OptimConfig
 
 
+def linear_ramp(step: int | None, warmup_steps: int) -> float:
+    """A loss weight's factor at ``step``: 0 -> 1 linearly over ``warmup_steps`` (1 without warm-up)."""
+    if not warmup_steps or step is None:
+        return 1.0
+    return min(1.0, step / warmup_steps)
+
+
 def lr_at(step: int, steps_per_epoch: int, cfg: OptimConfig) -> float:
     """Learning rate of the generator at optimisation step ``step`` (0-based)."""
     if step < cfg.warmup_steps:

@@ -17,6 +17,7 @@ from dasp import geometry
 from dasp.config import MethodConfig
 from dasp.losses import SelfSupervisedLoss, VelocityLoss, ViewInputs, lsgan_d_loss, lsgan_g_loss
 from dasp.nets.discriminator import Discriminator, normalize_depth_sequence
+from dasp.schedule import linear_ramp
 
 
 def unwrap(module: nn.Module | None) -> nn.Module | None:
@@ -128,10 +129,7 @@ def self_supervised_losses(disps, poses, sources, frames, K3, frame_ids, loss_fn
 
 def adversarial_weight(cfg: MethodConfig, step: int | None) -> float:
     """weight_g at ``step``, ramped linearly over ``loss.adversarial_warmup_steps``."""
-    warm = cfg.loss.adversarial_warmup_steps
-    if not warm or step is None:
-        return cfg.loss.weight_g
-    return cfg.loss.weight_g * min(1.0, step / warm)
+    return cfg.loss.weight_g * linear_ramp(step, cfg.loss.adversarial_warmup_steps)
 
 
 def depth_sequence(disps, indices, cfg: MethodConfig) -> torch.Tensor:
