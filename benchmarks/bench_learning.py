@@ -30,7 +30,7 @@ from benchmarks.common import machine  # noqa: E402
 from dasp import health  # noqa: E402
 from dasp.augment import augment_windows  # noqa: E402
 from dasp.config import MONODEPTH2_LOSS, MethodConfig  # noqa: E402
-from dasp.geometry import disp_to_depth  # noqa: E402
+from dasp.geometry import disp_to_depth, relative_poses  # noqa: E402
 from dasp.metrics import compute_depth_metrics  # noqa: E402
 from dasp.schedule import make_scheduler  # noqa: E402
 from dasp.step import build_models, build_optimizers, training_step  # noqa: E402
@@ -90,11 +90,6 @@ def method_config(overrides: dict) -> MethodConfig:
     return MethodConfig.model_validate(tree)
 
 
-def relative_poses(poses: np.ndarray, frame_ids: list[int], i: int) -> np.ndarray:
-    """GT T_t->s (F x 4 x 4) for the window centred at frame i, from camera-to-world poses."""
-    return np.stack([np.linalg.inv(poses[i + k]) @ poses[i] for k in frame_ids]).astype(np.float32)
-
-
 def render(seed: int, split: str, domain: str, n_seq: int, frames: int, h: int, w: int, fps: float) -> dict:
     """Windows (frames, K, pose_gt, depth) of n_seq synthetic sequences, cached on disk."""
     from pipeline.sources.synthetic import SyntheticConfig, render_sequence
@@ -111,7 +106,8 @@ def render(seed: int, split: str, domain: str, n_seq: int, frames: int, h: int, 
         for i in range(1, frames - 1):
             out["frames"].append(seq.frames[i - 1 : i + 2])
             out["K"].append(seq.K.astype(np.float32))
-            out["pose_gt"].append(relative_poses(seq.poses, ids, i))
+            window = torch.from_numpy(seq.poses[[i + k for k in ids]])
+            out["pose_gt"].append(relative_poses(window, ids.index(0)).float().numpy())
             out["depth"].append(seq.depths[i])
     arrays = {k: np.stack(v) for k, v in out.items()}
     np.savez(path, **arrays)

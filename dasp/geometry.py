@@ -91,6 +91,12 @@ def pixels_to_grid(pix: torch.Tensor, height: int, width: int) -> torch.Tensor:
     return torch.stack([x, y], -1)
 
 
+def relative_poses(cam_to_world: torch.Tensor, target: int) -> torch.Tensor:
+    """GT ``T_t->s`` (F x 4 x 4) of every frame from camera-to-world poses F x 4 x 4:
+    ``inv(P_s) @ P_t``, the identity for the target ``t``."""
+    return torch.linalg.solve(cam_to_world, cam_to_world[target].expand_as(cam_to_world))
+
+
 def rot_from_axisangle(vec: torch.Tensor) -> torch.Tensor:
     """Rodrigues' formula: B x 3 axis-angle (angle = norm) to a B x 4 x 4 rotation."""
     vec = vec.reshape(-1, 3)

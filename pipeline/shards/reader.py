@@ -66,6 +66,7 @@ from PIL import Image
 from pydantic import BaseModel, ConfigDict, Field
 from torch.utils.data import DataLoader, IterableDataset
 
+from dasp import geometry
 from pipeline import storage
 from pipeline.shards.schema import (
     Manifest,
@@ -415,9 +416,8 @@ def relative_poses(meta, frame_ids: list[int], url: str, key: Optional[str]) -> 
     missing = [f for f in frame_ids if f not in by_id]
     if missing:
         raise ShardError(url, key, f"json.poses lacks frames {missing} (json.frame_ids {meta.frame_ids})")
-    target = np.asarray(by_id[0], dtype=np.float64)
-    rel = [np.linalg.solve(np.asarray(by_id[f], dtype=np.float64), target) for f in frame_ids]
-    return torch.from_numpy(np.stack(rel).astype(np.float32))
+    poses = torch.tensor([by_id[f] for f in frame_ids], dtype=torch.float64)
+    return geometry.relative_poses(poses, frame_ids.index(0)).float()
 
 
 def decode_prior(sample: dict[str, Any], cfg: ReaderConfig, num_frames: Optional[int]) -> dict[str, Any]:
