@@ -32,7 +32,7 @@ from dasp.augment import augment_windows  # noqa: E402
 from dasp.config import MONODEPTH2_LOSS, MethodConfig  # noqa: E402
 from dasp.geometry import disp_to_depth, relative_poses  # noqa: E402
 from dasp.metrics import compute_depth_metrics  # noqa: E402
-from dasp.schedule import make_scheduler  # noqa: E402
+from dasp.schedule import make_discriminator_scheduler, make_scheduler  # noqa: E402
 from dasp.step import build_models, build_optimizers, training_step  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -194,6 +194,7 @@ def run(recipe: str, seed: int, steps: int, eval_every: int, train: dict, val: d
     depth_net, pose_net, disc = build_models(cfg)
     opt_g, opt_d = build_optimizers(depth_net, pose_net, disc, cfg)
     sched = make_scheduler(opt_g, 10**9, cfg.optim)
+    sched_d = make_discriminator_scheduler(opt_d, 10**9, cfg.optim)
     rng = np.random.default_rng(seed)
     it = batches(train, cfg.optim.batch_size, rng)
     curve, t0 = [], time.perf_counter()
@@ -205,6 +206,8 @@ def run(recipe: str, seed: int, steps: int, eval_every: int, train: dict, val: d
             prior = torch.from_numpy(priors[rng.integers(0, len(priors), cfg.optim.batch_size)])
         losses = training_step(depth_net, pose_net, disc, opt_g, opt_d, batch, prior, cfg, step=step)
         sched.step()
+        if sched_d is not None:
+            sched_d.step()
         if (step + 1) % eval_every == 0 or step + 1 == steps:
             ev = evaluate(depth_net, val["val"], cfg)
             ev["test"] = evaluate(depth_net, val["test"], cfg)

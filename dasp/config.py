@@ -106,6 +106,11 @@ class LossConfig(StrictModel):
         "weight_g 1 gave from random weights; weight_g 0.1 did (docs/learning.md).",
     )
     weight_d: float = Field(1.0, ge=0, description="Weight of L_D (Eq. 19) in the D step.")
+    source_frame_ids: list[int] | None = Field(
+        None,
+        description="The source frames L_self warps from (a subset of model.frame_ids without 0); None: "
+        "every frame but the target. Table II holds them at [-1, 1] while T reaches 5 on 5-frame windows.",
+    )
 
 
 MONODEPTH2_LOSS = {"lambda_photo": 1.0, "lambda_smooth": 1e-3, "use_geom": False, "use_proj": False}
@@ -122,6 +127,17 @@ class DiscriminatorConfig(StrictModel):
     """The SPLB discriminator (Sec. III-B) and its ablation switches (Tables II and III)."""
 
     enabled: bool = Field(True, description="Adversarial branch on (stage dasp) or off.")
+    kind: Literal["splb", "patch"] = Field(
+        "splb",
+        description="splb: the paper's SPLB discriminator; patch: a plain PatchGAN on the T stacked "
+        "maps (RNW's kind), Table III's 'SPLB x' rows #1-#2 (use_stlm / use_aslm are then unused).",
+    )
+    stlm_temporal: Literal["difference", "axial"] = Field(
+        "difference",
+        description="How STLM's Eq. 8 reads the layout H x C/2r x W x T: difference = a 3x3 conv on each "
+        "frame's H x W plane, then x_{t+1} - x_t; axial = the conv runs on the (W, T) and (H, T) planes, "
+        "so it also mixes neighbouring frames (docs/study/results.md compares both).",
+    )
     use_stlm: bool = Field(True, description="Temporal branch STLM (Eqs. 7-12).")
     use_aslm: bool = Field(True, description="Spatial branch ASLM (Eqs. 13-16).")
     num_frames: Literal[1, 2, 3, 5] = Field(3, description="T: depth maps per sequence (Table II).")
@@ -150,7 +166,12 @@ class OptimConfig(StrictModel):
     warmup_steps: int = Field(500, ge=0, description="Linear warm-up length (iterations).")
     decay_epochs: list[int] = Field([15], description="Epochs at which the lr is multiplied by decay_factor.")
     decay_factor: float = Field(0.5, gt=0, le=1, description="Step-decay factor.")
-    lr_d: float = Field(1e-4, gt=0, description="Discriminator Adam learning rate (constant).")
+    lr_d: float = Field(1e-4, gt=0, description="Discriminator Adam learning rate at the schedule's peak.")
+    lr_d_schedule: Literal["generator", "constant"] = Field(
+        "generator",
+        description="generator: D follows G's warm-up and decay (lr_d x lr(step) / lr_peak), the paper's "
+        "one schedule for 'the network'; constant: lr_d throughout.",
+    )
     beta1: float = Field(0.9, ge=0, lt=1, description="Adam beta1 (G and D).")
     beta2: float = Field(0.999, ge=0, lt=1, description="Adam beta2 (G and D).")
     grad_clip: float | None = Field(None, description="Max gradient norm; None disables clipping.")
@@ -176,3 +197,19 @@ class MethodConfig(StrictModel):
     discriminator: DiscriminatorConfig = DiscriminatorConfig()
     optim: OptimConfig = OptimConfig()
     augment: AugmentConfig = AugmentConfig()
+
+    @model_validator(mode="after")
+    def _sources_in_window(self) -> "MethodConfig":
+        sources = self.loss.source_frame_ids
+        if sources is not None:
+            bad = [i for i in sources if i == 0 or i not in self.model.frame_ids]
+            if bad or not sources or sorted(set(sources)) != sources:
+                raise ValueError(
+                    f"loss.source_frame_ids must be sorted, unique, non-empty frames of model.frame_ids "
+                    f"{self.model.frame_ids} other than 0, got {sources}"
+                )
+        return self
+
+    def source_frame_ids(self) -> list[int]:
+        """The frames L_self warps from: ``loss.source_frame_ids``, or every frame but the target."""
+        return self.loss.source_frame_ids or [i for i in self.model.frame_ids if i != 0]

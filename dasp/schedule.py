@@ -29,12 +29,23 @@ def lr_at(step: int, steps_per_epoch: int, cfg: OptimConfig) -> float:
 
 
 def make_scheduler(
-    optimizer: torch.optim.Optimizer, steps_per_epoch: int, cfg: OptimConfig
+    optimizer: torch.optim.Optimizer, steps_per_epoch: int, cfg: OptimConfig, peak: float | None = None
 ) -> torch.optim.lr_scheduler.LambdaLR:
-    """A LambdaLR stepping once per iteration; the optimiser's base lr must be ``lr_peak``."""
+    """A LambdaLR stepping once per iteration: the optimiser's lr is ``peak`` (default
+    ``lr_peak``) times lr_at(step) / lr_peak, so G and D share one warm-up and decay."""
+    peak = cfg.lr_peak if peak is None else peak
     for group in optimizer.param_groups:
-        group["lr"] = cfg.lr_peak
-        group["initial_lr"] = cfg.lr_peak
+        group["lr"] = peak
+        group["initial_lr"] = peak
     return torch.optim.lr_scheduler.LambdaLR(
         optimizer, lambda step: lr_at(step, steps_per_epoch, cfg) / cfg.lr_peak
     )
+
+
+def make_discriminator_scheduler(
+    optimizer: torch.optim.Optimizer | None, steps_per_epoch: int, cfg: OptimConfig
+) -> torch.optim.lr_scheduler.LambdaLR | None:
+    """D's schedule: G's shape at peak ``lr_d`` (``lr_d_schedule: generator``), or None (constant)."""
+    if optimizer is None or cfg.lr_d_schedule == "constant":
+        return None
+    return make_scheduler(optimizer, steps_per_epoch, cfg, peak=cfg.lr_d)

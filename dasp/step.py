@@ -8,7 +8,6 @@ DDP-wrapped net runs exactly one forward per step.
 from __future__ import annotations
 
 import contextlib
-from dataclasses import dataclass
 
 import torch
 from torch import nn
@@ -16,7 +15,7 @@ from torch import nn
 from dasp import geometry
 from dasp.config import MethodConfig
 from dasp.losses import SelfSupervisedLoss, VelocityLoss, ViewInputs, lsgan_d_loss, lsgan_g_loss
-from dasp.nets.discriminator import Discriminator, normalize_depth_sequence
+from dasp.nets.discriminator import normalize_depth_sequence
 from dasp.schedule import linear_ramp
 
 
@@ -38,24 +37,17 @@ def temporal_indices(frame_ids: list[int], num_frames: int) -> list[int]:
     return sorted(order[:num_frames])
 
 
-@dataclass
-class Generator:
-    """The nets the G step trains (possibly DDP-wrapped)."""
-
-    depth_net: nn.Module
-    pose_net: nn.Module
-
-
 def build_models(cfg: MethodConfig, with_discriminator: bool | None = None):
     """(depth_net, pose_net, discriminator or None) for the method config."""
     from dasp.nets.depth_net import DepthNet, PoseNet
+    from dasp.nets.discriminator import build_discriminator
 
     depth_net = DepthNet.create(cfg.model.num_layers, weights_path=cfg.model.imagenet_weights)
     if cfg.model.init_depth is not None:
         depth_net.decoder.init_depth(cfg.model.init_depth, cfg.model.min_depth, cfg.model.max_depth)
     pose_net = PoseNet.from_config(cfg.model)
     use_d = cfg.discriminator.enabled if with_discriminator is None else with_discriminator
-    discriminator = Discriminator(cfg.discriminator) if use_d else None
+    discriminator = build_discriminator(cfg.discriminator) if use_d else None
     return depth_net, pose_net, discriminator
 
 
@@ -70,24 +62,30 @@ def build_optimizers(depth_net, pose_net, discriminator, cfg: MethodConfig):
     return opt_g, opt_d
 
 
+def source_indices(cfg: MethodConfig) -> list[int]:
+    """Indices into ``frame_ids`` of the frames L_self warps from (``loss.source_frame_ids``)."""
+    return [cfg.model.frame_ids.index(i) for i in cfg.source_frame_ids()]
+
+
 def depth_frame_indices(cfg: MethodConfig, adversarial: bool) -> list[int]:
-    """Indices into ``frame_ids`` whose depth some loss needs: the target always; every frame
-    for L_geom / L_proj; the discriminator's T frames for L_G. Monodepth2's loss needs only
-    the target's, which makes its step about 1.5x faster on a 3-frame window."""
+    """Indices into ``frame_ids`` whose depth some loss needs: the target always; L_self's
+    sources for L_geom / L_proj; the discriminator's T frames for L_G. Monodepth2's loss needs
+    only the target's, which makes its step about 1.5x faster on a 3-frame window."""
     frame_ids = cfg.model.frame_ids
-    if cfg.loss.use_geom or cfg.loss.use_proj:
-        return list(range(len(frame_ids)))
     needed = {frame_ids.index(0)}
+    if cfg.loss.use_geom or cfg.loss.use_proj:
+        needed.update(source_indices(cfg))
     if adversarial:
         needed.update(temporal_indices(frame_ids, cfg.discriminator.num_frames))
     return sorted(needed)
 
 
 def predict_window(depth_net, pose_net, frames: torch.Tensor, K3: torch.Tensor, frame_ids: list[int],
-                   depth_frames: list[int] | None = None):
-    """Disparities for the ``depth_frames`` (default: all) and T_t->s for every source, batched.
+                   depth_frames: list[int] | None = None, sources: list[int] | None = None):
+    """Disparities for the ``depth_frames`` (default: all) and T_t->s for the ``sources``
+    (indices into ``frame_ids``; default: every frame but the target), batched.
 
-    frames: B x F x 3 x H x W. Returns (disps[frame][scale], poses[source], source_indices);
+    frames: B x F x 3 x H x W. Returns (disps[frame][scale], poses[source], sources);
     ``disps[i]`` is None for a frame outside ``depth_frames``.
     """
     b, f = frames.shape[:2]
@@ -98,7 +96,8 @@ def predict_window(depth_net, pose_net, frames: torch.Tensor, K3: torch.Tensor, 
     disps: list = [None] * f
     for j, i in enumerate(chosen):
         disps[i] = [d.unflatten(0, (b, len(chosen)))[:, j] for d in disps_flat]
-    sources = [i for i in range(f) if i != target]
+    if sources is None:
+        sources = [i for i in range(f) if i != target]
     # Monodepth2 order: the pose net always sees the temporally earlier frame first.
     first = torch.cat([frames[:, min(i, target)] for i in sources])
     second = torch.cat([frames[:, max(i, target)] for i in sources])
@@ -141,6 +140,16 @@ def depth_sequence(disps, indices, cfg: MethodConfig) -> torch.Tensor:
     return torch.stack(seq, 1)
 
 
+def gradient_sizes(loss_self: torch.Tensor, loss_g: torch.Tensor, output: torch.Tensor) -> dict:
+    """||dL_self/d output||, ||dL_G/d output|| and their ratio g/self, keeping the graph."""
+    sizes = {}
+    for name, loss in (("grad_self", loss_self), ("grad_g", loss_g)):
+        (grad,) = torch.autograd.grad(loss, output, retain_graph=True, allow_unused=True)
+        sizes[name] = torch.zeros(()) if grad is None else grad.detach().norm()
+    sizes["grad_ratio"] = sizes["grad_g"] / sizes["grad_self"].clamp_min(1e-12)
+    return sizes
+
+
 def _optimise(loss: torch.Tensor, optimizer, max_norm: float | None, scaler=None) -> None:
     """Backward, optional gradient clipping (on unscaled gradients under fp16), step."""
     optimizer.zero_grad(set_to_none=True)
@@ -171,6 +180,7 @@ def training_step(
     autocast: contextlib.AbstractContextManager | None = None,
     scaler: torch.amp.GradScaler | None = None,
     step: int | None = None,
+    measure_gradients: bool = False,
 ) -> dict[str, float]:
     """G step (L_self + weight_g * L_G), then D step (weight_d * L_D) on detached fakes.
 
@@ -178,6 +188,9 @@ def training_step(
     jittered net input of dasp.augment), and with
     loss.lambda_velocity "pose_gt": B x F x 4 x 4 GT T_t->s per frame}; prior: B x T x 1 x H x W
     teacher depth, or None when there is no adversarial branch (stages day, night_baseline).
+    ``measure_gradients`` adds ``grad_self``, ``grad_g`` and ``grad_ratio``: the norms of
+    L_self's and weight_g x L_G's gradients at the target's full-resolution disparity (the
+    depth net's output), and their ratio (two extra backward passes through the losses only).
     During the G step D's parameters do not require grad and D is called unwrapped, so D
     receives no gradient and DDP sees no D forward without a backward.
     """
@@ -192,7 +205,7 @@ def training_step(
         # The nets see the colour-jittered frames where there are some; the losses the plain ones.
         disps, poses, sources = predict_window(
             depth_net, pose_net, batch.get("frames_aug", frames), K3, frame_ids,
-            depth_frame_indices(cfg, adversarial),
+            depth_frame_indices(cfg, adversarial), source_indices(cfg),
         )
     # Geometry (matrix inverse, warping) in float32 regardless of AMP.
     disps32 = [None if per_frame is None else [d.float() for d in per_frame] for per_frame in disps]
@@ -217,7 +230,10 @@ def training_step(
             loss_g = lsgan_g_loss(d_inner(fake).float())
         d_inner.requires_grad_(True)
         losses["loss_g"] = loss_g
-        total_g = total_g + adversarial_weight(cfg, step) * loss_g
+        weighted_g = adversarial_weight(cfg, step) * loss_g
+        total_g = total_g + weighted_g
+        if measure_gradients:
+            losses.update(gradient_sizes(losses["loss_self"], weighted_g, disps32[frame_ids.index(0)][0]))
     losses["loss_total_g"] = total_g
 
     _optimise(total_g, opt_g, cfg.optim.grad_clip, scaler)

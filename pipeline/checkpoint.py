@@ -53,6 +53,7 @@ def save(
     opt_g=None,
     opt_d=None,
     scheduler=None,
+    scheduler_d=None,
     extra: dict | None = None,
 ) -> Path:
     """Write ``checkpoint.pt`` into ``directory`` (written to a temp name, then renamed)."""
@@ -70,6 +71,7 @@ def save(
         "opt_g": opt_g.state_dict() if opt_g is not None else None,
         "opt_d": opt_d.state_dict() if opt_d is not None else None,
         "scheduler": scheduler.state_dict() if scheduler is not None else None,
+        "scheduler_d": scheduler_d.state_dict() if scheduler_d is not None else None,
         "rng": rng_state(),
         "extra": extra or {},
     }
@@ -91,7 +93,7 @@ def load(path: str | Path, map_location="cpu") -> dict:
 
 
 def restore(state: dict, depth_net, pose_net, discriminator=None, opt_g=None, opt_d=None,
-            scheduler=None, rng: bool = True) -> int:
+            scheduler=None, rng: bool = True, scheduler_d=None) -> int:
     """Load ``state`` into the (unwrapped) objects; returns the step to continue from."""
     unwrap(depth_net).load_state_dict(state["depth_net"])
     unwrap(pose_net).load_state_dict(state["pose_net"])
@@ -103,6 +105,8 @@ def restore(state: dict, depth_net, pose_net, discriminator=None, opt_g=None, op
         opt_d.load_state_dict(state["opt_d"])
     if scheduler is not None and state.get("scheduler") is not None:
         scheduler.load_state_dict(state["scheduler"])
+    if scheduler_d is not None and state.get("scheduler_d") is not None:
+        scheduler_d.load_state_dict(state["scheduler_d"])
     if rng:
         set_rng_state(state["rng"])
     return int(state["step"])

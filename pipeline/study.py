@@ -398,10 +398,14 @@ def run_unit(study: Study, row: RowConfig, seed: int, rerun: bool = False) -> di
 
     val = _evaluate_val(checkpoint, study.windows_url, ev)  # same sample cap as the training curve
     test = evaluate_checkpoint(checkpoint, study.windows_url, ev.data.test_split, ev.eval)
+    # The same net on the day test split: the domain gap (night vs day) of every row.
+    day_eval = ev.eval.model_copy(update={"num_pictures": 0})
+    test_day = evaluate_checkpoint(checkpoint, study.windows_url, ev.data.test_split, day_eval, domain="day")
     print(test.table(f"{row.label or row.name} (seed {seed}, test)"), flush=True)
     if run_id:
         logger = tracking.RunLogger(study.tracking_uri, run_id)
         logger.metrics({f"test/{k}": v for k, v in test.flat_metrics().items()}, step=steps)
+        logger.metrics({f"test_day/{k}": v for k, v in test_day.flat_metrics().items()}, step=steps)
         if row.kind == "teacher":
             logger.metrics({f"val/{k}": v for k, v in val.flat_metrics().items()}, step=0)
         logger.text(test.to_json(), "study/test_metrics.json")
@@ -413,6 +417,9 @@ def run_unit(study: Study, row: RowConfig, seed: int, rerun: bool = False) -> di
         "fingerprint": study.fingerprint(row, seed), "run_id": run_id, "checkpoint": checkpoint,
         "steps": steps, "seconds": time.perf_counter() - t0, "train_seconds": t_train,
         "test": {f"{c:g}": m for c, m in test.metrics.items()}, "test_count": test.count,
+        "test_health": test.health,
+        "test_day": {f"{c:g}": m for c, m in test_day.metrics.items()}, "test_day_count": test_day.count,
+        "test_day_health": test_day.health,
         "val": {f"{c:g}": m for c, m in val.metrics.items()}, "val_count": val.count,
         "final_train_metrics": {k: v for k, v in (train_metrics or {}).items() if isinstance(v, (int, float))},
         "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
@@ -602,18 +609,19 @@ def summarise(study: Study, results: dict[str, list[dict]]) -> dict:
     for row in study.cfg.rows:
         res = results.get(row.name) or []
         if row.kind == "teacher":
-            stage, proj, stlm, aslm, frames = "teacher", False, False, False, None
+            stage, proj, stlm, aslm, frames, disc = "teacher", False, False, False, None, None
         else:
             job = study.job(row, study.cfg.seeds[0])
             adv = job.stage == "dasp"
             stage = job.stage
             proj = job.method.loss.use_proj
-            stlm = adv and job.method.discriminator.use_stlm
-            aslm = adv and job.method.discriminator.use_aslm
+            disc = job.method.discriminator.kind if adv else None
+            stlm = disc == "splb" and job.method.discriminator.use_stlm
+            aslm = disc == "splb" and job.method.discriminator.use_aslm
             frames = job.method.discriminator.num_frames if adv else None
         caps = sorted({cap for r in res for cap in r["test"]}, key=float)
         rows[row.name] = {
-            "label": row.label or row.name, "kind": row.kind, "stage": stage, "proj": proj,
+            "label": row.label or row.name, "kind": row.kind, "stage": stage, "proj": proj, "discriminator": disc,
             "stlm": stlm, "aslm": aslm, "num_frames": frames, "seeds": [r["seed"] for r in res],
             "test": {cap: {m: _mean_std([r["test"][cap].get(m) for r in res]) for m in METRICS} for cap in caps},
             "val_abs_rel_60": _mean_std([r.get("val", {}).get("60", {}).get("abs_rel") for r in res]),
@@ -637,6 +645,7 @@ def tables(study: Study, summary: dict) -> dict:
             t2.append({"frames": s["num_frames"], "row": row.name, **{m: s["test"]["60"][m] for m in TABLE2_METRICS}})
         if row.table3 is not None and "60" in s["test"]:
             t3.append({"#": row.table3, "row": row.name, "proj": s["proj"], "stlm": s["stlm"], "aslm": s["aslm"],
+                       "discriminator": s["discriminator"],
                        **{m: s["test"]["60"][m] for m in METRICS}})
     t1.sort(key=lambda r: r["max_depth"])  # all 40 m rows, then all 60 m rows, as the paper
     t2.sort(key=lambda r: (r["frames"] is None, r["frames"] or 0))
@@ -670,18 +679,18 @@ def tables_markdown(study: Study, tabs: dict, summary: dict) -> str:
         out.append("")
     if tabs["table3"]:
         out += ["## Table III: ablation (60 m)", "",
-                "| # | Proj | STLM | ASLM | " + " | ".join(METRIC_HEAD[m] for m in METRICS) + " |",
-                "|" + "---|" * (4 + len(METRICS))]
-        out += [f"| {r['#']} | {tick(r['proj'])} | {tick(r['stlm'])} | {tick(r['aslm'])} | "
+                "| # | Proj | STLM | ASLM | D | " + " | ".join(METRIC_HEAD[m] for m in METRICS) + " |",
+                "|" + "---|" * (5 + len(METRICS))]
+        out += [f"| {r['#']} | {tick(r['proj'])} | {tick(r['stlm'])} | {tick(r['aslm'])} | {r['discriminator'] or '–'} | "
                 + " | ".join(_fmt(r[m]) for m in METRICS) + " |" for r in tabs["table3"]]
         out.append("")
     out += ["## Every row (abs_rel @ 60 m)", "",
-            "| Row | Stage | Proj | STLM | ASLM | T | seeds | test abs_rel@60 | val abs_rel@60 | s/run |",
-            "|---|---|---|---|---|---|---|---|---|---|"]
+            "| Row | Stage | D | Proj | STLM | ASLM | T | seeds | test abs_rel@60 | val abs_rel@60 | s/run |",
+            "|---|---|---|---|---|---|---|---|---|---|---|"]
     for s in summary.values():
         test = s["test"].get("60", {}).get("abs_rel", {"mean": None, "n": 0})
         sec = s["seconds_per_run"]
-        out.append(f"| {s['label']} | {s['stage']} | {tick(s['proj'])} | {tick(s['stlm'])} | {tick(s['aslm'])} | "
+        out.append(f"| {s['label']} | {s['stage']} | {s['discriminator'] or '–'} | {tick(s['proj'])} | {tick(s['stlm'])} | {tick(s['aslm'])} | "
                    f"{s['num_frames'] or '–'} | {len(s['seeds'])}/{1 if s['kind'] == 'teacher' else n_seeds} | "
                    f"{_fmt(test)} | {_fmt(s['val_abs_rel_60'])} | "
                    f"{'–' if sec['mean'] is None else format(sec['mean'], '.0f')} |")

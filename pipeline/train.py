@@ -25,7 +25,7 @@ import torch
 from dasp.augment import augment_windows, flip_priors
 from dasp.config import MethodConfig, monodepth2_loss
 from dasp.losses import SelfSupervisedLoss
-from dasp.schedule import make_scheduler
+from dasp.schedule import make_discriminator_scheduler, make_scheduler
 from dasp.step import build_models, build_optimizers, training_step, unwrap
 from pipeline import checkpoint as ckpt_io
 from pipeline import tracking
@@ -168,13 +168,15 @@ def train_loop_per_worker(loop_config: dict) -> None:
     depth_net, pose_net, discriminator = build_models(method)
     opt_g, opt_d = build_optimizers(depth_net, pose_net, discriminator, method)
     scheduler = make_scheduler(opt_g, per_epoch, method.optim)
+    scheduler_d = make_discriminator_scheduler(opt_d, per_epoch, method.optim)
     start_step = 0
     best = float("inf")
     restored = session.latest_checkpoint()
     if restored is not None:
         state = ckpt_io.load(restored)
         best = float(state["extra"].get("best", best))
-        start_step = ckpt_io.restore(state, depth_net, pose_net, discriminator, opt_g, opt_d, scheduler)
+        start_step = ckpt_io.restore(state, depth_net, pose_net, discriminator, opt_g, opt_d, scheduler,
+                                     scheduler_d=scheduler_d)
         if rank == 0:
             print(f"[{job.stage}] resumed from step {start_step} ({restored})", flush=True)
     # Each rank draws its own data and noise; the checkpoint restores rank 0's RNG exactly.
@@ -214,10 +216,15 @@ def train_loop_per_worker(loop_config: dict) -> None:
 
         depth_net.train()
         pose_net.train()
+        log_now = (step + 1) % job.train.log_every == 0 or step + 1 == steps
         losses = training_step(depth_net, pose_net, discriminator, opt_g, opt_d, batch, prior,
-                               method, loss_fn=loss_fn, autocast=autocast, scaler=scaler, step=step)
+                               method, loss_fn=loss_fn, autocast=autocast, scaler=scaler, step=step,
+                               measure_gradients=log_now)
         lr = opt_g.param_groups[0]["lr"]
+        lr_d = opt_d.param_groups[0]["lr"] if opt_d is not None else None
         scheduler.step()
+        if scheduler_d is not None:
+            scheduler_d.step()
         progress.data_time += t_data
         progress.step_time += time.perf_counter() - t0
 
@@ -226,10 +233,10 @@ def train_loop_per_worker(loop_config: dict) -> None:
                 Path(fault_marker).write_text(f"injected at step {step}\n")
                 raise RuntimeError(f"fault injected at step {step} (train.fail_at_step)")
 
-        if (step + 1) % job.train.log_every == 0 or step + 1 == steps:
+        if log_now:
             if rank == 0:
                 print(progress.line(job.stage, step, losses, lr), flush=True)
-            logger.metrics({f"train/{k}": v for k, v in losses.items()} | {
+            logger.metrics({f"train/{k}": v for k, v in losses.items()} | ({} if lr_d is None else {"train/lr_d": lr_d}) | {
                 "train/lr": lr,
                 "train/samples_per_s": progress.samples_per_s(step),
                 "train/data_wait_frac": progress.data_wait_frac(),
@@ -249,7 +256,7 @@ def train_loop_per_worker(loop_config: dict) -> None:
                 if rank == 0:
                     ckpt_io.save(tmp, step=step + 1, job_config=job.model_dump(mode="json"),
                                  depth_net=depth_net, pose_net=pose_net, discriminator=discriminator,
-                                 opt_g=opt_g, opt_d=opt_d, scheduler=scheduler,
+                                 opt_g=opt_g, opt_d=opt_d, scheduler=scheduler, scheduler_d=scheduler_d,
                                  extra={"mlflow_run_id": run_id or "", "best": best, "steps_per_epoch": per_epoch})
                 if rank == 0 and best_unsaved and job.tracking.log_checkpoints:
                     # The best checkpoint so far (by validation abs_rel@60), replaced as it improves.

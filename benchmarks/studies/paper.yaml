@@ -39,8 +39,8 @@ rows:
   - {name: teacher, kind: teacher, label: day teacher on night, table1: Day teacher on night}
   - {name: night_baseline, label: night-only Monodepth2, table1: Monodepth2 (night-only),
      overrides: {stage: night_baseline, method: {loss: {use_proj: false, use_geom: false}}}}
-  - {name: p2_proj_only, label: "#2 Proj only", table3: 2,
-     overrides: {stage: night_baseline, method: {loss: {baseline_loss: dasp, use_proj: true}}}}
+  - {name: p2_proj_only, label: "#2 Proj, plain D", table3: 2,
+     overrides: {stage: dasp, method: {loss: {use_proj: true}, discriminator: {kind: patch}}}}
   - {name: p5_splb_only, label: "#5 SPLB only", table3: 5,
      overrides: {stage: dasp, method: {loss: {use_proj: false}}}}
   - {name: p8_full, label: "#8 full DASP", table1: "DASP (ours, full)", table2: true, table3: 8,

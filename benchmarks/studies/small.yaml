@@ -1,13 +1,16 @@
-# The "small" protocol (issue 9), sized for the 2-core CPU dev machine: 64x192, batch 4,
-# in-process runs with 1 torch thread each, 2 at a time. Rows: the day teacher on night,
-# the night-only Monodepth2 baseline, Table III #2 (Proj only), #5 (SPLB only), #8 (full DASP),
-# and T=1 (full DASP with 1 prior frame; #8 is T=3).
+# The "small" protocol, sized for the 2-core CPU dev machine: 64x160, batch 4, ResNet-18 from
+# random weights, 300 steps per row, in-process runs with 1 torch thread each, 2 at a time
+# (about 75 min of wall time for every row x 2 seeds). The recipe is jobs/configs/demo.yaml's,
+# chosen on validation by benchmarks/bench_learning.py at this size (docs/learning.md).
+# Rows: the day teacher (trained once, evaluated on day and night), the night-only Monodepth2
+# baseline, Table III #1/#2 with a plain PatchGAN discriminator (the paper's "SPLB x"), #5
+# (SPLB only), #8 (full DASP, T=3), T=1, and #8 with the other reading of STLM's Eq. 8.
 #   dasp study --config benchmarks/studies/small.yaml            # reuses finished rows
 #   dasp study --config benchmarks/studies/small.yaml steps=40   # any StudyConfig key
 name: small
 description: >-
-  Small protocol: synthetic day/night benchmark at 64x192, ResNet-18 from scratch, batch 4,
-  equal step budget for every trained row, in-process on a shared 2-core CPU.
+  Small protocol: synthetic day/night benchmark at 64x160, ResNet-18 from scratch, batch 4,
+  300 steps for every trained row, in-process on a 2-core CPU (1 torch thread a run, 2 runs at once).
 base: ../../jobs/configs/demo.yaml
 base_overrides:
   method:
@@ -15,7 +18,7 @@ base_overrides:
   eval: {max_val_samples: 32, num_pictures: 3}
   tracking: {log_model: false}
 height: 64
-width: 192
+width: 160
 steps: 300
 eval_every: 50
 seeds: [0, 1]
@@ -27,13 +30,14 @@ data:
     num_train_night_sequences: 4
     num_val_sequences: 1
     num_test_sequences: 2
+    num_test_day_sequences: 2
     num_workers: 2
   teacher_steps: 300
 runner: {kind: local, parallel: 2, torch_threads: 1}
 grid: {num_frames: 4, stride: 23}
 rows:
   - name: teacher
-    label: day teacher on night
+    label: day teacher
     kind: teacher
     table1: Day teacher (Monodepth2-style, day only) on night
   - name: night_baseline
@@ -42,11 +46,17 @@ rows:
       stage: night_baseline
       method: {loss: {use_proj: false, use_geom: false}}
     table1: Monodepth2 (night-only)
-  - name: p2_proj_only
-    label: "#2 Proj only"
+  - name: p1_patch
+    label: "#1 plain D"
     overrides:
-      stage: night_baseline
-      method: {loss: {baseline_loss: dasp, use_proj: true}}
+      stage: dasp
+      method: {loss: {use_proj: false}, discriminator: {kind: patch}}
+    table3: 1
+  - name: p2_proj_only
+    label: "#2 Proj, plain D"
+    overrides:
+      stage: dasp
+      method: {loss: {use_proj: true}, discriminator: {kind: patch}}
     table3: 2
   - name: p5_splb_only
     label: "#5 SPLB only"
@@ -68,3 +78,8 @@ rows:
       stage: dasp
       method: {loss: {use_proj: true}, discriminator: {num_frames: 1}}
     table2: true
+  - name: p8_stlm_axial
+    label: "#8, STLM conv over (W,T), (H,T)"
+    overrides:
+      stage: dasp
+      method: {loss: {use_proj: true}, discriminator: {num_frames: 3, stlm_temporal: axial}}

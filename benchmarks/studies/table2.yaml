@@ -1,6 +1,7 @@
 # Table II of the paper: the number of prior frames T = 1, 2, 3, 5 seen by the discriminator.
-# T=5 needs 5-frame windows, so every row here trains on [-2..2] windows (same L_self for all
-# rows; only T changes) and the synthetic data and priors are rendered with 5-frame windows.
+# T=5 needs 5-frame windows, so every row trains on [-2..2] windows (the synthetic data and
+# priors are rendered with 5-frame windows), while L_self warps from [-1, 1] only in every row
+# (loss.source_frame_ids): the self-supervision is the same, and only T changes.
 name: table2
 description: Table II (T = 1, 2, 3, 5) on the synthetic benchmark, small CPU sizes, 5-frame windows.
 base: ../../jobs/configs/demo.yaml
@@ -9,7 +10,7 @@ base_overrides:
   method:
     model: {frame_ids: [-2, -1, 0, 1, 2]}
     optim: {batch_size: 4, warmup_steps: 20, decay_epochs: []}
-    loss: {use_proj: true}
+    loss: {use_proj: true, source_frame_ids: [-1, 1]}
     discriminator: {use_stlm: true, use_aslm: true}
   eval: {max_val_samples: 32, num_pictures: 3}
   tracking: {log_model: false}

@@ -1,7 +1,8 @@
 # Table III of the paper: the Proj / STLM / ASLM switch grid, rows #1-#8 (60 m).
-# Rows #1 and #2 have neither STLM nor ASLM, i.e. no SPLB discriminator at all: they train
-# L_self (Eq. 6, geometric consistency on) on night only, without / with the 3D projection
-# loss (stage night_baseline). Rows #3-#8 are stage dasp with the adversarial branch.
+# Rows #1 and #2 have neither STLM nor ASLM: "SPLB x" keeps the adversarial branch with a plain
+# PatchGAN discriminator (discriminator.kind: patch), as the paper's #1 (0.178 at 60 m) sits
+# next to RNW (0.185, a PatchGAN-style discriminator) and far from Monodepth2 (0.580).
+# Rows #3-#8 use SPLB. The night-only row without any discriminator is its own row (none).
 # Sizes are the small CPU protocol's; for a GPU cluster combine with paper.yaml's keys, e.g.
 #   dasp study --config benchmarks/studies/table3.yaml height=320 width=576 steps=null \
 #     runner.kind=submit 'base=../../jobs/configs/robotcar_night.yaml'
@@ -26,10 +27,12 @@ data:
   teacher_steps: 300
 runner: {kind: local, parallel: 2, torch_threads: 1}
 rows:
-  - {name: p1, label: "#1 (none)", table3: 1,
+  - {name: none, label: "night only, no discriminator",
      overrides: {stage: night_baseline, method: {loss: {baseline_loss: dasp, use_proj: false}}}}
-  - {name: p2, label: "#2 Proj", table3: 2,
-     overrides: {stage: night_baseline, method: {loss: {baseline_loss: dasp, use_proj: true}}}}
+  - {name: p1, label: "#1 plain D", table3: 1,
+     overrides: {stage: dasp, method: {loss: {use_proj: false}, discriminator: {kind: patch}}}}
+  - {name: p2, label: "#2 Proj, plain D", table3: 2,
+     overrides: {stage: dasp, method: {loss: {use_proj: true}, discriminator: {kind: patch}}}}
   - {name: p3, label: "#3 STLM", table3: 3,
      overrides: {stage: dasp, method: {loss: {use_proj: false}, discriminator: {use_stlm: true, use_aslm: false}}}}
   - {name: p4, label: "#4 ASLM", table3: 4,

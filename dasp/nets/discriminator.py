@@ -25,6 +25,51 @@ def normalize_depth_sequence(seq: torch.Tensor, eps: float = 1e-6) -> torch.Tens
     return seq / seq.mean(dim=(-2, -1), keepdim=True).clamp_min(eps)
 
 
+def check_depth_sequence(depth_seq: torch.Tensor, num_frames: int) -> tuple[int, ...]:
+    """The shape B, T, 1, H, W of a valid discriminator input, or a ValueError saying what is wrong."""
+    if depth_seq.dim() != 5 or depth_seq.shape[2] != 1:
+        raise ValueError(f"expected B x T x 1 x H x W, got {tuple(depth_seq.shape)}")
+    b, t, _, h, w = depth_seq.shape
+    if t != num_frames:
+        raise ValueError(f"expected T = num_frames = {num_frames}, got T = {t}")
+    if h % 32 or w % 32:
+        raise ValueError(f"H and W must be divisible by 32, got {h}x{w}")
+    return tuple(depth_seq.shape)
+
+
+def build_discriminator(cfg: DiscriminatorConfig) -> nn.Module:
+    """The discriminator ``cfg.kind`` names: SPLB (the paper's) or a plain PatchGAN."""
+    return PatchDiscriminator(cfg) if cfg.kind == "patch" else Discriminator(cfg)
+
+
+class PatchDiscriminator(nn.Module):
+    """A plain PatchGAN on depth sequences ``B x T x 1 x H x W`` -> logits ``B x 1 x h x w``.
+
+    Table III's rows without SPLB (#1, #2) keep an adversarial branch with a plain
+    discriminator: the paper's #1 (0.178 abs_rel at 60 m) is close to RNW (0.185), whose
+    discriminator is this kind, and far from Monodepth2 (0.580). The T scale-normalised maps
+    are stacked as channels; three 4x4 stride-2 convs (base, 2 base, 4 base channels,
+    LeakyReLU 0.2, no normalisation, as :class:`Discriminator`) reach 1/8 resolution, and a
+    3x3 conv gives one raw LSGAN logit per patch.
+    """
+
+    def __init__(self, cfg: DiscriminatorConfig | None = None) -> None:
+        super().__init__()
+        cfg = cfg if cfg is not None else DiscriminatorConfig(kind="patch")
+        self.cfg = cfg
+        base = cfg.base_channels
+        layers, channels = [], cfg.num_frames
+        for width in (base, 2 * base, 4 * base):
+            layers += [nn.Conv2d(channels, width, 4, stride=2, padding=1), nn.LeakyReLU(0.2, inplace=True)]
+            channels = width
+        self.body = nn.Sequential(*layers)
+        self.head = nn.Conv2d(channels, 1, 3, padding=1)
+
+    def forward(self, depth_seq: torch.Tensor) -> torch.Tensor:
+        b, t, _, h, w = check_depth_sequence(depth_seq, self.cfg.num_frames)
+        return self.head(self.body(normalize_depth_sequence(depth_seq).reshape(b, t, h, w)))
+
+
 class Discriminator(nn.Module):
     """Patch discriminator on depth sequences ``B x T x 1 x H x W`` -> logits ``B x 1 x h x w``.
 
@@ -68,7 +113,7 @@ class Discriminator(nn.Module):
             else:
                 self.downs.append(nn.Identity())
             self.blocks.append(
-                SPLB(channels, cfg.use_stlm, cfg.use_aslm, cfg.reduction, cfg.num_heads)
+                SPLB(channels, cfg.use_stlm, cfg.use_aslm, cfg.reduction, cfg.num_heads, cfg.stlm_temporal)
             )
         self.out_channels = channels
         self.stride = stride
@@ -77,13 +122,7 @@ class Discriminator(nn.Module):
         )
 
     def forward(self, depth_seq: torch.Tensor) -> torch.Tensor:
-        if depth_seq.dim() != 5 or depth_seq.shape[2] != 1:
-            raise ValueError(f"expected B x T x 1 x H x W, got {tuple(depth_seq.shape)}")
-        b, t, _, h, w = depth_seq.shape
-        if t != self.cfg.num_frames:
-            raise ValueError(f"expected T = num_frames = {self.cfg.num_frames}, got T = {t}")
-        if h % 32 or w % 32:
-            raise ValueError(f"H and W must be divisible by 32, got {h}x{w}")
+        b, t, _, h, w = check_depth_sequence(depth_seq, self.cfg.num_frames)
         x = self.stem(normalize_depth_sequence(depth_seq).reshape(b * t, 1, h, w))
         for down, block in zip(self.downs, self.blocks, strict=True):
             x = block(down(x), t)

@@ -72,6 +72,11 @@ class STLM(nn.Module):
       We keep ``N x c x H x W`` and batch all frames, and the two arrangements differ by
       their own difference-convolution weights and their axis-specific ops (Eqs. 9-11). The
       two difference convolutions run as one conv with 2c output channels.
+    - ``temporal="axial"`` is the other reading of that layout: the 3x3 convolution of Eq. 8
+      runs on the (W, T) plane of each row (arrangement w) and on the (H, T) plane of each
+      column (arrangement h), zero-padded in time, so x_{t+1}'s convolution also sees
+      x_t and x_{t+2}. The default ``"difference"`` is the per-frame reading above; the
+      study compares both on validation (docs/study/results.md).
     - T-1 differences -> T frames, and T = 1: time is padded by replication, x_{T+1} := x_T.
       So the difference of the last frame (and of the only frame when T = 1) is
       conv3x3(x_T) - x_T, exactly what every frame of a static sequence gets. A frame without
@@ -79,15 +84,22 @@ class STLM(nn.Module):
       frame of a constant sequence (tested). Frame t's output depends on frames t and t+1 only.
     """
 
-    def __init__(self, channels: int, reduction: int = 2, heads: int = 4) -> None:
+    def __init__(self, channels: int, reduction: int = 2, heads: int = 4, temporal: str = "difference") -> None:
         super().__init__()
         if reduction < 1:
             raise ValueError(f"reduction must be >= 1, got {reduction}")
+        if temporal not in ("difference", "axial"):
+            raise ValueError(f"temporal must be 'difference' or 'axial', got {temporal!r}")
         self.channels = channels
+        self.temporal = temporal
         self.compressed = max(1, channels // reduction)
         c = self.compressed
         self.compress = nn.Conv2d(channels, c, 1)
-        self.diff = _conv(c, 2 * c, (3, 3))
+        if temporal == "difference":
+            self.diff = _conv(c, 2 * c, (3, 3))
+        else:
+            self.diff_w = _conv(c, c, (3, 3))  # over (T, W), per row
+            self.diff_h = _conv(c, c, (3, 3))  # over (T, H), per column
         self.horizontal = _STLMAxis(c, channels, heads, "w")
         self.vertical = _STLMAxis(c, channels, heads, "h")
 
@@ -97,10 +109,27 @@ class STLM(nn.Module):
             raise ValueError(f"batch {n} is not a whole number of {num_frames}-frame sequences")
         z = self.compress(x)
         seq = z.view(n // num_frames, num_frames, self.compressed, h, w)
-        successor = torch.cat([seq[:, 1:], seq[:, -1:]], dim=1).reshape_as(z)
-        d_w, d_h = self.diff(successor).chunk(2, dim=1)
+        if self.temporal == "difference":
+            successor = torch.cat([seq[:, 1:], seq[:, -1:]], dim=1).reshape_as(z)
+            d_w, d_h = self.diff(successor).chunk(2, dim=1)
+        else:
+            d_w, d_h = self._time_conv(seq, self.diff_w, 3), self._time_conv(seq, self.diff_h, 4)
+            d_w = torch.cat([d_w[:, 1:], d_w[:, -1:]], dim=1).reshape_as(z)
+            d_h = torch.cat([d_h[:, 1:], d_h[:, -1:]], dim=1).reshape_as(z)
         f_w, f_h = d_w - z, d_h - z  # Eq. 8, horizontal and vertical arrangement
         return (self.horizontal(f_w) + self.vertical(f_h)) * x  # Eq. 12
+
+
+    @staticmethod
+    def _time_conv(seq: torch.Tensor, conv: nn.Conv2d, along: int) -> torch.Tensor:
+        """``conv`` on the (T, W) planes (``along=3``: one per row) or (T, H) planes (``along=4``)
+        of ``seq`` (B x T x c x H x W); returns B x T x c x H x W."""
+        b, t, c, h, w = seq.shape
+        if along == 3:  # rows: (B*H) x c x T x W
+            planes = seq.permute(0, 3, 2, 1, 4).reshape(b * h, c, t, w)
+            return conv(planes).view(b, h, c, t, w).permute(0, 3, 2, 1, 4)
+        planes = seq.permute(0, 4, 2, 1, 3).reshape(b * w, c, t, h)  # columns: (B*W) x c x T x H
+        return conv(planes).view(b, w, c, t, h).permute(0, 3, 2, 4, 1)
 
 
 class ASLM(nn.Module):
@@ -158,6 +187,7 @@ class SPLB(nn.Module):
         use_aslm: bool = True,
         reduction: int = 2,
         heads: int = 4,
+        temporal: str = "difference",
     ) -> None:
         super().__init__()
         if not (use_stlm or use_aslm):
@@ -167,7 +197,7 @@ class SPLB(nn.Module):
             raise ValueError(f"SPLB with both branches needs an even channel count, got {channels}")
         width = channels // 2 if both else channels
         self.channels = channels
-        self.stlm = STLM(width, reduction, heads) if use_stlm else None
+        self.stlm = STLM(width, reduction, heads, temporal) if use_stlm else None
         self.aslm = ASLM(width, heads) if use_aslm else None
         self.fuse = _conv(width, width, (3, 3))
 

@@ -33,7 +33,10 @@ method:
     velocity_target: vector  # small protocol: the translation vector; its length alone left seed 0 in a bad basin
     weight_g: 0.1          # small protocol: L_G weight in the G step (the paper: 1); at 1 night depth went flat
     weight_d: 1.0          # L_D weight in the D step
+    source_frame_ids: null # frames L_self warps from; null: every frame_id but 0
   discriminator:
+    kind: splb             # splb (the paper's) | patch (a plain PatchGAN, Table III "SPLB x")
+    stlm_temporal: difference  # Eq. 8 per frame, then x_{t+1} - x_t | axial: conv over (W, T) and (H, T)
     use_stlm: true         # Table III "STLM"
     use_aslm: true         # Table III "ASLM"
     num_frames: 3          # T (Table II)
@@ -46,6 +49,8 @@ method:
     warmup_steps: 20       # the paper's 500 assumes 50 long epochs
     decay_epochs: []       # the paper halves at epoch 15
     decay_factor: 0.5
+    lr_d: 1.0e-4           # D's peak learning rate
+    lr_d_schedule: generator  # D follows G's warm-up and decay | constant
   augment:
     enabled: true          # Monodepth2's flips and colour jitter
 data:

@@ -7,7 +7,12 @@ import torch
 
 from dasp.config import DiscriminatorConfig
 from dasp.nets.attention import AxialAttention
-from dasp.nets.discriminator import Discriminator, normalize_depth_sequence
+from dasp.nets.discriminator import (
+    Discriminator,
+    PatchDiscriminator,
+    build_discriminator,
+    normalize_depth_sequence,
+)
 from dasp.nets.splb import ASLM, SPLB, STLM
 
 
@@ -109,6 +114,42 @@ def test_stlm_output_of_frame_t_depends_on_frames_t_and_t_plus_1_only():
     assert changed_frames(2) == [False, True, True, False]
     # The last frame is its own successor (replicated time padding).
     assert changed_frames(3) == [False, False, True, True]
+
+
+def test_axial_stlm_mixes_neighbouring_frames_through_its_time_convolution():
+    """The (W, T) / (H, T) reading: frame t sees x_t (difference) and x_t..x_{t+2} (the conv of x_{t+1})."""
+    torch.manual_seed(0)
+    stlm = STLM(8, reduction=2, heads=2, temporal="axial")
+    seq = torch.randn(1, 5, 8, 6, 10)
+    base = _stlm_frames(stlm, seq)
+
+    def changed_frames(frame):
+        s = seq.clone()
+        s[:, frame] += torch.randn_like(s[:, frame])
+        diff = (_stlm_frames(stlm, s) - base).abs().flatten(2).amax(dim=2)[0]
+        return [bool(d > 1e-6) for d in diff]
+
+    assert changed_frames(0) == [True, False, False, False, False]  # only through its conv's past tap
+    assert changed_frames(2) == [True, True, True, False, False]
+    # The last frame's conv is replicated: frame 4 sees frames 3 and 4.
+    assert changed_frames(4) == [False, False, True, True, True]
+
+
+def test_axial_stlm_rows_and_columns_are_independent_of_other_rows_and_columns():
+    """Each (W, T) convolution runs within one row and each (H, T) one within one column."""
+    torch.manual_seed(0)
+    stlm = STLM(4, reduction=2, heads=1, temporal="axial")
+    seq = torch.randn(2, 3, 2, 5, 6)  # B x T x C/r x H x W
+    planes = STLM._time_conv(seq, stlm.diff_w, 3)
+    s = seq.clone()
+    s[:, :, :, 0] += 1.0  # row 0 of every frame
+    changed = (STLM._time_conv(s, stlm.diff_w, 3) - planes).abs().amax(dim=(0, 1, 2, 4))
+    assert changed[0] > 0 and torch.all(changed[1:] == 0)
+    planes_h = STLM._time_conv(seq, stlm.diff_h, 4)
+    s = seq.clone()
+    s[..., 0] += 1.0  # column 0
+    changed = (STLM._time_conv(s, stlm.diff_h, 4) - planes_h).abs().amax(dim=(0, 1, 2, 3))
+    assert changed[0] > 0 and torch.all(changed[1:] == 0)
 
 
 def test_stlm_single_frame_equals_a_frame_of_a_static_sequence():
@@ -266,3 +307,32 @@ def test_gradients_reach_every_input_frame(t):
     assert torch.isfinite(x.grad).all()
     assert (x.grad.flatten(2).abs().amax(dim=2) > 0).all()
     assert all(p.grad is not None for p in d.parameters())
+
+
+# ---------------------------------------------------------------- plain PatchGAN (Table III #1, #2)
+
+
+@pytest.mark.parametrize("t", [1, 3, 5])
+def test_patch_discriminator_shapes_and_scale_invariance(t):
+    torch.manual_seed(0)
+    disc = build_discriminator(DiscriminatorConfig(kind="patch", num_frames=t, base_channels=8))
+    assert isinstance(disc, PatchDiscriminator)
+    depth = _depth(2, t, 64, 96)
+    out = disc(depth)
+    assert out.shape == (2, 1, 8, 12)
+    # Each map is normalised by its own mean: per-frame rescaling does not change the logits.
+    scales = torch.tensor([3.0, 0.5, 7.0, 2.0, 0.1])[:t].view(1, t, 1, 1, 1)
+    assert torch.allclose(disc(depth * scales), out, atol=1e-5)
+    # And it sees frame order when T > 1 (the frames are its input channels).
+    if t > 1:
+        assert not torch.allclose(disc(depth.flip(1)), out, atol=1e-4)
+
+
+def test_patch_discriminator_is_much_smaller_than_splb_and_rejects_bad_inputs():
+    patch = build_discriminator(DiscriminatorConfig(kind="patch"))
+    splb = build_discriminator(DiscriminatorConfig())
+    assert isinstance(splb, Discriminator) and _n_params(patch) < _n_params(splb) / 5
+    with pytest.raises(ValueError, match="num_frames"):
+        patch(_depth(1, 2, 64, 64))
+    with pytest.raises(ValueError, match="divisible by 32"):
+        patch(_depth(1, 3, 60, 64))

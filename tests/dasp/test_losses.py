@@ -16,7 +16,7 @@ from dasp.losses import (
     lsgan_d_loss,
     lsgan_g_loss,
 )
-from dasp.schedule import lr_at, make_scheduler
+from dasp.schedule import lr_at, make_discriminator_scheduler, make_scheduler
 
 H, W = 24, 32
 
@@ -148,6 +148,23 @@ def test_schedule_warmup_then_step_decay():
     assert seen[0] == pytest.approx(3e-5) and seen[500] == pytest.approx(1e-4)
     assert all(a <= b + 1e-12 for a, b in zip(seen[:500], seen[1:501], strict=False))
     assert not math.isnan(seen[-1])
+
+
+def test_discriminator_follows_the_generator_schedule_at_its_own_peak():
+    cfg = OptimConfig(lr_d=2e-4, warmup_steps=10, decay_epochs=[1])
+    spe = 20
+    p, q = torch.nn.Parameter(torch.zeros(1)), torch.nn.Parameter(torch.zeros(1))
+    opt_g, opt_d = torch.optim.Adam([p], lr=1.0), torch.optim.Adam([q], lr=1.0)
+    sched_g, sched_d = make_scheduler(opt_g, spe, cfg), make_discriminator_scheduler(opt_d, spe, cfg)
+    for step in range(30):
+        lr_g, lr_d = opt_g.param_groups[0]["lr"], opt_d.param_groups[0]["lr"]
+        assert lr_g == pytest.approx(lr_at(step, spe, cfg))
+        assert lr_d == pytest.approx(2e-4 * lr_at(step, spe, cfg) / 1e-4)  # same shape, D's peak
+        opt_g.step(), opt_d.step(), sched_g.step(), sched_d.step()
+    assert opt_d.param_groups[0]["lr"] == pytest.approx(1e-4)  # halved at epoch 1 (step 20)
+    constant = OptimConfig(lr_d_schedule="constant")
+    assert make_discriminator_scheduler(opt_d, spe, constant) is None
+    assert make_discriminator_scheduler(None, spe, cfg) is None
 
 
 def test_consistency_warmup_ramps_geom_and_proj_in():

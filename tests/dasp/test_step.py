@@ -111,6 +111,47 @@ def test_depth_is_computed_only_for_frames_a_loss_needs():
     assert depth_frame_indices(cfg, adversarial=True) == [1, 2, 3]  # D's T frames
 
 
+def test_source_frame_ids_hold_l_self_fixed_while_t_grows():
+    """Table II: on 5-frame windows L_self warps from [-1, 1] only; D's T frames still get depth."""
+    from dasp.step import depth_frame_indices, predict_window, source_indices
+
+    cfg = _cfg(num_frames=5)
+    cfg.model.frame_ids = [-2, -1, 0, 1, 2]
+    cfg.loss.source_frame_ids = [-1, 1]
+    assert source_indices(cfg) == [1, 3]
+    assert depth_frame_indices(cfg, adversarial=False) == [1, 2, 3]  # target + L_self's sources
+    assert depth_frame_indices(cfg, adversarial=True) == [0, 1, 2, 3, 4]  # + D's 5 frames
+    depth_net, pose_net, disc = build_models(cfg)
+    batch = _batch(f=5)
+    _, poses, sources = predict_window(depth_net, pose_net, batch["frames"], batch["K"], cfg.model.frame_ids,
+                                       sources=source_indices(cfg))
+    assert sources == [1, 3] and len(poses) == 2
+    opt_g, opt_d = build_optimizers(depth_net, pose_net, disc, cfg)
+    losses = training_step(depth_net, pose_net, disc, opt_g, opt_d, batch, 5 + torch.rand(2, 5, 1, H, W), cfg)
+    assert all(torch.isfinite(torch.tensor(v)) for v in losses.values())
+    with pytest.raises(ValueError, match="source_frame_ids"):
+        MethodConfig.model_validate({"model": {"frame_ids": [-1, 0, 1]}, "loss": {"source_frame_ids": [-2, 1]}})
+
+
+def test_gradient_sizes_compare_l_g_with_l_self_at_the_depth_output():
+    from dasp.step import gradient_sizes
+
+    out = torch.tensor([1.0, 2.0, 2.0], requires_grad=True)
+    sizes = gradient_sizes((out**2).sum(), 0.5 * out.sum(), out)  # grads 2*out = (2, 4, 4), 0.5 * ones
+    assert sizes["grad_self"].item() == pytest.approx(6.0)
+    assert sizes["grad_g"].item() == pytest.approx(0.5 * 3**0.5)
+    assert sizes["grad_ratio"].item() == pytest.approx(0.5 * 3**0.5 / 6.0)
+    cfg = _cfg()
+    depth_net, pose_net, disc = build_models(cfg)
+    opt_g, opt_d = build_optimizers(depth_net, pose_net, disc, cfg)
+    plain = training_step(depth_net, pose_net, disc, opt_g, opt_d, _batch(), 5 + torch.rand(2, 3, 1, H, W), cfg)
+    assert "grad_ratio" not in plain
+    measured = training_step(depth_net, pose_net, disc, opt_g, opt_d, _batch(), 5 + torch.rand(2, 3, 1, H, W), cfg,
+                             measure_gradients=True)
+    assert measured["grad_self"] > 0 and measured["grad_g"] > 0
+    assert measured["grad_ratio"] == pytest.approx(measured["grad_g"] / measured["grad_self"], rel=1e-5)
+
+
 def test_velocity_term_needs_gt_poses_and_is_logged():
     cfg = _cfg()
     cfg.loss.lambda_velocity = 0.1

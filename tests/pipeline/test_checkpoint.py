@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from dasp.config import MethodConfig
-from dasp.schedule import make_scheduler
+from dasp.schedule import make_discriminator_scheduler, make_scheduler
 from dasp.step import build_models, build_optimizers
 from pipeline import checkpoint as ckpt_io
 from pipeline import storage
@@ -21,14 +21,17 @@ def test_round_trip_restores_everything(tmp_path):
     nets = build_models(cfg)
     opt_g, opt_d = build_optimizers(*nets, cfg)
     sched = make_scheduler(opt_g, 10, cfg.optim)
+    sched_d = make_discriminator_scheduler(opt_d, 10, cfg.optim)
     for _ in range(7):
         opt_g.step()
+        opt_d.step()
         sched.step()
+        sched_d.step()
     random.seed(3)
     np.random.seed(4)
     torch.manual_seed(5)
     ckpt_io.save(tmp_path, step=7, job_config={"stage": "dasp", "method": cfg.model_dump()}, depth_net=nets[0],
-                 pose_net=nets[1], discriminator=nets[2], opt_g=opt_g, opt_d=opt_d, scheduler=sched)
+                 pose_net=nets[1], discriminator=nets[2], opt_g=opt_g, opt_d=opt_d, scheduler=sched, scheduler_d=sched_d)
     expected = (random.random(), np.random.rand(), torch.rand(1).item())
     assert not (tmp_path / "checkpoint.pt.partial").exists()
 
@@ -36,13 +39,16 @@ def test_round_trip_restores_everything(tmp_path):
     fresh = build_models(cfg)
     f_opt_g, f_opt_d = build_optimizers(*fresh, cfg)
     f_sched = make_scheduler(f_opt_g, 10, cfg.optim)
-    step = ckpt_io.restore(ckpt_io.load(tmp_path), *fresh, f_opt_g, f_opt_d, f_sched)
+    f_sched_d = make_discriminator_scheduler(f_opt_d, 10, cfg.optim)
+    step = ckpt_io.restore(ckpt_io.load(tmp_path), *fresh, f_opt_g, f_opt_d, f_sched, scheduler_d=f_sched_d)
     assert step == 7
     assert (random.random(), np.random.rand(), torch.rand(1).item()) == expected
     for a, b in zip(nets[0].state_dict().values(), fresh[0].state_dict().values(), strict=True):
         assert torch.equal(a, b)
     assert f_opt_g.param_groups[0]["lr"] == pytest.approx(opt_g.param_groups[0]["lr"])
     assert f_sched.last_epoch == sched.last_epoch
+    assert f_sched_d.last_epoch == sched_d.last_epoch == 7
+    assert f_opt_d.param_groups[0]["lr"] == pytest.approx(opt_d.param_groups[0]["lr"])
 
 
 def test_not_a_checkpoint_is_refused(tmp_path):

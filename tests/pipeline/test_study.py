@@ -113,10 +113,17 @@ def test_shipped_study_yamls_validate():
             if row.kind == "train":
                 st.job(row, cfg.seeds[0])
     cfg, d = load_study_config(root / "table3.yaml")
-    assert sorted(r.table3 for r in cfg.rows) == list(range(1, 9))
+    assert sorted(r.table3 for r in cfg.rows if r.table3) == list(range(1, 9))
     cfg, d = load_study_config(root / "table2.yaml")
     st = Study(cfg, d)
     assert sorted(st.job(r, 0).method.discriminator.num_frames for r in cfg.rows) == [1, 2, 3, 5]
+    # Only T changes: every row's L_self warps from the same two sources.
+    assert {tuple(st.job(r, 0).method.source_frame_ids()) for r in cfg.rows} == {(-1, 1)}
+    cfg, d = load_study_config(root / "table3.yaml")
+    st = Study(cfg, d)
+    kinds = {r.table3: (st.job(r, 0).stage, st.job(r, 0).method.discriminator.kind) for r in cfg.rows if r.table3}
+    assert kinds[1] == kinds[2] == ("dasp", "patch") and all(kinds[i] == ("dasp", "splb") for i in range(3, 9))
+    assert any(st.job(r, 0).stage == "night_baseline" for r in cfg.rows)  # no-discriminator row kept
     cfg, d = load_study_config(root / "paper.yaml")
     st = Study(cfg, d)
     assert (cfg.height, cfg.width, cfg.runner.kind) == (320, 576, "submit")
