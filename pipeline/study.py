@@ -42,7 +42,9 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from dasp.config import StrictModel
+from pipeline import study_diagnostics as diag
 from pipeline.config import ConfigError, JobConfig, deep_update, load_config, load_yaml
+from pipeline.study_diagnostics import mean_std
 
 METRICS = ["abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3"]
 METRIC_HEAD = {"abs_rel": "Abs Rel", "sq_rel": "Sq Rel", "rmse": "RMSE", "rmse_log": "RMSE log",
@@ -581,14 +583,6 @@ def run_study(cfg: StudyConfig, config_dir: str | os.PathLike | None = None, rer
 # ---------------------------------------------------------------------------------------------
 
 
-def _mean_std(values: list[float]) -> dict:
-    a = np.asarray([v for v in values if v is not None], dtype=np.float64)
-    if a.size == 0:
-        return {"mean": None, "std": None, "n": 0}
-    return {"mean": float(a.mean()), "std": float(a.std(ddof=1)) if a.size > 1 else 0.0, "n": int(a.size),
-            "values": [float(v) for v in a]}
-
-
 def _fmt(s: dict) -> str:
     if s["mean"] is None:
         return "–"
@@ -623,11 +617,11 @@ def summarise(study: Study, results: dict[str, list[dict]]) -> dict:
         rows[row.name] = {
             "label": row.label or row.name, "kind": row.kind, "stage": stage, "proj": proj, "discriminator": disc,
             "stlm": stlm, "aslm": aslm, "num_frames": frames, "seeds": [r["seed"] for r in res],
-            "test": {cap: {m: _mean_std([r["test"][cap].get(m) for r in res]) for m in METRICS} for cap in caps},
-            "val_abs_rel_60": _mean_std([r.get("val", {}).get("60", {}).get("abs_rel") for r in res]),
+            "test": {cap: {m: mean_std([r["test"][cap].get(m) for r in res]) for m in METRICS} for cap in caps},
+            "val_abs_rel_60": mean_std([r.get("val", {}).get("60", {}).get("abs_rel") for r in res]),
             "steps": res[0]["steps"] if res else None,
             "run_ids": [r.get("run_id") for r in res],
-            "seconds_per_run": _mean_std([r.get("seconds") for r in res]),
+            "seconds_per_run": mean_std([r.get("seconds") for r in res]),
         }
     return rows
 
@@ -829,8 +823,11 @@ def sanity_checks(study: Study, results: dict[str, list[dict]]) -> dict:
 
     ev = study.eval_job()
     torch.set_num_threads(study.cfg.runner.torch_threads)
-    const = evaluate_predictions(lambda x: torch.ones(x.shape[0], 1, *x.shape[-2:]),
-                                 eval_loader(study.windows_url, split=ev.data.test_split, batch_size=8, domain="night"), ev.eval)
+    def constant(domain: str):
+        loader = eval_loader(study.windows_url, split=ev.data.test_split, batch_size=8, domain=domain)
+        return evaluate_predictions(lambda x: torch.ones(x.shape[0], 1, *x.shape[-2:]), loader, ev.eval)
+
+    const = constant("night")
     frames = []
     for batch in eval_loader(study.windows_url, split=ev.data.test_split, batch_size=4, domain="night"):
         f = batch["frames"]
@@ -847,17 +844,58 @@ def sanity_checks(study: Study, results: dict[str, list[dict]]) -> dict:
         with torch.no_grad():
             depth = DepthPredictor.load(ckpt, device="cpu")(images)[0].flatten(1)
         cv[key] = float((depth.std(1) / depth.mean(1).clamp_min(1e-9)).mean())
-    return {"constant_depth": {f"{c:g}": m for c, m in const.metrics.items()}, "depth_cv": cv}
+    try:
+        const_day = {f"{c:g}": m for c, m in constant("day").metrics.items()}
+    except Exception:  # noqa: BLE001 - a dataset without day test windows has no day reference
+        const_day = None
+    return {"constant_depth": {f"{c:g}": m for c, m in const.metrics.items()}, "constant_depth_day": const_day,
+            "depth_cv": cv}
 
 
 def _sanity_markdown(checks: dict) -> str:
     c60 = checks["constant_depth"].get("60", {})
     lines = ["## Sanity references", "",
              f"- A constant-depth predictor scores test abs_rel@60 **{c60.get('abs_rel', float('nan')):.4f}** "
-             f"(a1 {c60.get('a1', float('nan')):.3f}): a row at this value has learned no structure.",
+             f"(a1 {c60.get('a1', float('nan')):.3f}) on night"
+             + (f" and **{checks['constant_depth_day']['60']['abs_rel']:.4f}** on day"
+                if checks.get("constant_depth_day") else "")
+             + ": a row at this value has learned no structure.",
              "- Spread of the predicted depth (mean std/mean over 4 test frames; ~0 = flat, collapsed map):", ""]
     lines += [f"  - {k}: {v:.4f}" + ("  **(collapsed)**" if v < 0.01 else "") for k, v in checks["depth_cv"].items()]
     return "\n".join(lines + [""])
+
+
+def diagnostics(study: Study, summary: dict, results: dict[str, list[dict]], files: dict) -> tuple[dict, str]:
+    """The domain gap, the adversarial game and the normalisation, from the MLflow runs and
+    the checkpoints; their figures go next to the tables (``files`` gets their paths)."""
+    import mlflow
+
+    client = mlflow.MlflowClient(study.tracking_uri)
+    rows = {name: {"label": s["label"], "run_ids": s["run_ids"]} for name, s in summary.items()}
+    out: dict = {"domain_gap": diag.domain_gap(client, rows)}
+    adversarial_rows = {n: r for n, r in rows.items() if summary[n]["stage"] == "dasp"}
+    out["adversarial"] = diag.adversarial_curves(client, adversarial_rows)
+    md = diag.domain_gap_markdown(out["domain_gap"]) + "\n" + diag.adversarial_markdown(out["adversarial"])
+    title = f"study {study.cfg.name}: {study.cfg.height}x{study.cfg.width}, {study.cfg.steps} steps, seeds {study.cfg.seeds}"
+    if diag.plot_domain_gap(out["domain_gap"], study.out / "domain_gap.png", title):
+        files["domain_gap"] = str(study.out / "domain_gap.png")
+    if diag.plot_adversarial(out["adversarial"], study.out / "adversarial.png", title):
+        files["adversarial"] = str(study.out / "adversarial.png")
+    seed = study.cfg.grid.seed if study.cfg.grid.seed is not None else study.cfg.seeds[0]
+    checkpoints = {"day teacher on night": study.teacher_ckpt} if Path(study.teacher_ckpt).exists() else {}
+    for name in sorted(adversarial_rows, key=lambda n: study.row(n).table3 != 8):  # #8 first
+        res = [r for r in results.get(name, []) if r["seed"] == seed and Path(r.get("checkpoint") or "").exists()]
+        if res:
+            checkpoints[f"{summary[name]['label']} on night"] = res[0]["checkpoint"]
+            break  # one DASP row: the one the figure explains
+    if Path(study.prior_url, "manifest.json").exists():
+        samples = diag.collect_normalisation_samples(study.prior_url, study.windows_url,
+                                                     study.eval_job().data.test_split, checkpoints)
+        out["normalisation"] = diag.normalisation_stats(samples)
+        md += "\n" + diag.normalisation_markdown(out["normalisation"])
+        if diag.plot_normalisation(samples, study.out / "normalisation.png", title):
+            files["normalisation"] = str(study.out / "normalisation.png")
+    return out, md
 
 
 def write_report(study: Study) -> dict:
@@ -865,6 +903,13 @@ def write_report(study: Study) -> dict:
     summary = summarise(study, results)
     tabs = tables(study, summary)
     md = tables_markdown(study, tabs, summary)
+    files = {"tables_md": str(study.out / "tables.md"), "tables_json": str(study.out / "tables.json")}
+    diagnosed: dict = {}
+    try:
+        diagnosed, diag_md = diagnostics(study, summary, results, files)
+        md += "\n" + diag_md
+    except Exception as err:  # noqa: BLE001 - the tables matter more than the figures
+        print(f"[study] diagnostics failed: {err!r}", file=sys.stderr)
     checks = None
     try:
         checks = sanity_checks(study, results)
@@ -873,11 +918,10 @@ def write_report(study: Study) -> dict:
         print(f"[study] sanity checks failed: {err!r}", file=sys.stderr)
     payload = {"study": study.cfg.name, "height": study.cfg.height, "width": study.cfg.width,
                "steps": study.cfg.steps, "seeds": study.cfg.seeds, "experiment": study.experiment,
-               "tracking_uri": study.tracking_uri, **tabs, "rows": summary, "sanity": checks,
+               "tracking_uri": study.tracking_uri, **tabs, "rows": summary, **diagnosed, "sanity": checks,
                "written": time.strftime("%Y-%m-%dT%H:%M:%S")}
     atomic_write_text(study.out / "tables.json", json.dumps(payload, indent=2))
     atomic_write_text(study.out / "tables.md", md)
-    files = {"tables_md": str(study.out / "tables.md"), "tables_json": str(study.out / "tables.json")}
     try:
         if plot_val_curves(study, summary, study.out / "val_curve.png"):
             files["val_curve"] = str(study.out / "val_curve.png")

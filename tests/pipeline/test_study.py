@@ -59,6 +59,21 @@ def test_study_runs_reports_and_reuses(tmp_path, tiny_local_dataset, random_teac
     assert json.loads((st.out / "tables.json").read_text())["table3"][0]["row"] == "full"
     assert (st.out / "val_curve.png").stat().st_size > 0 and (st.out / "grid.png").stat().st_size > 0
     assert "## Sanity references" in md and out["sanity"]["constant_depth"]["60"]["abs_rel"] > 0
+    assert out["sanity"]["constant_depth_day"]["60"]["abs_rel"] > 0
+
+    # The diagnostics, read back from MLflow: both domains of every row, the game of the DASP row.
+    gap = {(g["row"], g["domain"]): g for g in out["domain_gap"]}
+    assert set(gap) == {(r, d) for r in ("baseline", "full") for d in ("night", "day")}
+    night = gap["full", "night"]
+    assert night["ratio"]["mean"] == pytest.approx(night["abs_rel_60"]["mean"] / night["constant"]["mean"])
+    assert night["constant"]["mean"] == pytest.approx(out["sanity"]["constant_depth"]["60"]["abs_rel"])
+    assert set(out["adversarial"]) == {"full"}
+    assert out["adversarial"]["full"]["train/d_real"]["steps"] == [2, 4]  # log_every = eval_every = 2
+    assert out["adversarial"]["full"]["train/grad_ratio"]["final"]["mean"] > 0
+    assert {"priors (teacher on day)", "night GT", "day teacher on night"} <= set(out["normalisation"])
+    for figure in ("domain_gap.png", "adversarial.png", "normalisation.png"):
+        assert (st.out / figure).stat().st_size > 0
+    assert "## Domain gap" in md and "## Inside the adversarial game" in md
 
     # One MLflow experiment; every run tagged with its row and seed.
     runs = _runs(st)
