@@ -1,5 +1,5 @@
 """Single-frame inference and ONNX export. The discriminator, pose net and teacher are
-training-only (DESIGN.md), so only the depth net is loaded and exported."""
+training-only (docs/DESIGN.md), so only the depth net is loaded and exported."""
 
 from __future__ import annotations
 

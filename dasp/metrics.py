@@ -1,4 +1,4 @@
-"""Depth metrics with the evaluation protocol RNW and STEPS use (DESIGN.md, "Evaluation protocol").
+"""Depth metrics with the evaluation protocol RNW and STEPS use (docs/DESIGN.md, "Evaluation protocol").
 
 Per image: resize the prediction to the ground truth's size (nearest neighbour), keep pixels
 with min_depth < gt < max_depth, scale by median(gt) / median(pred) over them, clip to

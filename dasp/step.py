@@ -52,7 +52,7 @@ def build_models(cfg: MethodConfig, with_discriminator: bool | None = None):
 
 
 def build_optimizers(depth_net, pose_net, discriminator, cfg: MethodConfig):
-    """Two Adam optimisers, G (depth + pose) and D, as DESIGN.md prescribes."""
+    """Two Adam optimisers, G (depth + pose) and D, as docs/DESIGN.md describes."""
     betas = (cfg.optim.beta1, cfg.optim.beta2)
     params_g = [p for p in list(depth_net.parameters()) + list(pose_net.parameters()) if p.requires_grad]
     opt_g = torch.optim.Adam(params_g, lr=cfg.optim.lr_peak, betas=betas)

@@ -67,7 +67,7 @@ class TrainConfig(StrictModel):
 
 
 class EvalConfig(StrictModel):
-    """The RNW/STEPS evaluation protocol (DESIGN.md)."""
+    """The RNW/STEPS evaluation protocol (docs/DESIGN.md)."""
 
     min_depth: float = Field(1e-3, gt=0, description="Valid ground truth is above this (metres).")
     caps: list[float] = Field([40.0, 60.0], description="Max-depth caps reported (metres).")

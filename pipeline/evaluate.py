@@ -1,4 +1,4 @@
-"""Evaluation with the RNW/STEPS protocol (DESIGN.md): single-frame inference on night test
+"""Evaluation with the RNW/STEPS protocol (docs/DESIGN.md): single-frame inference on night test
 windows, every sample exactly once across ranks, the 7 metrics per image at each depth cap,
 averaged over images.
 

@@ -17,7 +17,7 @@ take them (nothing here reads a config file of ours, and credentials are never l
 
 Webdataset opens shards with ``webdataset.gopen``; :func:`register_s3_gopen` adds an ``s3``
 scheme to ``webdataset.gopen.gopen_schemes`` (the dispatch table of webdataset 1.0.2) that
-streams through s3fs. ``pipe:aws s3 cp`` is about 8x slower (DESIGN.md). It must be called
+streams through s3fs. ``pipe:aws s3 cp`` is about 8x slower (docs/DESIGN.md). It must be called
 in every process that reads shards (the readers in :mod:`pipeline.shards.reader` call it
 in the driver and again inside every DataLoader worker); it is idempotent.
 """

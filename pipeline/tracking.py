@@ -182,5 +182,5 @@ def env_for_workers() -> dict[str, str]:
 def local_ray_kwargs(address: str | None) -> dict:
     """``ray.init`` options for a local Ray: the dashboard on loopback. Ray's State API lives
     in the dashboard; without it Train's placement-group cleaner cannot query the controller
-    and trials stopped by ASHA keep their CPUs (DESIGN.md)."""
+    and trials stopped by ASHA keep their CPUs (docs/DESIGN.md)."""
     return {} if address else {"include_dashboard": True, "dashboard_host": "127.0.0.1"}

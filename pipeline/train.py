@@ -402,7 +402,7 @@ def _run_on_ray(job: JobConfig, loop_config: dict, ray_address: str | None, call
         torch_config=TorchConfig(backend="nccl" if job.train.use_gpu else "gloo"),
         run_config=RunConfig(
             name=job.name, storage_path=storage_path, storage_filesystem=storage_fs,
-            # A controller failure ends the run instead of retrying forever (DESIGN.md).
+            # A controller failure ends the run instead of retrying forever (docs/DESIGN.md).
             failure_config=FailureConfig(max_failures=job.train.max_failures, controller_failure_limit=1),
             checkpoint_config=CheckpointConfig(num_to_keep=job.train.num_checkpoints_kept),
             callbacks=callbacks or None,

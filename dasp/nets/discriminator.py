@@ -15,7 +15,7 @@ _MAX_STRIDE = 32
 
 
 def normalize_depth_sequence(seq: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
-    """Divide every depth map by its own mean, removing the monocular scale (DESIGN.md).
+    """Divide every depth map by its own mean, removing the monocular scale (docs/DESIGN.md).
 
     ``seq`` is ``... x H x W`` (e.g. B x T x 1 x H x W); the mean is taken over the last two
     axes, so each frame is normalised on its own. Idempotent, and differentiable (the mean

@@ -1,6 +1,6 @@
 """WebDataset shards on any fsspec URL: the data contract, the writer and the readers.
 
-See DESIGN.md ("The data contract") and docs/INTERFACES.md. Import from here::
+See docs/DESIGN.md ("The data contract") and docs/INTERFACES.md. Import from here::
 
     from pipeline.shards import ShardWriter, read_manifest, train_loader, eval_loader
 """

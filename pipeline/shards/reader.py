@@ -1,6 +1,6 @@
 """Reading shard datasets: the manifest, the training and evaluation loaders, priors.
 
-A reader trusts only ``manifest.json`` (DESIGN.md): the shard URLs come from the manifest,
+A reader trusts only ``manifest.json`` (docs/DESIGN.md): the shard URLs come from the manifest,
 never from listing the folder, so a half-written dataset (no manifest) is never read.
 
 **Training** (:func:`train_loader`, :func:`prior_train_loader`) is a plain webdataset

@@ -1,4 +1,4 @@
-"""The shard data contract (DESIGN.md, "The data contract"): sample json, prior json, the
+"""The shard data contract (docs/DESIGN.md, "The data contract"): sample json, prior json, the
 manifest, and the checks that turn bad input into a :class:`ShardError` naming the shard URL
 and the sample key.
 

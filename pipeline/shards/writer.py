@@ -1,6 +1,6 @@
 """Writing WebDataset tar shards and the manifest to any fsspec URL.
 
-Commit protocol (DESIGN.md, "The data contract"):
+Commit protocol (docs/DESIGN.md, "The data contract"):
 
 1. Each shard is written through :func:`pipeline.storage.atomic_writer`: a local shard is
    written under a hidden temporary name and renamed when complete; an S3 shard appears only
