@@ -64,7 +64,7 @@ class ModelConfig(StrictModel):
 
 
 class LossConfig(StrictModel):
-    """L_self (Eq. 6) and the adversarial terms (Eqs. 19-21)."""
+    """L_self (Eq. 8) and the adversarial terms (Eqs. 22-24)."""
 
     lambda_photo: float = Field(0.7, ge=0, description="lambda_1: photometric loss x M_s.")
     lambda_smooth: float = Field(0.1, ge=0, description="lambda_2: edge-aware smoothness.")
@@ -98,14 +98,14 @@ class LossConfig(StrictModel):
         "baseline): Monodepth2's own (MONODEPTH2_LOSS), as the paper's teacher and 'Monodepth2' row, "
         "or DASP's full L_self with the weights above.",
     )
-    weight_g: float = Field(1.0, ge=0, description="Weight of L_G (Eq. 20) in the G step.")
+    weight_g: float = Field(1.0, ge=0, description="Weight of L_G (Eq. 23) in the G step.")
     adversarial_warmup_steps: int = Field(
         0, ge=0,
         description="Ramp weight_g linearly from 0 over these steps (0: off; not in the paper). "
         "Measured on the small protocol: a 100-step ramp did not stop the flat collapse that "
         "weight_g 1 gave from random weights; weight_g 0.1 did (docs/learning.md).",
     )
-    weight_d: float = Field(1.0, ge=0, description="Weight of L_D (Eq. 19) in the D step.")
+    weight_d: float = Field(1.0, ge=0, description="Weight of L_D (Eq. 22) in the D step.")
     source_frame_ids: list[int] | None = Field(
         None,
         description="The source frames L_self warps from (a subset of model.frame_ids without 0); None: "
@@ -134,12 +134,12 @@ class DiscriminatorConfig(StrictModel):
     )
     stlm_temporal: Literal["difference", "axial"] = Field(
         "difference",
-        description="How STLM's Eq. 8 reads the layout H x C/2r x W x T: difference = a 3x3 conv on each "
+        description="How STLM's Eq. 10 reads the layout H x C/2r x W x T: difference = a 3x3 conv on each "
         "frame's H x W plane, then x_{t+1} - x_t; axial = the conv runs on the (W, T) and (H, T) planes, "
         "so it also mixes neighbouring frames (docs/study/results.md compares both).",
     )
-    use_stlm: bool = Field(True, description="Temporal branch STLM (Eqs. 7-12).")
-    use_aslm: bool = Field(True, description="Spatial branch ASLM (Eqs. 13-16).")
+    use_stlm: bool = Field(True, description="Temporal branch STLM (Eqs. 9-14).")
+    use_aslm: bool = Field(True, description="Spatial branch ASLM (Eqs. 15-19).")
     num_frames: Literal[1, 2, 3, 5] = Field(3, description="T: depth maps per sequence (Table II).")
     base_channels: int = Field(32, ge=4, description="Channels after the stem.")
     num_blocks: int = Field(4, ge=1, description="SPLB blocks (the paper stacks 4).")

@@ -69,19 +69,10 @@ def backproject(depth: torch.Tensor, inv_K: torch.Tensor) -> torch.Tensor:
     return torch.cat([cam, torch.ones_like(cam[:, :1])], 1)
 
 
-def project(
-    points: torch.Tensor, K: torch.Tensor, T: torch.Tensor, height: int, width: int
-) -> torch.Tensor:
-    """Project homogeneous B x 4 x N points by ``K T`` to normalised [-1, 1] sampling
-    coordinates B x H x W x 2 (x first), as ``grid_sample`` takes them. N must be H*W."""
-    pix = pixels_of(points, K, T)
-    return pixels_to_grid(pix.reshape(points.shape[0], 2, height, width), height, width)
-
-
-def pixels_of(points: torch.Tensor, K: torch.Tensor, T: torch.Tensor) -> torch.Tensor:
-    """Pixel coordinates B x 2 x N of homogeneous points seen by a camera ``K T`` (Eq. 1)."""
-    cam = (K_to_4x4(K) @ T)[:, :3, :] @ points
-    return cam[:, :2] / (cam[:, 2:3] + _EPS)
+def pixels_of(points: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+    """Pixel coordinates B x 2 x N of camera-space points B x 3(+) x N seen by ``K`` (Eq. 1)."""
+    pix = K_to_4x4(K)[:, :3, :3] @ points[:, :3]
+    return pix[:, :2] / (pix[:, 2:3] + _EPS)
 
 
 def pixels_to_grid(pix: torch.Tensor, height: int, width: int) -> torch.Tensor:
@@ -185,9 +176,7 @@ def warp(
     points_t = backproject(tgt_depth, inv_K4)
     points_in_src = (T_t2s @ points_t)[:, :3]
     computed_depth = points_in_src[:, 2:3]
-    pix = K4[:, :3, :3] @ points_in_src
-    pix = pix[:, :2] / (pix[:, 2:3] + _EPS)
-    pix = pix.reshape(b, 2, h, w)
+    pix = pixels_of(points_in_src, K4).reshape(b, 2, h, w)
     grid = pixels_to_grid(pix, h, w)
 
     image = F.grid_sample(src_img, grid, mode="bilinear", padding_mode="border", align_corners=True)
@@ -209,7 +198,7 @@ def warp(
     computed_depth = computed_depth.reshape(b, 1, h, w)
     valid = (inside & (computed_depth > _EPS)).to(tgt_depth.dtype)
 
-    # p_hat_s is the continuous reprojected pixel; lift it with the depth sampled there (Eq. L_proj).
+    # p_hat_s is the continuous reprojected pixel; lift it with the depth sampled there (L_proj, Eq. 7).
     points_src = None
     if sampled_depth is not None:
         pix_h = torch.cat([pix.reshape(b, 2, -1), torch.ones_like(pix[:, :1].reshape(b, 1, -1))], 1)

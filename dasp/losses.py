@@ -1,4 +1,4 @@
-"""The losses of DASP, one module per term, combined by ``SelfSupervisedLoss`` (L_self, Eq. 6).
+"""The losses of DASP, one module per term, combined by ``SelfSupervisedLoss`` (L_self, Eq. 8).
 
 Every term is computed at each of the decoder's scales after upsampling the disparity to the
 input resolution (Monodepth2 v2), and averaged over scales. Shapes: images B x 3 x H x W,
@@ -27,7 +27,7 @@ class PhotometricLoss(nn.Module):
 
     def forward(self, pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
         l1 = (pred - target).abs().mean(1, keepdim=True)
-        ssim_term = ((1 - geometry.ssim(pred, target)) / 2).clamp(0, 1).mean(1, keepdim=True)
+        ssim_term = geometry.ssim_dissimilarity(pred, target).mean(1, keepdim=True)
         return self.alpha * ssim_term + (1 - self.alpha) * l1
 
 
@@ -58,7 +58,7 @@ class GeometricConsistency(nn.Module):
 
 
 class ProjectionConsistencyLoss(nn.Module):
-    """L_proj (the paper's 3D projection consistency loss, Eq. 15).
+    """L_proj (the paper's 3D projection consistency loss, Eq. 7).
 
     || D_s(p_hat_s) K^-1 p_hat_s - T_t->s D_t(p_t) K^-1 p_t ||_2 over valid pixels.
 
@@ -66,7 +66,7 @@ class ProjectionConsistencyLoss(nn.Module):
     (detached). Photometric and geometric terms are invariant to the joint scale of depth and
     pose, so a raw metric distance would pull the whole scene towards min_depth, a degenerate
     direction the paper does not discuss. Per image the normalisation is a constant, so the
-    gradient direction within an image is Eq. 15's. ``normalize=False`` gives the raw form.
+    gradient direction within an image is Eq. 7's. ``normalize=False`` gives the raw form.
     """
 
     def __init__(self, normalize: bool = True):
@@ -115,12 +115,12 @@ class VelocityLoss(nn.Module):
 
 
 def lsgan_d_loss(real_logits: torch.Tensor, fake_logits: torch.Tensor) -> torch.Tensor:
-    """L_D (Eq. 19): 1/2 E[(D(day) - 1)^2] + 1/2 E[D(night)^2]."""
+    """L_D (Eq. 22): 1/2 E[(D(day) - 1)^2] + 1/2 E[D(night)^2]."""
     return 0.5 * ((real_logits - 1) ** 2).mean() + 0.5 * (fake_logits**2).mean()
 
 
 def lsgan_g_loss(fake_logits: torch.Tensor) -> torch.Tensor:
-    """L_G (Eq. 20): 1/2 E[(D(night) - 1)^2]."""
+    """L_G (Eq. 23): 1/2 E[(D(night) - 1)^2]."""
     return 0.5 * ((fake_logits - 1) ** 2).mean()
 
 
@@ -138,7 +138,7 @@ class ViewInputs:
 
 
 class SelfSupervisedLoss(nn.Module):
-    """L_self (Eq. 6) = l1 * L_p (x) M_s + l2 * L_ds + l3 * L_geom + l4 * L_proj.
+    """L_self (Eq. 8) = l1 * L_p (x) M_s + l2 * L_ds + l3 * L_geom + l4 * L_proj.
 
     Source-frame depth is used only by L_geom (with M_s) and L_proj; with both off (Monodepth2's
     loss) ``source_disps`` may be None.

@@ -1,4 +1,4 @@
-"""One DASP training iteration: the G step, then the D step (Sec. III-C, Eqs. 6, 19-21).
+"""One DASP training iteration: the G step, then the D step (Sec. III-C, Eqs. 8, 22-24).
 
 The generator is the depth net plus the pose net. Depth is predicted for every frame of the
 window in one batched forward pass, and pose for every source in one batched pass, so that a

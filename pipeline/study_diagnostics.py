@@ -5,7 +5,7 @@ Every number here is read back from the study's MLflow runs (the run ids of its 
   metrics), the constant-depth predictor's on the same frames (``*/const_abs_rel_60``, see
   :mod:`dasp.health`), and their ratio, mean +- std over seeds;
 - **the adversarial game**: the histories of ``train/d_real`` and ``train/d_fake`` (D's mean
-  LSGAN logit on priors and on the net's depth, Eqs. 19-20), ``train/grad_ratio`` (the size
+  LSGAN logit on priors and on the net's depth, Eqs. 22-23), ``train/grad_ratio`` (the size
   of weight_g x L_G's gradient against L_self's at the depth net's output,
   ``dasp.step.gradient_sizes``) and ``train/loss_d``.
 
@@ -181,7 +181,7 @@ def plot_adversarial(curves: dict, path: Path, title: str = "") -> bool:
     axes[0].set_title("D's mean logit: priors (solid), night depth (dashed)", fontsize=9)
     axes[1].set_title("||grad weight_g L_G|| / ||grad L_self|| at the disparity", fontsize=9)
     axes[1].set_yscale("log")
-    axes[2].set_title("L_D (Eq. 19)", fontsize=9)
+    axes[2].set_title("L_D (Eq. 22)", fontsize=9)
     for ax in axes:
         ax.set_xlabel("training step")
         ax.grid(alpha=0.3)

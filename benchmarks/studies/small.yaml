@@ -4,7 +4,7 @@
 # chosen on validation by benchmarks/bench_learning.py at this size (docs/learning.md).
 # Rows: the day teacher (trained once, evaluated on day and night), the night-only Monodepth2
 # baseline, Table III #1/#2 with a plain PatchGAN discriminator (the paper's "SPLB x"), #5
-# (SPLB only), #8 (full DASP, T=3), T=1, and #8 with the other reading of STLM's Eq. 8.
+# (SPLB only), #8 (full DASP, T=3), T=1, and #8 with the other reading of STLM's Eq. 10.
 #   dasp study --config benchmarks/studies/small.yaml            # reuses finished rows
 #   dasp study --config benchmarks/studies/small.yaml steps=40   # any StudyConfig key
 name: small

@@ -1,6 +1,6 @@
 """Axial multi-head self-attention (Wang et al. 2020), the MHA_H / MHA_W of STLM and ASLM.
 
-Used by STLM (Eq. 10) and ASLM (Eq. 13). Attention runs along one spatial axis only; the
+Used by STLM (Eq. 12) and ASLM (Eq. 15). Attention runs along one spatial axis only; the
 other axis (and the batch) is folded into the batch dimension, so the cost is
 O(N * H * W * L) with L the attended axis length, not O((H*W)^2).
 """
@@ -21,11 +21,11 @@ class AxialAttention(nn.Module):
     (axis "w") is one independent sequence, so positions only mix along ``axis``.
 
     Choices where the paper is silent:
-    - No positional encoding: the surrounding asymmetric convolutions (Eqs. 9, 14) already
+    - No positional encoding: the surrounding asymmetric convolutions (Eqs. 11, 16) already
       carry local position, and without one the module is exactly permutation-equivariant
       along its axis (a property the tests check).
     - Pre-LayerNorm over channels before the q/k/v projection, for a stable discriminator;
-      no residual inside, because the paper adds it explicitly (Eqs. 10 and 15).
+      no residual inside, because the paper adds it explicitly (Eqs. 12 and 17).
     - When ``heads`` does not divide ``channels``, ``gcd(channels, heads)`` heads are used
       (the largest head count <= ``heads`` that keeps equal head widths and all channels).
     """

@@ -78,13 +78,13 @@ class Discriminator(nn.Module):
       ``cfg.num_frames``; H and W must be divisible by 32.
     - Stem: two 4x4 stride-2 convs (1 -> base/2 -> base channels, LeakyReLU 0.2), frame by
       frame on ``(B*T) x 1 x H x W``, to 1/4 resolution.
-    - ``cfg.num_blocks`` SPLB blocks (Eqs. 7-18); before each block after the first, a 3x3
+    - ``cfg.num_blocks`` SPLB blocks (Eqs. 9-21); before each block after the first, a 3x3
       stride-2 conv doubles the channels and halves the size (down to 1/32; deeper blocks
       keep the size), so axial attention stays cheap: at 192x640 the blocks run at 48x160,
       24x80, 12x40 and 6x20.
     - Head: the features are averaged over time (STLM has already mixed adjacent frames, and
       averaging keeps the head independent of T), then conv3x3 + LeakyReLU + conv3x3 to one
-      channel. Raw logits: LSGAN (Eqs. 19-20) takes no sigmoid.
+      channel. Raw logits: LSGAN (Eqs. 22-23) takes no sigmoid.
     No normalisation layers outside the attention: real and fake batches go through D
     separately, which batch statistics would leak between.
     """

@@ -1,8 +1,8 @@
 """The spatiotemporal priors learning block (SPLB, Sec. III-B) and its two modules.
 
-- STLM, the spatial-based temporal learning module (Eqs. 7-12);
-- ASLM, the axial spatial learning module (Eqs. 13-16);
-- SPLB, which splits the channels between them and fuses their outputs (Eqs. 17-18).
+- STLM, the spatial-based temporal learning module (Eqs. 9-14);
+- ASLM, the axial spatial learning module (Eqs. 15-19);
+- SPLB, which splits the channels between them and fuses their outputs (Eqs. 20-21).
 
 Every module takes frames flattened into the batch, ``(B*T) x C x H x W``, frame-major
 within each sequence (``x.view(B, T, C, H, W)`` recovers the sequences). Only STLM needs
@@ -22,13 +22,13 @@ from dasp.nets.attention import AxialAttention
 
 
 def _down(x: torch.Tensor) -> torch.Tensor:
-    """Down(.) of Eqs. 9 and 14: 2x average pooling; adaptive, so odd or size-1 maps work."""
+    """Down(.) of Eqs. 11 and 16: 2x average pooling; adaptive, so odd or size-1 maps work."""
     h, w = x.shape[-2:]
     return F.adaptive_avg_pool2d(x, ((h + 1) // 2, (w + 1) // 2))
 
 
 def _up(x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
-    """Up(.) of Eqs. 9 and 14: bilinear back to the input size."""
+    """Up(.) of Eqs. 11 and 16: bilinear back to the input size."""
     return F.interpolate(x, size=size, mode="bilinear", align_corners=False)
 
 
@@ -38,12 +38,12 @@ def _conv(cin: int, cout: int, kernel: tuple[int, int]) -> nn.Conv2d:
 
 
 class _STLMAxis(nn.Module):
-    """One arrangement of STLM (Eqs. 9-11) on a difference map F^w_t (axis "w") or F^h_t ("h").
+    """One arrangement of STLM (Eqs. 11-13) on a difference map F^w_t (axis "w") or F^h_t ("h").
 
     Horizontal: F_local = sigma(Up(conv3x1(Down(F)))), F_ms = F_local * (F + MHA_W(F)),
     F_refine = sigma(conv1x3(F_ms)). The vertical arrangement swaps 3x1 <-> 1x3 and uses MHA_H.
     The refine convolution also expands the compressed C/2r channels back to the channels
-    of X_t, so that Eq. 12 can multiply them.
+    of X_t, so that Eq. 14 can multiply them.
     """
 
     def __init__(self, channels: int, out_channels: int, heads: int, axis: str) -> None:
@@ -54,25 +54,25 @@ class _STLMAxis(nn.Module):
         self.refine = _conv(channels, out_channels, along)
 
     def forward(self, f: torch.Tensor) -> torch.Tensor:
-        local = torch.sigmoid(_up(self.local(_down(f)), f.shape[-2:]))  # Eq. 9
-        multiscale = local * (f + self.attn(f))  # Eq. 10
-        return torch.sigmoid(self.refine(multiscale))  # Eq. 11
+        local = torch.sigmoid(_up(self.local(_down(f)), f.shape[-2:]))  # Eq. 11
+        multiscale = local * (f + self.attn(f))  # Eq. 12
+        return torch.sigmoid(self.refine(multiscale))  # Eq. 13
 
 
 class STLM(nn.Module):
-    """Spatial-based temporal learning module (Eqs. 7-12).
+    """Spatial-based temporal learning module (Eqs. 9-14).
 
-    X_t (``(B*T) x C x H x W``) is compressed to C/r channels by a 1x1 convolution (Eq. 7),
-    then for each arrangement a in {w, h}: F^a_t = conv3x3^a(x_{t+1}) - x_t (Eq. 8), the
-    axis branch of Eqs. 9-11, and F_t = (F^w_refine + F^h_refine) * X_t (Eq. 12).
+    X_t (``(B*T) x C x H x W``) is compressed to C/r channels by a 1x1 convolution (Eq. 9),
+    then for each arrangement a in {w, h}: F^a_t = conv3x3^a(x_{t+1}) - x_t (Eq. 10), the
+    axis branch of Eqs. 11-13, and F_t = (F^w_refine + F^h_refine) * X_t (Eq. 14).
 
     Choices where the paper is silent:
-    - Eq. 7's reshape to H x C/2r x W x T (and W x C/2r x H x T) is a layout change only: a
+    - Eq. 9's reshape to H x C/2r x W x T (and W x C/2r x H x T) is a layout change only: a
       zero-padded 3x3 convolution of each frame computes the same values in either layout.
       We keep ``N x c x H x W`` and batch all frames, and the two arrangements differ by
-      their own difference-convolution weights and their axis-specific ops (Eqs. 9-11). The
+      their own difference-convolution weights and their axis-specific ops (Eqs. 11-13). The
       two difference convolutions run as one conv with 2c output channels.
-    - ``temporal="axial"`` is the other reading of that layout: the 3x3 convolution of Eq. 8
+    - ``temporal="axial"`` is the other reading of that layout: the 3x3 convolution of Eq. 10
       runs on the (W, T) plane of each row (arrangement w) and on the (H, T) plane of each
       column (arrangement h), zero-padded in time, so x_{t+1}'s convolution also sees
       x_t and x_{t+2}. The default ``"difference"`` is the per-frame reading above; the
@@ -116,8 +116,8 @@ class STLM(nn.Module):
             d_w, d_h = self._time_conv(seq, self.diff_w, 3), self._time_conv(seq, self.diff_h, 4)
             d_w = torch.cat([d_w[:, 1:], d_w[:, -1:]], dim=1).reshape_as(z)
             d_h = torch.cat([d_h[:, 1:], d_h[:, -1:]], dim=1).reshape_as(z)
-        f_w, f_h = d_w - z, d_h - z  # Eq. 8, horizontal and vertical arrangement
-        return (self.horizontal(f_w) + self.vertical(f_h)) * x  # Eq. 12
+        f_w, f_h = d_w - z, d_h - z  # Eq. 10, horizontal and vertical arrangement
+        return (self.horizontal(f_w) + self.vertical(f_h)) * x  # Eq. 14
 
 
     @staticmethod
@@ -133,12 +133,12 @@ class STLM(nn.Module):
 
 
 class ASLM(nn.Module):
-    """Axial spatial learning module (Eqs. 13-16), frame by frame.
+    """Axial spatial learning module (Eqs. 15-19), frame by frame.
 
-    F_global = MHA_W(MHA_H(X_s)) (Eq. 13); F_local = sigma(Up(conv3x1(conv1x3(Down(X_s)))))
-    (Eq. 14); F_inte = F_local * (F_global + X_s) (Eq. 15, the residual the paper mentions);
-    F_dire = sigma(conv3x1(GMP_W(F_inte))) + sigma(conv1x3(GMP_H(F_inte))) and
-    F_s = conv3x3(F_inte) * F_dire (Eq. 16).
+    F_global = MHA_W(MHA_H(X_s)) (Eq. 15); F_local = sigma(Up(conv3x1(conv1x3(Down(X_s)))))
+    (Eq. 16); F_inte = F_local * (F_global + X_s) (Eq. 17, the residual the paper mentions);
+    F_dire = sigma(conv3x1(GMP_W(F_inte))) + sigma(conv1x3(GMP_H(F_inte))) (Eq. 18) and
+    F_s = conv3x3(F_inte) * F_dire (Eq. 19).
 
     Choice where the paper is silent: "global max pooling" followed by 3x1 and 1x3 kernels
     only makes sense direction-wise. GMP_W takes the max over W (an H x 1 column, for the
@@ -158,23 +158,24 @@ class ASLM(nn.Module):
         self.out = _conv(channels, channels, (3, 3))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        f_global = self.attn_w(self.attn_h(x))  # Eq. 13
-        f_local = torch.sigmoid(_up(self.local_h(self.local_w(_down(x))), x.shape[-2:]))  # Eq. 14
-        f_inte = f_local * (f_global + x)  # Eq. 15
+        f_global = self.attn_w(self.attn_h(x))  # Eq. 15
+        f_local = torch.sigmoid(_up(self.local_h(self.local_w(_down(x))), x.shape[-2:]))  # Eq. 16
+        f_inte = f_local * (f_global + x)  # Eq. 17
+        # Eq. 18
         f_dire = torch.sigmoid(self.dire_v(f_inte.amax(dim=-1, keepdim=True))) + torch.sigmoid(
             self.dire_h(f_inte.amax(dim=-2, keepdim=True))
         )
-        return self.out(f_inte) * f_dire  # Eq. 16
+        return self.out(f_inte) * f_dire  # Eq. 19
 
 
 class SPLB(nn.Module):
-    """Spatiotemporal priors learning block (Eqs. 17-18).
+    """Spatiotemporal priors learning block (Eqs. 20-21).
 
     Both branches: X splits by channels into X_t (first half) and X_s (second half);
-    Y_inte = conv3x3(F_t + F_s) (Eq. 17); Y = Concat(F_t + Y_inte, F_s + Y_inte) + X (Eq. 18).
+    Y_inte = conv3x3(F_t + F_s) (Eq. 20); Y = Concat(F_t + Y_inte, F_s + Y_inte) + X (Eq. 21).
 
     Choice for the ablations (Table III): with one switch off, the remaining branch takes
-    the whole of X (all C channels), and Eqs. 17-18 are applied with the missing branch's
+    the whole of X (all C channels), and Eqs. 20-21 are applied with the missing branch's
     features set to zero: Y_inte = conv3x3(F), Y = F + Y_inte + X. The block keeps its width
     and residual, and the absent module is not built (``self.stlm`` or ``self.aslm`` is None),
     so it cannot run and its parameters are not counted.
@@ -206,7 +207,7 @@ class SPLB(nn.Module):
             x_t, x_s = x.chunk(2, dim=1)
             f_t = self.stlm(x_t, num_frames)
             f_s = self.aslm(x_s)
-            y_inte = self.fuse(f_t + f_s)  # Eq. 17
-            return torch.cat([f_t + y_inte, f_s + y_inte], dim=1) + x  # Eq. 18
+            y_inte = self.fuse(f_t + f_s)  # Eq. 20
+            return torch.cat([f_t + y_inte, f_s + y_inte], dim=1) + x  # Eq. 21
         f = self.stlm(x, num_frames) if self.stlm is not None else self.aslm(x)
-        return f + self.fuse(f) + x  # Eqs. 17-18 with the absent branch at zero
+        return f + self.fuse(f) + x  # Eqs. 20-21 with the absent branch at zero

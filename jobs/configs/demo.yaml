@@ -22,7 +22,7 @@ method:
     # Small protocol: DASP's L_self uses Monodepth2's terms and weights. With the paper's
     # (0.7 / 0.1 / 0.5 / 0.5, L_geom and L_proj on) night depth went flat from random weights
     # for both seeds, with or without the velocity term (docs/learning.md).
-    lambda_photo: 1.0      # lambda_1 (Eq. 6); the paper: 0.7
+    lambda_photo: 1.0      # lambda_1 (Eq. 8); the paper: 0.7
     lambda_smooth: 0.001   # lambda_2; the paper: 0.1
     lambda_geom: 0.5       # lambda_3 (off below)
     lambda_proj: 0.5       # lambda_4 (off below)
@@ -36,7 +36,7 @@ method:
     source_frame_ids: null # frames L_self warps from; null: every frame_id but 0
   discriminator:
     kind: splb             # splb (the paper's) | patch (a plain PatchGAN, Table III "SPLB x")
-    stlm_temporal: difference  # Eq. 8 per frame, then x_{t+1} - x_t | axial: conv over (W, T) and (H, T)
+    stlm_temporal: difference  # Eq. 10 per frame, then x_{t+1} - x_t | axial: conv over (W, T) and (H, T)
     use_stlm: true         # Table III "STLM"
     use_aslm: true         # Table III "ASLM"
     num_frames: 3          # T (Table II)

@@ -1,4 +1,4 @@
-"""Axial attention, STLM, ASLM, SPLB and the discriminator (Sec. III-B, Eqs. 7-18)."""
+"""Axial attention, STLM, ASLM, SPLB and the discriminator (Sec. III-B, Eqs. 9-21)."""
 
 import math
 
@@ -190,7 +190,7 @@ def test_aslm_is_frame_by_frame():
 
 
 def test_splb_split_routes_halves_to_stlm_and_aslm():
-    """Eq. 18: X_t (first half) goes to STLM, X_s (second half) to ASLM."""
+    """Eq. 21: X_t (first half) goes to STLM, X_s (second half) to ASLM."""
     torch.manual_seed(0)
     block = SPLB(16, True, True, 2, 2)
     seen = {}
@@ -300,7 +300,7 @@ def test_only_stlm_makes_the_discriminator_see_frame_order():
 
 @pytest.mark.parametrize("t", [1, 3])
 def test_gradients_reach_every_input_frame(t):
-    """L_G (Eq. 20) trains the depth net through D: every frame's depth must get a gradient."""
+    """L_G (Eq. 23) trains the depth net through D: every frame's depth must get a gradient."""
     d = _disc(num_frames=t)
     x = _depth(2, t, 64, 96).requires_grad_(True)
     ((d(x) - 1) ** 2).mean().backward()

@@ -9,8 +9,9 @@ from dasp.geometry import (
     K_to_4x4,
     backproject,
     disp_to_depth,
+    pixels_of,
+    pixels_to_grid,
     pose_vec_to_mat,
-    project,
     scale_K,
     ssim,
     ssim_dissimilarity,
@@ -75,7 +76,7 @@ def test_warp_marks_points_behind_the_source_camera_invalid():
 def test_backproject_then_project_returns_the_pixel_grid():
     depth = torch.rand(1, 1, H, W) + 0.5
     K, inv_K = _warp_inputs()
-    grid = project(backproject(depth, inv_K), K, torch.eye(4)[None], H, W)
+    grid = pixels_to_grid(pixels_of(backproject(depth, inv_K), K).reshape(1, 2, H, W), H, W)
     xs = torch.linspace(-1, 1, W).expand(H, W)
     ys = torch.linspace(-1, 1, H)[:, None].expand(H, W)
     assert torch.allclose(grid[0, ..., 0], xs, atol=1e-5)
