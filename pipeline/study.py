@@ -330,7 +330,7 @@ def write_priors_in_process(windows_url: str, checkpoint: str, out_url: str, tra
                                     torch_threads=torch_threads, overwrite=True,
                                     tracking={"tracking_uri": tracking_uri, "experiment": experiment})
 
-    def run_here(cfg_, todo, teacher_hash, _address):
+    def run_here(cfg_, todo, teacher_hash, _address):  # the rows teacher.run_actors returns
         torch.set_num_threads(cfg_.torch_threads)
         predictor = teacher_mod.load_teacher(cfg_.checkpoint, device="cpu")
         rows = []
@@ -340,12 +340,7 @@ def write_priors_in_process(windows_url: str, checkpoint: str, out_url: str, tra
             rows.append({**info.model_dump(), "frames": frames, "seconds": time.perf_counter() - t0})
         return rows
 
-    original = teacher_mod._run_actors
-    teacher_mod._run_actors = run_here
-    try:
-        return teacher_mod.run_teacher(cfg)
-    finally:
-        teacher_mod._run_actors = original
+    return teacher_mod.run_teacher(cfg, executor=run_here)
 
 
 def _tag_run(study: Study, run_id: str | None, row: str, seed: int) -> None:

@@ -192,8 +192,12 @@ def _verified(cfg: TeacherConfig, name: str, teacher_hash: str, source_sha: str)
     return info
 
 
-def run_teacher(cfg: TeacherConfig, ray_address: str | None = None) -> dict:
-    """Make (or complete) the prior dataset. Returns a summary dict."""
+def run_teacher(cfg: TeacherConfig, ray_address: str | None = None, executor=None) -> dict:
+    """Make (or complete) the prior dataset. Returns a summary dict.
+
+    ``executor(cfg, todo, teacher_hash, ray_address) -> rows`` writes the missing prior shards;
+    the default is the Ray Data actor pool (:func:`run_actors`). The study passes an
+    in-process loop: same shards, sidecars, manifest and checks, without starting Ray."""
     cfg = cfg.resolved()
     storage.register_s3_gopen()
     # Everything that can be wrong is checked before any work starts.
@@ -234,7 +238,7 @@ def run_teacher(cfg: TeacherConfig, ray_address: str | None = None) -> dict:
     t0 = time.perf_counter()
     frames, busy = 0, 0.0
     if todo:
-        rows = _run_actors(cfg, todo, teacher_hash, ray_address)
+        rows = (executor or run_actors)(cfg, todo, teacher_hash, ray_address)
         for row in rows:
             done[row["name"]] = ShardInfo(**{k: row[k] for k in ShardInfo.model_fields})
             frames += int(row["frames"])
@@ -256,7 +260,7 @@ def run_teacher(cfg: TeacherConfig, ray_address: str | None = None) -> dict:
     return summary
 
 
-def _run_actors(cfg: TeacherConfig, todo: list[ShardInfo], teacher_hash: str, ray_address: str | None) -> list[dict]:
+def run_actors(cfg: TeacherConfig, todo: list[ShardInfo], teacher_hash: str, ray_address: str | None) -> list[dict]:
     import ray
 
     if not ray.is_initialized():

@@ -391,7 +391,7 @@ def _run_on_ray(job: JobConfig, loop_config: dict, ray_address: str | None, call
     if not ray.is_initialized():
         ray.init(address=ray_address, runtime_env={"env_vars": tracking.env_for_workers()},
                  **local_ray_kwargs(ray_address))
-    storage_path, storage_fs = _ray_storage(job.train.storage_path)
+    storage_path, storage_fs = ray_storage(job.train.storage_path)
     trainer = TorchTrainer(
         train_loop_per_worker,
         train_loop_config=loop_config,
@@ -415,7 +415,7 @@ def _run_on_ray(job: JobConfig, loop_config: dict, ray_address: str | None, call
     return (final.path if final else None, final.filesystem if final else None), dict(result.metrics or {})
 
 
-def _ray_storage(url: str):
+def ray_storage(url: str):
     """pyarrow ignores AWS_ENDPOINT_URL: hand Ray an explicit filesystem for s3:// storage."""
     if not url.startswith("s3://"):
         return url, None

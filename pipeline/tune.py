@@ -473,11 +473,11 @@ def run_tune(cfg: TuneConfig, resume: bool = False, ray_address: str | None = No
     from ray.tune.schedulers import ASHAScheduler
 
     from pipeline import tracking
-    from pipeline.train import _ray_storage, steps_per_epoch, total_steps
+    from pipeline.train import ray_storage, steps_per_epoch, total_steps
 
     job = check_against_job(cfg)  # fail before Ray starts
     folder = search_dir(cfg)
-    storage, storage_fs = _ray_storage(folder.rsplit("/", 1)[0])
+    storage, storage_fs = ray_storage(folder.rsplit("/", 1)[0])
     trials_storage = f"{folder}/trials"
     base = job.model_dump(mode="json")
     world = cfg.workers_per_trial

@@ -63,10 +63,11 @@ import numpy as np
 import torch
 import webdataset as wds
 from PIL import Image
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 from torch.utils.data import DataLoader, IterableDataset
 
 from dasp import geometry
+from dasp.config import StrictModel
 from pipeline import storage
 from pipeline.shards.schema import (
     Manifest,
@@ -94,10 +95,8 @@ class SkipLimitExceeded(RuntimeError):
     """More bad samples were skipped than ``max_skip_fraction`` allows."""
 
 
-class ReaderConfig(BaseModel):
+class ReaderConfig(StrictModel):
     """How readers treat bad input, shuffle and decode."""
-
-    model_config = ConfigDict(extra="forbid")
 
     on_error: Literal["fail", "skip"] = "fail"
     #: skip policy: fail once more than this fraction of samples was bad

@@ -40,8 +40,9 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
 
+from dasp.config import StrictModel
 from pipeline.sources.common import (
     CropResize,
     Parallel,
@@ -59,10 +60,8 @@ from pipeline.sources.common import (
 DATASET = "nuscenes"
 
 
-class NuScenesConfig(BaseModel):
+class NuScenesConfig(StrictModel):
     """Configuration of ``convert_nuscenes`` (and of ``dasp data nuscenes``)."""
-
-    model_config = ConfigDict(extra="forbid")
 
     dataroot: str = Field(description="nuScenes dataroot (holds samples/, sweeps/, <version>/).")
     version: str = Field("v1.0-trainval", description="Table folder, e.g. v1.0-trainval, v1.0-mini.")

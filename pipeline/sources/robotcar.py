@@ -60,8 +60,9 @@ from typing import Literal
 
 import cv2
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
 
+from dasp.config import StrictModel
 from pipeline.sources.common import (
     CropResize,
     Parallel,
@@ -81,10 +82,8 @@ DATASET = "robotcar"
 RAW_SIZE = (1280, 960)  # width, height of the Bumblebee XB3 images
 
 
-class RobotCarConfig(BaseModel):
+class RobotCarConfig(StrictModel):
     """Configuration of ``convert_robotcar`` (and of ``dasp data robotcar``)."""
-
-    model_config = ConfigDict(extra="forbid")
 
     root: str = Field(description="Folder holding one folder per sequence.")
     layout: Literal["raw", "prepared"] = Field(

@@ -27,7 +27,9 @@ from functools import lru_cache
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import Field, field_validator, model_validator
+
+from dasp.config import StrictModel
 
 DATASET_NAME = "synthetic"
 SCHEMA_VERSION = 1
@@ -36,10 +38,8 @@ Split = Literal["train", "val", "test"]
 Domain = Literal["day", "night"]
 
 
-class SyntheticConfig(BaseModel):
+class SyntheticConfig(StrictModel):
     """Every knob of the synthetic world; the defaults make the demo dataset."""
-
-    model_config = ConfigDict(extra="forbid")
 
     height: int = Field(192, ge=16, le=4096, description="Stored image height in pixels.")
     width: int = Field(640, ge=16, le=8192, description="Stored image width in pixels.")
