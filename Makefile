@@ -9,7 +9,7 @@ STAMP  := $(VENV)/.installed
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	# torch/torchvision first, as the pair that imports together here (DESIGN.md "Installing").
+	# torch/torchvision first, as the pair that imports together here (docs/DESIGN.md "Installing").
 	$(PY) -m pip install --quiet "torch==2.14.1" "torchvision==0.29.1"
 	$(PY) -m pip install --quiet -e ".[dev,real]"
 	# nuscenes-devkit 1.2.0 pins numpy<2, which would downgrade numpy under pandas and

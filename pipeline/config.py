@@ -100,6 +100,10 @@ class TrackingConfig(StrictModel):
         True, description="Copy the final and best checkpoints into MLflow (~330 MB each at ResNet-18)."
     )
     enabled: bool = Field(True, description="Log to MLflow at all.")
+    system_metrics: bool = Field(
+        True, description="Log MLflow's system metrics (CPU, memory, disk, network; GPU where there is one) "
+        "beside the training curves, as system/* metrics.")
+    system_metrics_interval_s: float = Field(10.0, gt=0, description="Seconds between system-metric samples.")
 
     def resolved(self, base: str | os.PathLike | None = None) -> "TrackingConfig":
         """Absolute sqlite database and artifact paths (Ray workers run elsewhere)."""

@@ -25,7 +25,10 @@ def evaluate_job(job: JobConfig, checkpoint: str, data_url: str, split: str = "t
         run_id = tracking.start_run(job.tracking.tracking_uri, exp, run_name, run_key=f"eval/{run_name}/{split}/{domain}",
                                     params={"checkpoint": checkpoint, "data": data_url, "split": split, "domain": domain,
                                             "eval.caps": job.eval.caps, "eval.min_depth": job.eval.min_depth},
-                                    tags={"stage": "eval"}, resume=False)
+                                    tags={"stage": "eval"}, resume=False, datasets=[(data_url, "evaluation")],
+                                    description=f"Evaluation of {checkpoint} on the {split}/{domain} windows of {data_url}: "
+                                                f"abs_rel@60 {result.metrics.get(60.0, {}).get('abs_rel', float('nan')):.4f} "
+                                                f"over {result.count} images.")
         logger = tracking.RunLogger(job.tracking.tracking_uri, run_id)
         logger.metrics({f"test/{k}": v for k, v in result.flat_metrics().items()}, step=0)
         logger.text(result.table(), "eval/table.md")

@@ -374,7 +374,8 @@ def run_unit(study: Study, row: RowConfig, seed: int, rerun: bool = False) -> di
         run_id = tracking.start_run(study.tracking_uri, exp, f"{study.cfg.name}-{row.name}-s{seed}",
                                     run_key=f"study/{study.cfg.name}/{row.name}/{seed}",
                                     params={"checkpoint": checkpoint, "data": study.windows_url},
-                                    tags={"stage": "eval"}, resume=not rerun)
+                                    tags={"stage": "eval"}, resume=not rerun, datasets=[(study.windows_url, "evaluation")],
+                                    description=f"Study {study.cfg.name}: the day teacher {checkpoint}, evaluated on day and night.")
         train_metrics: dict = {}
         steps = 0
     else:

@@ -6,9 +6,13 @@ the file store). Remote servers and S3 artifact stores work through the usual ML
 
 from __future__ import annotations
 
+import contextlib
+import json
 import os
 import re
 import subprocess
+import sys
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +41,73 @@ def git_commit() -> str:
         ).strip()
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
+
+
+def source_tags() -> dict[str, str]:
+    """MLflow's standard source tags, so that the UI's Source column and commit link work:
+    the entry point (a ``jobs/*.py`` script on a cluster is a JOB, the ``dasp`` CLI LOCAL)."""
+    entry = Path(sys.argv[0]) if sys.argv and sys.argv[0] else Path("python")
+    root = Path(__file__).resolve().parents[1]
+    try:
+        name = str(entry.resolve().relative_to(root))
+    except ValueError:
+        name = entry.name
+    tags = {"mlflow.source.name": name, "mlflow.source.type": "JOB" if name.startswith("jobs/") else "LOCAL"}
+    commit = git_commit()
+    if commit != "unknown":
+        tags["mlflow.source.git.commit"] = commit
+    return tags
+
+
+def log_datasets(tracking_uri: str, run_id: str, inputs: list[tuple[str, str]]) -> None:
+    """Log shard datasets as the run's MLflow inputs: ``inputs`` is [(dataset URL, context)],
+    e.g. ("s3://b/night", "training"). Each carries its URL as source, its manifest's sha256
+    as digest and the samples per split/domain as profile, so the UI's Datasets panel shows
+    which windows and which priors a run used."""
+    import mlflow
+    from mlflow.data.dataset_source_registry import resolve_dataset_source
+    from mlflow.data.meta_dataset import MetaDataset
+    from mlflow.entities import Dataset, DatasetInput, InputTag
+
+    from pipeline.shards.manifest_hash import manifest_sha256
+    from pipeline.shards.reader import read_manifest
+
+    entries = []
+    for url, context in inputs:
+        manifest = read_manifest(url)
+        counts: dict[str, int] = {}
+        for shard in manifest.shards:
+            key = f"{shard.split}/{shard.domain}"
+            counts[key] = counts.get(key, 0) + shard.num_samples
+        with warnings.catch_warnings():  # a local path matches two equivalent local sources
+            warnings.filterwarnings("ignore", message="The specified dataset source can be interpreted")
+            source = resolve_dataset_source(url)
+        meta = MetaDataset(source, name=f"{manifest.kind}:{url.rstrip('/').rsplit('/', 1)[-1]}",
+                           digest=manifest_sha256(url)[:16]).to_dict()
+        profile = json.dumps({"kind": manifest.kind, "num_samples": sum(counts.values()), "samples": counts})
+        dataset = Dataset(name=meta["name"], digest=meta["digest"], source_type=meta["source_type"],
+                          source=meta["source"], profile=profile)
+        entries.append(DatasetInput(dataset, tags=[InputTag("mlflow.data.context", context)]))
+    if entries:
+        mlflow.MlflowClient(tracking_uri).log_inputs(run_id, datasets=entries)
+
+
+@contextlib.contextmanager
+def system_metrics(tracking_uri: str, run_id: str | None, enabled: bool = True, interval_s: float = 10.0):
+    """MLflow's system metrics (CPU, memory, disk, network; GPU where pynvml finds one) for the
+    run while the block runs, sampled every ``interval_s`` seconds in a background thread."""
+    monitor = None
+    if enabled and run_id:
+        from mlflow.system_metrics.system_metrics_monitor import SystemMetricsMonitor
+
+        monitor = SystemMetricsMonitor(run_id, sampling_interval=interval_s, samples_before_logging=1,
+                                       resume_logging=True, tracking_uri=tracking_uri)
+        monitor.start()
+    try:
+        yield monitor
+    finally:
+        if monitor is not None:
+            monitor.finish()
 
 
 def _artifact_root_for(tracking_uri: str) -> str | None:
@@ -82,8 +153,12 @@ def start_run(
     tags: dict[str, str],
     resume: bool = True,
     parent_run_id: str | None = None,
+    datasets: list[tuple[str, str]] | None = None,
+    description: str | None = None,
 ) -> str:
-    """Create (or, on resume, reuse) the run in the driver and return its id."""
+    """Create (or, on resume, reuse) the run in the driver and return its id. The run gets
+    MLflow's standard source tags (:func:`source_tags`), ``description`` as its note
+    (``mlflow.note.content``) and ``datasets`` [(URL, context)] as its inputs."""
     import mlflow
 
     client = mlflow.MlflowClient(tracking_uri)
@@ -92,11 +167,15 @@ def start_run(
         if existing:
             client.set_terminated(existing, status="RUNNING")
             return existing
-    all_tags = {"dasp.run_key": run_key, "git_commit": git_commit(), **tags}
+    all_tags = {"dasp.run_key": run_key, "git_commit": git_commit(), **source_tags(), **tags}
+    if description:
+        all_tags["mlflow.note.content"] = description
     if parent_run_id:
         all_tags["mlflow.parentRunId"] = parent_run_id
     run = client.create_run(experiment_id, run_name=run_name, tags=all_tags)
     log_params(tracking_uri, run.info.run_id, params)
+    if datasets:
+        log_datasets(tracking_uri, run.info.run_id, datasets)
     return run.info.run_id
 
 
@@ -159,6 +238,10 @@ class RunLogger:
     def tag(self, key: str, value: str) -> None:
         if self.enabled:
             self.client.set_tag(self.run_id, key, value)
+
+    def note(self, text: str) -> None:
+        """The run's description in the MLflow UI (the standard tag ``mlflow.note.content``)."""
+        self.tag("mlflow.note.content", text)
 
     def finish(self, status: str = "FINISHED") -> None:
         if self.enabled:

@@ -320,6 +320,29 @@ def _manifest_hashes(job: JobConfig) -> dict[str, str]:
     return tags
 
 
+def _datasets(job: JobConfig) -> list[tuple[str, str]]:
+    """The run's MLflow inputs: the windows it trains and validates on, and the priors."""
+    inputs = [(job.data.windows_url, "training")]
+    if job.stage == "dasp" and job.data.prior_url:
+        inputs.append((job.data.prior_url, "priors"))
+    return inputs
+
+
+def describe(job: JobConfig, steps: int, metrics: dict | None = None) -> str:
+    """The run's one-paragraph description (MLflow's note): stage, data, budget, result."""
+    domain = stage_settings(job)[0]
+    text = (f"Stage {job.stage}: {domain} windows of {job.data.windows_url}"
+            + (f", day priors of {job.data.prior_url}" if job.stage == "dasp" else "")
+            + f"; {steps} steps at {job.method.model.height}x{job.method.model.width}, "
+            f"global batch {job.method.optim.batch_size}, seed {job.seed}.")
+    if metrics and VAL_METRIC in metrics:
+        const = metrics.get("val_const_abs_rel_60")
+        text += f" Final validation abs_rel@60 {metrics[VAL_METRIC]:.4f}" + (
+            f" (a constant-depth predictor: {const:.4f}, ratio {metrics[VAL_METRIC] / max(const, 1e-9):.2f})."
+            if const else ".")
+    return text
+
+
 def train(job: JobConfig, ray_address: str | None = None, parent_run_id: str | None = None,
           callbacks: list | None = None) -> TrainResult:
     """Run one training job on Ray Train (or in-process when ``train.num_workers == 0``).
@@ -341,7 +364,7 @@ def train(job: JobConfig, ray_address: str | None = None, parent_run_id: str | N
             run_key=f"{job.tracking.experiment}/{run_dir}",
             params=flatten(job.model_dump(mode="json")) | {"batch_per_worker": per_worker_batch(job, world)},
             tags={"stage": job.stage, **_manifest_hashes(job)}, resume=job.train.resume,
-            parent_run_id=parent_run_id,
+            parent_run_id=parent_run_id, datasets=_datasets(job), description=describe(job, steps),
         )
         tracking.RunLogger(job.tracking.tracking_uri, run_id).text(dump_yaml(job), "config.yaml")
     print(f"[{job.stage}] {job.name}: {steps} steps ({per_epoch}/epoch) on {world} worker(s), batch "
@@ -351,11 +374,15 @@ def train(job: JobConfig, ray_address: str | None = None, parent_run_id: str | N
                    "total_steps": steps, "fault_marker": _fault_marker(job, run_dir)}
     status = "FAILED"
     try:
-        if job.train.num_workers == 0:
-            final_dir, metrics = _run_in_process(job, loop_config, run_dir)
-        else:
-            final_dir, metrics = _run_on_ray(job, loop_config, ray_address, callbacks)
+        with tracking.system_metrics(job.tracking.tracking_uri, run_id, job.tracking.system_metrics,
+                                     job.tracking.system_metrics_interval_s):
+            if job.train.num_workers == 0:
+                final_dir, metrics = _run_in_process(job, loop_config, run_dir)
+            else:
+                final_dir, metrics = _run_on_ray(job, loop_config, ray_address, callbacks)
         status = "FINISHED"
+        if run_id:
+            tracking.RunLogger(job.tracking.tracking_uri, run_id).note(describe(job, steps, metrics))
     except (SystemExit, KeyboardInterrupt):
         status = "KILLED"  # stopped from outside (Ctrl-C, or Tune reclaiming a trial)
         raise

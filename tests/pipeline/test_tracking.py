@@ -1,0 +1,69 @@
+"""MLflow as its users know it: the standard source tags, the run's note, its shard datasets
+as inputs and system metrics, checked through a real `mlflow server`'s REST API."""
+
+import json
+import urllib.request
+
+import pytest
+
+from pipeline import tracking
+from pipeline.config import load_job_config
+from pipeline.shards.manifest_hash import manifest_sha256
+
+pytestmark = pytest.mark.timeout(300)
+
+
+def _rest(server: str, path: str) -> dict:
+    with urllib.request.urlopen(f"{server}/api/2.0/mlflow/{path}", timeout=30) as r:
+        return json.load(r)
+
+
+def test_redact_hides_credentials_in_keys_and_urls():
+    out = tracking.redact({"aws_secret_access_key": "x", "url": "s3://user:pw@host/b", "lr": 1e-4})
+    assert out == {"aws_secret_access_key": "***", "url": "s3://***@host/b", "lr": 1e-4}
+
+
+def test_source_tags_name_the_entry_point_and_commit(monkeypatch):
+    monkeypatch.setattr("sys.argv", [str(tracking.Path(tracking.__file__).parents[1] / "jobs" / "train.py")])
+    tags = tracking.source_tags()
+    assert tags["mlflow.source.name"] == "jobs/train.py" and tags["mlflow.source.type"] == "JOB"
+    commit = tracking.git_commit()
+    assert tags.get("mlflow.source.git.commit") == (commit if commit != "unknown" else None)
+    monkeypatch.setattr("sys.argv", ["/usr/local/bin/dasp"])
+    assert tracking.source_tags()["mlflow.source.type"] == "LOCAL"
+
+
+def test_training_run_has_standard_tags_note_inputs_and_system_metrics(tiny_local_dataset, mlflow_server, tmp_path):
+    from pipeline.train import train
+
+    job = load_job_config(None, [
+        "stage=day", "name=std-fields", "method.model.height=64", "method.model.width=96",
+        "method.optim.batch_size=2", "data.reader.num_workers=0", f"data.windows_url={tiny_local_dataset}",
+        "train.num_workers=0", "train.max_steps=3", "train.eval_every=3", "train.checkpoint_every=3",
+        f"train.storage_path={tmp_path / 'runs'}", "eval.max_val_samples=4", "eval.num_pictures=0",
+        f"tracking.tracking_uri={mlflow_server}", "tracking.experiment=std-fields",
+        "tracking.log_model=false", "tracking.log_checkpoints=false", "tracking.system_metrics_interval_s=0.5",
+    ])
+    result = train(job)
+    run = _rest(mlflow_server, f"runs/get?run_id={result.run_id}")["run"]
+    tags = {t["key"]: t["value"] for t in run["data"]["tags"]}
+    assert tags["mlflow.source.type"] in ("LOCAL", "JOB") and tags["mlflow.source.name"]
+    if tracking.git_commit() != "unknown":
+        assert tags["mlflow.source.git.commit"] == tracking.git_commit()
+    note = tags["mlflow.note.content"]
+    assert note.startswith("Stage day: day windows of ") and "3 steps at 64x96" in note
+    assert "Final validation abs_rel@60" in note and "constant-depth predictor" in note
+    assert run["info"]["status"] == "FINISHED"
+
+    (entry,) = run["inputs"]["dataset_inputs"]
+    dataset = entry["dataset"]
+    assert dataset["digest"] == manifest_sha256(tiny_local_dataset)[:16]
+    assert json.loads(dataset["source"])["uri"] == tiny_local_dataset and dataset["source_type"] == "local"
+    profile = json.loads(dataset["profile"])
+    assert profile["kind"] == "windows" and profile["samples"]["train/day"] > 0
+    assert profile["num_samples"] == sum(profile["samples"].values())
+    assert {t["key"]: t["value"] for t in entry["tags"]} == {"mlflow.data.context": "training"}
+
+    metrics = {m["key"] for m in run["data"]["metrics"]}
+    assert {"system/cpu_utilization_percentage", "system/system_memory_usage_megabytes"} <= metrics
+    assert "train/loss_self" in metrics and "val/abs_rel_60" in metrics
