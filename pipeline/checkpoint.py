@@ -112,13 +112,15 @@ def restore(state: dict, depth_net, pose_net, discriminator=None, opt_g=None, op
     return int(state["step"])
 
 
-def fetch(uri: str, cache_dir: str | Path | None = None) -> str:
-    """A local path for a checkpoint URI (local path, or s3://... file or folder).
+def fetch(uri: str, cache_dir: str | Path | None = None, tracking_uri: str | None = None) -> str:
+    """A local path for a checkpoint URI: a local path, an s3://... file or folder, or a
+    registered model (``models:/NAME/VERSION``, ``models:/NAME@ALIAS``) of ``tracking_uri``
+    (default: MLflow's, e.g. $MLFLOW_TRACKING_URI).
 
     Remote files are copied once into ``cache_dir`` (default: a temp folder): a training
     checkpoint (``checkpoint.pt``, or a folder holding it) or Monodepth2 release files.
     """
-    if "://" not in uri:
+    if "://" not in uri and not uri.startswith("models:/"):
         return uri
     import tempfile
 
@@ -126,6 +128,15 @@ def fetch(uri: str, cache_dir: str | Path | None = None) -> str:
 
     target = Path(cache_dir or tempfile.mkdtemp(prefix="dasp-ckpt-"))
     target.mkdir(parents=True, exist_ok=True)
+    if uri.startswith("models:/"):
+        import mlflow
+
+        local = Path(mlflow.artifacts.download_artifacts(artifact_uri=uri, dst_path=str(target),
+                                                         tracking_uri=tracking_uri))
+        found = sorted(local.rglob(FILENAME))
+        if not found:
+            raise FileNotFoundError(f"{uri} holds no {FILENAME}: a model registered by dasp train carries one")
+        return str(found[0])
     names = [FILENAME, "encoder.pth", "depth.pth", "pose_encoder.pth", "pose.pth"]
     if uri.endswith((".pt", ".pth")):
         local = target / uri.rstrip("/").rsplit("/", 1)[-1]

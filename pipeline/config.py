@@ -79,8 +79,9 @@ class EvalConfig(StrictModel):
 
 
 def absolute_url(url: str | None, base: str | os.PathLike | None = None) -> str | None:
-    """A local path made absolute against ``base`` (default: the working directory); URLs as they are."""
-    if url is None or "://" in url:
+    """A local path made absolute against ``base`` (default: the working directory); URLs (and
+    MLflow's ``models:/`` URIs) as they are."""
+    if url is None or "://" in url or url.startswith("models:/"):
         return url
     return str((Path(base or os.getcwd()) / url).resolve())
 
@@ -96,6 +97,9 @@ class TrackingConfig(StrictModel):
         None, description="Artifact root of a new experiment (local path or s3://); None: next to the db."
     )
     log_model: bool = Field(True, description="Log the final depth net as an MLflow model.")
+    registered_model: str | None = Field(
+        None, description="Register the logged model under this Model Registry name (e.g. dasp-night); "
+        "models:/NAME/VERSION or models:/NAME@ALIAS then works wherever a checkpoint is taken.")
     log_checkpoints: bool = Field(
         True, description="Copy the final and best checkpoints into MLflow (~330 MB each at ResNet-18)."
     )

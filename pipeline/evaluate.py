@@ -159,14 +159,14 @@ def evaluate_depth_net(
 
 def evaluate_checkpoint(checkpoint: str, dataset_url: str, split: str = "test",
                         eval_cfg: EvalConfig | None = None, device: str | None = None,
-                        domain: str | None = "night") -> EvalResult:
+                        domain: str | None = "night", tracking_uri: str | None = None) -> EvalResult:
     """``dasp eval``: a training checkpoint file/dir or a Monodepth2 folder, on one process,
     on the ``domain`` windows of ``split`` (None: every domain)."""
     from dasp.inference import DepthPredictor
     from pipeline.checkpoint import fetch
 
     eval_cfg = eval_cfg or EvalConfig()
-    predictor = DepthPredictor.load(fetch(checkpoint), device=device)
+    predictor = DepthPredictor.load(fetch(checkpoint, tracking_uri=tracking_uri), device=device)
     from pipeline.shards.reader import eval_loader
 
     loader = eval_loader(dataset_url, split=split, rank=0, world_size=1, batch_size=eval_cfg.batch_size,

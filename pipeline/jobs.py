@@ -16,7 +16,8 @@ def evaluate_job(job: JobConfig, checkpoint: str, data_url: str, split: str = "t
     from pipeline.evaluate import evaluate_checkpoint
 
     job = job.resolved()
-    result = evaluate_checkpoint(checkpoint, data_url, split, job.eval, domain=domain)
+    result = evaluate_checkpoint(checkpoint, data_url, split, job.eval, domain=domain,
+                                 tracking_uri=job.tracking.tracking_uri)
     print(result.table(title or os.path.basename(os.path.dirname(os.path.abspath(checkpoint)))))
     print(f"({result.count} images, split {split}/{domain} of {data_url})")
     if log and job.tracking.enabled:

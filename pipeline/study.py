@@ -332,7 +332,10 @@ def write_priors_in_process(windows_url: str, checkpoint: str, out_url: str, tra
 
     def run_here(cfg_, todo, teacher_hash, _address):  # the rows teacher.run_actors returns
         torch.set_num_threads(cfg_.torch_threads)
-        predictor = teacher_mod.load_teacher(cfg_.checkpoint, device="cpu")
+        from pipeline.checkpoint import fetch
+
+        local = fetch(cfg_.checkpoint, tracking_uri=cfg_.tracking.tracking_uri)  # as the actors do
+        predictor = teacher_mod.load_teacher(local, device="cpu")
         rows = []
         for s in todo:  # the same row fields as PriorShardActor.__call__
             t0 = time.perf_counter()

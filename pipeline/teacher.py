@@ -44,7 +44,8 @@ class TeacherConfig(StrictModel):
     checkpoint: str = Field(
         "demo_runs/teacher/checkpoint.pt",
         description="Day-stage checkpoint (file or folder) or a folder of Monodepth2 release files; "
-        "local or s3:// (then the driver and every actor fetch it).",
+        "local or s3:// (then the driver and every actor fetch it), or a registered model "
+        "models:/NAME/VERSION or models:/NAME@ALIAS of tracking.tracking_uri.",
     )
     out_url: str = Field("demo_runs/data/priors", description="Prior dataset written by the job.")
     batch_size: int = Field(16, ge=1, description="Frames per teacher forward pass.")
@@ -120,7 +121,7 @@ class PriorShardActor:
         device = "cuda" if self.cfg.num_gpus_per_actor > 0 and torch.cuda.is_available() else "cpu"
         from pipeline.checkpoint import fetch
 
-        self.predictor = load_teacher(fetch(self.cfg.checkpoint), device=device)
+        self.predictor = load_teacher(fetch(self.cfg.checkpoint, tracking_uri=self.cfg.tracking.tracking_uri), device=device)
 
     def __call__(self, batch: dict) -> dict:
         out = {k: [] for k in ("name", "split", "domain", "num_samples", "sha256", "bytes", "frames", "seconds")}
@@ -203,7 +204,7 @@ def run_teacher(cfg: TeacherConfig, ray_address: str | None = None, executor=Non
     # Everything that can be wrong is checked before any work starts.
     from pipeline.checkpoint import fetch
 
-    local_checkpoint = fetch(cfg.checkpoint)
+    local_checkpoint = fetch(cfg.checkpoint, tracking_uri=cfg.tracking.tracking_uri)
     teacher_hash = teacher_sha256(local_checkpoint)
     load_teacher(local_checkpoint, device="cpu")
     source = read_manifest(cfg.windows_url)

@@ -487,6 +487,8 @@ def _finalise(job: JobConfig, run_id: str | None, final) -> str | None:
 
 def _log_mlflow_model(job: JobConfig, run_id: str, state: dict) -> None:
     import mlflow
+    import torch
+    from mlflow.models import infer_signature
 
     from dasp.inference import DepthPredictor
 
@@ -494,6 +496,14 @@ def _log_mlflow_model(job: JobConfig, run_id: str, state: dict) -> None:
     predictor = DepthPredictor.from_state(state, device="cpu")
     example = np.random.default_rng(0).random(
         (1, 3, method.model.height, method.model.width), dtype=np.float32)
+    with torch.no_grad():
+        output = predictor.as_module()(torch.from_numpy(example)).numpy()
+    # The depth net alone (no optimiser, pose net or D), for DepthPredictor.load: what a
+    # models:/ URI resolves to wherever a checkpoint is accepted (pipeline.checkpoint.fetch).
+    slim = Path(tempfile.mkdtemp(prefix="dasp-model-")) / ckpt_io.FILENAME
+    torch.save({k: state[k] for k in ("format", "step", "stage", "method_config", "depth_net")}, slim)
     mlflow.set_tracking_uri(job.tracking.tracking_uri)
     with mlflow.start_run(run_id=run_id):
-        mlflow.pytorch.log_model(predictor.as_module(), name="model", input_example=example)
+        mlflow.pytorch.log_model(predictor.as_module(), name="model", input_example=example,
+                                 signature=infer_signature(example, output), extra_files=[str(slim)],
+                                 registered_model_name=job.tracking.registered_model)

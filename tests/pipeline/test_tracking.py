@@ -67,3 +67,40 @@ def test_training_run_has_standard_tags_note_inputs_and_system_metrics(tiny_loca
     metrics = {m["key"] for m in run["data"]["metrics"]}
     assert {"system/cpu_utilization_percentage", "system/system_memory_usage_megabytes"} <= metrics
     assert "train/loss_self" in metrics and "val/abs_rel_60" in metrics
+
+
+def test_registered_model_has_a_signature_and_loads_by_models_uri(tiny_local_dataset, mlflow_server, tmp_path):
+    import mlflow
+
+    from pipeline.config import EvalConfig
+    from pipeline.evaluate import evaluate_checkpoint
+    from pipeline.study import write_priors_in_process
+    from pipeline.train import train
+
+    job = load_job_config(None, [
+        "stage=day", "name=registry", "method.model.height=64", "method.model.width=96",
+        "method.optim.batch_size=2", "data.reader.num_workers=0", f"data.windows_url={tiny_local_dataset}",
+        "train.num_workers=0", "train.max_steps=2", "train.eval_every=2", "train.checkpoint_every=2",
+        f"train.storage_path={tmp_path / 'runs'}", "eval.max_val_samples=2", "eval.num_pictures=0",
+        f"tracking.tracking_uri={mlflow_server}", "tracking.experiment=registry",
+        "tracking.log_checkpoints=false", "tracking.system_metrics=false", "tracking.registered_model=dasp-test",
+    ])
+    result = train(job)
+    versions = _rest(mlflow_server, "registered-models/search")["registered_models"]
+    (model,) = [m for m in versions if m["name"] == "dasp-test"]
+    (version,) = model["latest_versions"]
+    assert version["run_id"] == result.run_id
+    client = mlflow.MlflowClient(mlflow_server)
+    client.set_registered_model_alias("dasp-test", "champion", version["version"])
+    info = mlflow.models.get_model_info(f"models:/dasp-test/{version['version']}")
+    assert info.signature is not None and tuple(info.signature.inputs.to_dict()[0]["tensor-spec"]["shape"]) == (-1, 3, 64, 96)
+    assert tuple(info.signature.outputs.to_dict()[0]["tensor-spec"]["shape"]) == (-1, 1, 64, 96)
+
+    # The registered model is accepted wherever a checkpoint is: evaluation and the teacher job.
+    local = evaluate_checkpoint(result.checkpoint_path, tiny_local_dataset, "test", EvalConfig(num_pictures=0))
+    by_alias = evaluate_checkpoint("models:/dasp-test@champion", tiny_local_dataset, "test", EvalConfig(num_pictures=0),
+                                   tracking_uri=mlflow_server)
+    assert by_alias.metrics[60.0]["abs_rel"] == pytest.approx(local.metrics[60.0]["abs_rel"], rel=1e-6)
+    summary = write_priors_in_process(tiny_local_dataset, f"models:/dasp-test/{version['version']}",
+                                      str(tmp_path / "priors"), mlflow_server, "registry")
+    assert summary["shards_written"] > 0 and summary["frames"] > 0
