@@ -2,7 +2,7 @@
 benchmarks/studies/small.yaml [--rerun] [--report-only] [key=value ...]``.
 
 A thin wrapper: the harness is ``pipeline/study.py`` (also ``dasp study``), importable as
-``from pipeline.study import StudyConfig, run_study``.
+``from pipeline.study import StudyConfig, run_study`` (the report: ``pipeline.study_report``).
 """
 
 from __future__ import annotations
@@ -18,8 +18,8 @@ from pipeline.study import (  # noqa: E402,F401
     load_study_config,
     main,
     run_study,
-    write_report,
 )
+from pipeline.study_report import write_report  # noqa: E402,F401
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -82,7 +82,8 @@ def adversarial_curves(client, rows: dict[str, dict], metrics=ADVERSARIAL_METRIC
     return out
 
 
-def _fmt(s: dict, digits: int = 3) -> str:
+def format_mean_std(s: dict, digits: int = 3) -> str:
+    """``mean ± std`` of a :func:`mean_std` summary (the mean alone for one value; – for none)."""
     if not s or s.get("mean") is None:
         return "–"
     return f"{s['mean']:.{digits}f} ± {s['std']:.{digits}f}" if s["n"] > 1 else f"{s['mean']:.{digits}f}"
@@ -100,7 +101,7 @@ def domain_gap_markdown(gap: list[dict]) -> str:
         cells = []
         for domain in ("night", "day"):
             g = r.get(domain)
-            cells += [_fmt(g["abs_rel_60"]), _fmt(g["constant"]), _fmt(g["ratio"], 2)] if g else ["–"] * 3
+            cells += [format_mean_std(g["abs_rel_60"]), format_mean_std(g["constant"]), format_mean_std(g["ratio"], 2)] if g else ["–"] * 3
         lines.append(f"| {r['label']} | " + " | ".join(cells) + " |")
     return "\n".join(lines + [""])
 
@@ -115,10 +116,21 @@ def adversarial_markdown(curves: dict) -> str:
         gap = None
         if real and fake and real.get("values") and fake.get("values"):
             gap = mean_std([a - b for a, b in zip(real["values"], fake["values"], strict=False)])
-        lines.append(f"| {c['label']} | {_fmt(real)} | {_fmt(fake)} | {_fmt(gap)} | "
-                     f"{_fmt(c.get('train/grad_ratio', {}).get('final'), 4)} | "
-                     f"{_fmt(c.get('train/loss_d', {}).get('final'))} |")
+        lines.append(f"| {c['label']} | {format_mean_std(real)} | {format_mean_std(fake)} | {format_mean_std(gap)} | "
+                     f"{format_mean_std(c.get('train/grad_ratio', {}).get('final'), 4)} | "
+                     f"{format_mean_std(c.get('train/loss_d', {}).get('final'))} |")
     return "\n".join(lines + [""])
+
+
+def save_figure(fig, path: Path) -> bool:
+    """Lay out, write and close a matplotlib figure (the folder is made); True."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return True
 
 
 def plot_domain_gap(gap: list[dict], path: Path, title: str = "") -> bool:
@@ -151,11 +163,7 @@ def plot_domain_gap(gap: list[dict], path: Path, title: str = "") -> bool:
     ax.set_title(title or "domain gap", fontsize=9)
     ax.legend(fontsize=7)
     ax.grid(axis="y", alpha=0.3)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return True
+    return save_figure(fig, path)
 
 
 def plot_adversarial(curves: dict, path: Path, title: str = "") -> bool:
@@ -188,11 +196,7 @@ def plot_adversarial(curves: dict, path: Path, title: str = "") -> bool:
     axes[1].legend(fontsize=7)
     if title:
         fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return True
+    return save_figure(fig, path)
 
 
 def normalised_values(depth: np.ndarray) -> np.ndarray:
@@ -244,11 +248,7 @@ def plot_normalisation(samples: dict[str, np.ndarray], path: Path, title: str = 
     ax.set_title(title or "per-map normalisation", fontsize=9)
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return True
+    return save_figure(fig, path)
 
 
 def collect_normalisation_samples(prior_url: str, windows_url: str, split: str, checkpoints: dict[str, str],

@@ -39,6 +39,7 @@ def _runs(study):
 
 def test_study_runs_reports_and_reuses(tmp_path, tiny_local_dataset, random_teacher, monkeypatch):
     from pipeline import study as study_mod
+    from pipeline import study_report
 
     cfg = _study(tmp_path, tiny_local_dataset, random_teacher)
     out = study_mod.run_study(cfg)
@@ -49,10 +50,10 @@ def test_study_runs_reports_and_reuses(tmp_path, tiny_local_dataset, random_teac
     assert [(r["method"], r["max_depth"]) for r in t1] == [
         ("Monodepth2 (night-only)", "40m"), ("DASP", "40m"), ("Monodepth2 (night-only)", "60m"), ("DASP", "60m")]
     for r in t1:
-        assert set(study_mod.METRICS) <= set(r) and r["abs_rel"]["n"] == 1 and r["abs_rel"]["mean"] > 0
+        assert set(study_report.METRICS) <= set(r) and r["abs_rel"]["n"] == 1 and r["abs_rel"]["mean"] > 0
     assert [(r["#"], r["proj"], r["stlm"], r["aslm"]) for r in out["table3"]] == [(8, True, True, True)]
     assert [r["frames"] for r in out["table2"]] == [3]
-    assert set(out["table2"][0]) >= set(study_mod.TABLE2_METRICS)
+    assert set(out["table2"][0]) >= set(study_report.TABLE2_METRICS)
     md = (st.out / "tables.md").read_text()
     assert "## Table I" in md and "| Monodepth2 (night-only) | 60m |" in md
     assert "| 8 | ✓ | ✓ | ✓ |" in md and "| Frame(3) |" in md
