@@ -21,23 +21,22 @@ def evaluate_job(job: JobConfig, checkpoint: str, data_url: str, split: str = "t
     print(result.table(title or os.path.basename(os.path.dirname(os.path.abspath(checkpoint)))))
     print(f"({result.count} images, split {split}/{domain} of {data_url})")
     if log and job.tracking.enabled:
-        exp = tracking.setup(job.tracking.tracking_uri, job.tracking.experiment, job.tracking.artifact_location)
         run_name = name or f"eval-{os.path.basename(os.path.normpath(checkpoint))}"
-        run_id = tracking.start_run(job.tracking.tracking_uri, exp, run_name, run_key=f"eval/{run_name}/{split}/{domain}",
-                                    params={"checkpoint": checkpoint, "data": data_url, "split": split, "domain": domain,
-                                            "eval.caps": job.eval.caps, "eval.min_depth": job.eval.min_depth},
-                                    tags={"stage": "eval"}, resume=False, datasets=[(data_url, "evaluation")],
-                                    description=f"Evaluation of {checkpoint} on the {split}/{domain} windows of {data_url}: "
-                                                f"abs_rel@60 {result.metrics.get(60.0, {}).get('abs_rel', float('nan')):.4f} "
-                                                f"over {result.count} images.")
-        logger = tracking.RunLogger(job.tracking.tracking_uri, run_id)
-        logger.metrics({f"test/{k}": v for k, v in result.flat_metrics().items()}, step=0)
-        logger.text(result.table(), "eval/table.md")
-        logger.text(result.to_json(), "eval/metrics.json")
-        if result.picture is not None:
-            logger.image(result.picture, "depth/test.png")
-        logger.finish()
-        result.run_id = run_id
+        with tracking.run(job.tracking.tracking_uri, job.tracking.experiment, run_name,
+                          run_key=f"eval/{run_name}/{split}/{domain}",
+                          params={"checkpoint": checkpoint, "data": data_url, "split": split, "domain": domain,
+                                  "eval.caps": job.eval.caps, "eval.min_depth": job.eval.min_depth},
+                          tags={"stage": "eval"}, resume=False, datasets=[(data_url, "evaluation")],
+                          description=f"Evaluation of {checkpoint} on the {split}/{domain} windows of {data_url}: "
+                                      f"abs_rel@60 {result.metrics.get(60.0, {}).get('abs_rel', float('nan')):.4f} "
+                                      f"over {result.count} images.",
+                          artifact_location=job.tracking.artifact_location) as logger:
+            logger.metrics({f"test/{k}": v for k, v in result.flat_metrics().items()}, step=0)
+            logger.text(result.table(), "eval/table.md")
+            logger.text(result.to_json(), "eval/metrics.json")
+            if result.picture is not None:
+                logger.image(result.picture, "depth/test.png")
+        result.run_id = logger.run_id
     return result
 
 

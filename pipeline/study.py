@@ -333,13 +333,11 @@ def write_priors_in_process(windows_url: str, checkpoint: str, out_url: str, tra
 
 
 def _tag_run(study: Study, run_id: str | None, row: str, seed: int) -> None:
-    if not run_id:
-        return
-    import mlflow
+    from pipeline import tracking
 
-    client = mlflow.MlflowClient(study.tracking_uri)
+    logger = tracking.RunLogger(study.tracking_uri, run_id, enabled=bool(run_id))
     for k, v in {"dasp.study": study.cfg.name, "dasp.study_row": row, "dasp.seed": str(seed)}.items():
-        client.set_tag(run_id, k, v)
+        logger.tag(k, v)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -357,16 +355,35 @@ def run_unit(study: Study, row: RowConfig, seed: int, rerun: bool = False) -> di
     torch.set_num_threads(study.cfg.runner.torch_threads)
     t0 = time.perf_counter()
     ev = study.eval_job()
+
+    def evaluate(checkpoint: str, logger: tracking.RunLogger, steps: int):
+        """Validation (the training curve's sample cap), night test and day test (the domain gap)."""
+        val = _evaluate_val(checkpoint, study.windows_url, ev)
+        test = evaluate_checkpoint(checkpoint, study.windows_url, ev.data.test_split, ev.eval)
+        day_eval = ev.eval.model_copy(update={"num_pictures": 0})
+        test_day = evaluate_checkpoint(checkpoint, study.windows_url, ev.data.test_split, day_eval, domain="day")
+        print(test.table(f"{row.label or row.name} (seed {seed}, test)"), flush=True)
+        for key, value in {"dasp.study": study.cfg.name, "dasp.study_row": row.name, "dasp.seed": str(seed)}.items():
+            logger.tag(key, value)
+        logger.metrics({f"test/{k}": v for k, v in test.flat_metrics().items()}, step=steps)
+        logger.metrics({f"test_day/{k}": v for k, v in test_day.flat_metrics().items()}, step=steps)
+        if row.kind == "teacher":
+            logger.metrics({f"val/{k}": v for k, v in val.flat_metrics().items()}, step=0)
+        logger.text(test.to_json(), "study/test_metrics.json")
+        if test.picture is not None:
+            logger.image(test.picture, "depth/test.png")
+        logger.flush()
+        return val, test, test_day
+
     if row.kind == "teacher":
-        checkpoint = study.teacher_ckpt
-        exp = tracking.setup(study.tracking_uri, study.experiment)
-        run_id = tracking.start_run(study.tracking_uri, exp, f"{study.cfg.name}-{row.name}-s{seed}",
-                                    run_key=f"study/{study.cfg.name}/{row.name}/{seed}",
-                                    params={"checkpoint": checkpoint, "data": study.windows_url},
-                                    tags={"stage": "eval"}, resume=not rerun, datasets=[(study.windows_url, "evaluation")],
-                                    description=f"Study {study.cfg.name}: the day teacher {checkpoint}, evaluated on day and night.")
-        train_metrics: dict = {}
-        steps = 0
+        checkpoint, train_metrics, steps, t_train = study.teacher_ckpt, {}, 0, 0.0
+        with tracking.run(study.tracking_uri, study.experiment, f"{study.cfg.name}-{row.name}-s{seed}",
+                          run_key=f"study/{study.cfg.name}/{row.name}/{seed}",
+                          params={"checkpoint": checkpoint, "data": study.windows_url}, tags={"stage": "eval"},
+                          resume=not rerun, datasets=[(study.windows_url, "evaluation")],
+                          description=f"Study {study.cfg.name}: the day teacher {checkpoint}, evaluated on day and night.") as logger:
+            val, test, test_day = evaluate(checkpoint, logger, steps)
+        run_id = logger.run_id
     else:
         from pipeline.train import train
 
@@ -380,25 +397,10 @@ def run_unit(study: Study, row: RowConfig, seed: int, rerun: bool = False) -> di
         result = train(job)
         checkpoint, run_id, train_metrics = result.checkpoint_path, result.run_id, result.metrics
         steps = int(job.train.max_steps or (result.metrics or {}).get("step") or 0)
-    _tag_run(study, run_id, row.name, seed)
-    t_train = time.perf_counter() - t0
-
-    val = _evaluate_val(checkpoint, study.windows_url, ev)  # same sample cap as the training curve
-    test = evaluate_checkpoint(checkpoint, study.windows_url, ev.data.test_split, ev.eval)
-    # The same net on the day test split: the domain gap (night vs day) of every row.
-    day_eval = ev.eval.model_copy(update={"num_pictures": 0})
-    test_day = evaluate_checkpoint(checkpoint, study.windows_url, ev.data.test_split, day_eval, domain="day")
-    print(test.table(f"{row.label or row.name} (seed {seed}, test)"), flush=True)
-    if run_id:
-        logger = tracking.RunLogger(study.tracking_uri, run_id)
-        logger.metrics({f"test/{k}": v for k, v in test.flat_metrics().items()}, step=steps)
-        logger.metrics({f"test_day/{k}": v for k, v in test_day.flat_metrics().items()}, step=steps)
-        if row.kind == "teacher":
-            logger.metrics({f"val/{k}": v for k, v in val.flat_metrics().items()}, step=0)
-        logger.text(test.to_json(), "study/test_metrics.json")
-        if test.picture is not None:
-            logger.image(test.picture, "depth/test.png")
-        logger.finish()
+        t_train = time.perf_counter() - t0
+        # The test metrics join the (finished) training run, at its last step.
+        val, test, test_day = evaluate(checkpoint, tracking.RunLogger(study.tracking_uri, run_id, enabled=bool(run_id)),
+                                       steps)
     res = {
         "study": study.cfg.name, "row": row.name, "seed": seed, "kind": row.kind,
         "fingerprint": study.fingerprint(row, seed), "run_id": run_id, "checkpoint": checkpoint,

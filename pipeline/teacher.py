@@ -281,22 +281,21 @@ def run_actors(cfg: TeacherConfig, todo: list[ShardInfo], teacher_hash: str, ray
 
 
 def _log(cfg: TeacherConfig, summary: dict) -> None:
-    exp = tracking.setup(cfg.tracking.tracking_uri, cfg.tracking.experiment, cfg.tracking.artifact_location)
-    run_id = tracking.start_run(cfg.tracking.tracking_uri, exp, "teacher", run_key=f"teacher/{cfg.out_url}/{summary['teacher_sha256']}",
-                                params={k: v for k, v in cfg.model_dump().items() if k != "tracking"},
-                                tags={"stage": "teacher", "teacher_sha256": summary["teacher_sha256"]}, resume=False,
-                                datasets=[(cfg.windows_url, "source"), (cfg.out_url, "priors")],
-                                description=f"Teacher priors: {cfg.checkpoint} on the {cfg.split}/{cfg.domain} windows of "
-                                            f"{cfg.windows_url} -> {cfg.out_url}; {summary['frames']} frames in "
-                                            f"{summary['shards_written']} new shards.")
-    logger = tracking.RunLogger(cfg.tracking.tracking_uri, run_id)
-    logger.metrics({"teacher/frames": summary["frames"], "teacher/frames_per_s": summary.get("frames_per_s", 0.0),
-                    "teacher/shards_written": summary["shards_written"]}, step=0)
-    sheet = contact_sheet_of_priors(cfg, cfg.sheet_samples)
-    if sheet is not None:
-        logger.image(sheet, "priors/contact_sheet.png")
-    logger.text(json.dumps(summary, indent=2), "priors/summary.json")
-    logger.finish()
+    with tracking.run(cfg.tracking.tracking_uri, cfg.tracking.experiment, "teacher",
+                      run_key=f"teacher/{cfg.out_url}/{summary['teacher_sha256']}",
+                      params={k: v for k, v in cfg.model_dump().items() if k != "tracking"},
+                      tags={"stage": "teacher", "teacher_sha256": summary["teacher_sha256"]}, resume=False,
+                      datasets=[(cfg.windows_url, "source"), (cfg.out_url, "priors")],
+                      description=f"Teacher priors: {cfg.checkpoint} on the {cfg.split}/{cfg.domain} windows of "
+                                  f"{cfg.windows_url} -> {cfg.out_url}; {summary['frames']} frames in "
+                                  f"{summary['shards_written']} new shards.",
+                      artifact_location=cfg.tracking.artifact_location) as logger:
+        logger.metrics({"teacher/frames": summary["frames"], "teacher/frames_per_s": summary.get("frames_per_s", 0.0),
+                        "teacher/shards_written": summary["shards_written"]}, step=0)
+        sheet = contact_sheet_of_priors(cfg, cfg.sheet_samples)
+        if sheet is not None:
+            logger.image(sheet, "priors/contact_sheet.png")
+        logger.text(json.dumps(summary, indent=2), "priors/summary.json")
 
 
 def contact_sheet_of_priors(cfg: TeacherConfig, n: int):

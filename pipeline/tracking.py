@@ -179,6 +179,47 @@ def start_run(
     return run.info.run_id
 
 
+@contextlib.contextmanager
+def run(
+    tracking_uri: str,
+    experiment: str,
+    run_name: str,
+    run_key: str,
+    params: dict[str, Any] | None = None,
+    tags: dict[str, str] | None = None,
+    resume: bool = True,
+    parent_run_id: str | None = None,
+    datasets: list[tuple[str, str]] | None = None,
+    description: str | None = None,
+    artifact_location: str | None = None,
+    enabled: bool = True,
+):
+    """The one MLflow run lifecycle: create (or resume) the run with the standard tags
+    (:func:`start_run`), yield its :class:`RunLogger`, and end it FINISHED when the block
+    completes, KILLED on Ctrl-C or SystemExit (stopped from outside, e.g. Tune reclaiming a
+    trial), FAILED otherwise, with the error as tag ``dasp.error``. Disabled, it yields a
+    logger that logs nothing (``run_id`` None)."""
+    if not enabled:
+        yield RunLogger(tracking_uri, None, enabled=False)
+        return
+    experiment_id = setup(tracking_uri, experiment, artifact_location)
+    run_id = start_run(tracking_uri, experiment_id, run_name, run_key, params or {}, tags or {}, resume=resume,
+                       parent_run_id=parent_run_id, datasets=datasets, description=description)
+    logger = RunLogger(tracking_uri, run_id)
+    status = "FAILED"
+    try:
+        yield logger
+        status = "FINISHED"
+    except (KeyboardInterrupt, SystemExit):
+        status = "KILLED"
+        raise
+    except BaseException as err:
+        logger.tag("dasp.error", f"{type(err).__name__}: {err}"[:4000])  # where the user looks first
+        raise
+    finally:
+        logger.finish(status)
+
+
 def log_params(tracking_uri: str, run_id: str, params: dict[str, Any]) -> None:
     import mlflow
     from mlflow.entities import Param

@@ -356,43 +356,29 @@ def train(job: JobConfig, ray_address: str | None = None, parent_run_id: str | N
     per_epoch = steps_per_epoch(job, world)
     steps = total_steps(job, per_epoch)
     run_dir = f"{job.train.storage_path.rstrip('/')}/{job.name}"
-    run_id = None
-    if job.tracking.enabled:
-        exp_id = tracking.setup(job.tracking.tracking_uri, job.tracking.experiment, job.tracking.artifact_location)
-        run_id = tracking.start_run(
-            job.tracking.tracking_uri, exp_id, run_name=job.name,
-            run_key=f"{job.tracking.experiment}/{run_dir}",
-            params=flatten(job.model_dump(mode="json")) | {"batch_per_worker": per_worker_batch(job, world)},
-            tags={"stage": job.stage, **_manifest_hashes(job)}, resume=job.train.resume,
-            parent_run_id=parent_run_id, datasets=_datasets(job), description=describe(job, steps),
-        )
-        tracking.RunLogger(job.tracking.tracking_uri, run_id).text(dump_yaml(job), "config.yaml")
-    print(f"[{job.stage}] {job.name}: {steps} steps ({per_epoch}/epoch) on {world} worker(s), batch "
-          f"{job.method.optim.batch_size} ({per_worker_batch(job, world)} per worker); "
-          f"storage {run_dir}" + (f"; MLflow run {run_id}" if run_id else ""), flush=True)
-    loop_config = {"job": job.model_dump(mode="json"), "run_id": run_id, "steps_per_epoch": per_epoch,
-                   "total_steps": steps, "fault_marker": _fault_marker(job, run_dir)}
-    status = "FAILED"
-    try:
+    described = {}
+    if job.tracking.enabled:  # reading the manifests only when there is a run to describe
+        described = {"params": flatten(job.model_dump(mode="json")) | {"batch_per_worker": per_worker_batch(job, world)},
+                     "tags": {"stage": job.stage, **_manifest_hashes(job)}, "datasets": _datasets(job),
+                     "description": describe(job, steps)}
+    with tracking.run(job.tracking.tracking_uri, job.tracking.experiment, job.name,
+                      run_key=f"{job.tracking.experiment}/{run_dir}", resume=job.train.resume,
+                      parent_run_id=parent_run_id, artifact_location=job.tracking.artifact_location,
+                      enabled=job.tracking.enabled, **described) as logger:
+        run_id = logger.run_id
+        logger.text(dump_yaml(job), "config.yaml")
+        print(f"[{job.stage}] {job.name}: {steps} steps ({per_epoch}/epoch) on {world} worker(s), batch "
+              f"{job.method.optim.batch_size} ({per_worker_batch(job, world)} per worker); "
+              f"storage {run_dir}" + (f"; MLflow run {run_id}" if run_id else ""), flush=True)
+        loop_config = {"job": job.model_dump(mode="json"), "run_id": run_id, "steps_per_epoch": per_epoch,
+                       "total_steps": steps, "fault_marker": _fault_marker(job, run_dir)}
         with tracking.system_metrics(job.tracking.tracking_uri, run_id, job.tracking.system_metrics,
                                      job.tracking.system_metrics_interval_s):
             if job.train.num_workers == 0:
                 final_dir, metrics = _run_in_process(job, loop_config, run_dir)
             else:
                 final_dir, metrics = _run_on_ray(job, loop_config, ray_address, callbacks)
-        status = "FINISHED"
-        if run_id:
-            tracking.RunLogger(job.tracking.tracking_uri, run_id).note(describe(job, steps, metrics))
-    except (SystemExit, KeyboardInterrupt):
-        status = "KILLED"  # stopped from outside (Ctrl-C, or Tune reclaiming a trial)
-        raise
-    except BaseException as err:
-        if run_id:  # the reason, where the user looks first
-            tracking.RunLogger(job.tracking.tracking_uri, run_id).tag("dasp.error", f"{type(err).__name__}: {err}"[:4000])
-        raise
-    finally:
-        if run_id:
-            tracking.RunLogger(job.tracking.tracking_uri, run_id).finish(status)
+        logger.note(describe(job, steps, metrics))
     local_ckpt = _finalise(job, run_id, final_dir)
     return TrainResult(local_ckpt, run_id, metrics, run_dir)
 

@@ -489,26 +489,23 @@ def run_tune(cfg: TuneConfig, resume: bool = False, ray_address: str | None = No
     if not resume and exists:
         raise ConfigError(f"{folder} already holds a search: pass --resume, or choose another name")
 
-    tracking_on = job.tracking.enabled
-    parent_run_id = None
-    if tracking_on:
-        uri = job.resolved().tracking.tracking_uri
-        exp_id = tracking.setup(uri, job.tracking.experiment, job.resolved().tracking.artifact_location)
-        parent_run_id = tracking.start_run(
-            uri, exp_id, run_name=cfg.name, run_key=f"{job.tracking.experiment}/tune:{folder}",
-            params=cfg.spec_params(), tags={"dasp.tune_search": cfg.name, "stage": job.stage}, resume=resume)
-        tracking.RunLogger(uri, parent_run_id).text(dump_yaml(cfg), "tune.yaml")
-
-    _init_ray(ray_address)
-    concurrency = _concurrency(cfg)
-    spec = {"tune": cfg.model_dump(mode="json"), "base": base, "trials_storage": trials_storage,
-            "parent_run_id": parent_run_id}
-    trainable = _trainable(cfg, spec)
-    print(f"[tune] {cfg.name}: {cfg.num_samples} trials ({cfg.search}), {concurrency} at once, "
-          f"{world} worker(s) each, {steps} steps = {max_t} evaluations per full trial; folder {folder}"
-          + (f"; MLflow parent run {parent_run_id}" if parent_run_id else ""), flush=True)
-    status = "FAILED"
-    try:
+    resolved = job.resolved().tracking
+    with tracking.run(resolved.tracking_uri, job.tracking.experiment, cfg.name,
+                      run_key=f"{job.tracking.experiment}/tune:{folder}", params=cfg.spec_params(),
+                      tags={"dasp.tune_search": cfg.name, "stage": job.stage}, resume=resume,
+                      artifact_location=resolved.artifact_location, enabled=job.tracking.enabled,
+                      description=f"Ray Tune search {cfg.name}: {cfg.num_samples} trials ({cfg.search}) of "
+                                  f"{job.stage} over {', '.join(cfg.space)}; every trial is a child run.") as parent:
+        parent_run_id = parent.run_id
+        parent.text(dump_yaml(cfg), "tune.yaml")
+        _init_ray(ray_address)
+        concurrency = _concurrency(cfg)
+        spec = {"tune": cfg.model_dump(mode="json"), "base": base, "trials_storage": trials_storage,
+                "parent_run_id": parent_run_id}
+        trainable = _trainable(cfg, spec)
+        print(f"[tune] {cfg.name}: {cfg.num_samples} trials ({cfg.search}), {concurrency} at once, "
+              f"{world} worker(s) each, {steps} steps = {max_t} evaluations per full trial; folder {folder}"
+              + (f"; MLflow parent run {parent_run_id}" if parent_run_id else ""), flush=True)
         if resume:
             tuner = tune.Tuner.restore(folder, trainable, resume_unfinished=True, resume_errored=True,
                                        storage_filesystem=storage_fs)
@@ -539,12 +536,7 @@ def run_tune(cfg: TuneConfig, resume: bool = False, ray_address: str | None = No
                                           callbacks=callbacks, verbose=1),
             )
         grid = tuner.fit()
-        outcome = _summarise(cfg, grid, base, trials_storage, steps, folder, parent_run_id, job)
-        status = "FINISHED"
-        return outcome
-    finally:
-        if parent_run_id:
-            tracking.RunLogger(job.resolved().tracking.tracking_uri, parent_run_id).finish(status)
+        return _summarise(cfg, grid, base, trials_storage, steps, folder, parent_run_id, job)
 
 
 def _trial_rows(cfg, grid, base, trials_storage, steps, job) -> list[TrialRow]:

@@ -1,6 +1,7 @@
 """MLflow as its users know it: the standard source tags, the run's note, its shard datasets
 as inputs and system metrics, checked through a real `mlflow server`'s REST API."""
 
+import contextlib
 import json
 import urllib.request
 
@@ -104,3 +105,30 @@ def test_registered_model_has_a_signature_and_loads_by_models_uri(tiny_local_dat
     summary = write_priors_in_process(tiny_local_dataset, f"models:/dasp-test/{version['version']}",
                                       str(tmp_path / "priors"), mlflow_server, "registry")
     assert summary["shards_written"] > 0 and summary["frames"] > 0
+
+
+@pytest.mark.parametrize("error, status", [(None, "FINISHED"), (RuntimeError("boom"), "FAILED"),
+                                           (KeyboardInterrupt(), "KILLED")])
+def test_run_context_ends_the_run_with_its_outcome(mlflow_store, error, status):
+    import mlflow
+
+    with pytest.raises(type(error)) if error else contextlib.nullcontext():
+        with tracking.run(mlflow_store, "lifecycle", "r", run_key=f"k-{status}", params={"lr": 1e-4},
+                          description="what this run is") as logger:
+            logger.metrics({"x": 1.0}, step=1)
+            if error:
+                raise error
+    run = mlflow.MlflowClient(mlflow_store).get_run(logger.run_id)
+    assert run.info.status == status
+    assert run.data.metrics["x"] == 1.0  # buffered points are flushed on every outcome
+    assert run.data.tags["mlflow.note.content"] == "what this run is" and run.data.params["lr"] == "0.0001"
+    assert ("dasp.error" in run.data.tags) == (status == "FAILED")
+    if status == "FAILED":
+        assert run.data.tags["dasp.error"] == "RuntimeError: boom"
+
+
+def test_disabled_run_logs_nothing(mlflow_store):
+    with tracking.run(mlflow_store, "off", "r", run_key="k", enabled=False) as logger:
+        logger.metrics({"x": 1.0}, step=1)
+        logger.text("t", "a.txt")
+    assert logger.run_id is None
