@@ -76,6 +76,13 @@ class LossConfig(StrictModel):
     proj_normalize: bool = Field(
         True, description="Divide L_proj by the mean target depth (see ProjectionConsistencyLoss)."
     )
+    proj_trains_pose: bool = Field(
+        True,
+        description="L_proj's gradient reaches the pose net (the paper: Eq. 7 of depth and pose); false "
+        "stops it at the pose, so L_proj trains depth only. With loss.lambda_velocity the pose is "
+        "supervised, and through the pose L_proj's cheapest way down is t -> 0 with depth -> 0 "
+        "(docs/study/results.md).",
+    )
     ssim_alpha: float = Field(0.85, ge=0, le=1, description="alpha of the photometric loss.")
     consistency_warmup_steps: int = Field(
         0, ge=0, description="Ramp lambda_3 and lambda_4 linearly from 0 over these steps (0: off). "

@@ -198,10 +198,12 @@ class SelfSupervisedLoss(nn.Module):
                 else:
                     masks.append(torch.ones_like(valid))
                 if cfg.use_proj:
+                    # proj_trains_pose false: the same reprojection with the pose held fixed.
+                    at = warped if cfg.proj_trains_pose else geometry.warp(
+                        source, source_depth, target_depth, views.K, views.inv_K, views.poses[src_idx].detach()
+                    )
                     projs.append(
-                        self.projection(
-                            warped.points_src_cam, warped.points_tgt_in_src, valid, target_depth
-                        )
+                        self.projection(at.points_src_cam, at.points_tgt_in_src, valid, target_depth)
                     )
                 valids.append(valid)
             reprojection = torch.cat(errors, 1)

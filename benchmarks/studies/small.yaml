@@ -2,6 +2,11 @@
 # random weights, 300 steps per row, in-process runs with 1 torch thread each, 2 at a time
 # (about 75 min of wall time for every row x 2 seeds). The recipe is jobs/configs/demo.yaml's,
 # chosen on validation by benchmarks/bench_learning.py at this size (docs/learning.md).
+# L_proj (rows #2, #8, T=1) is the raw 3D distance that trains depth only here
+# (loss.proj_normalize: false, loss.proj_trains_pose: false). With the velocity term the pose is
+# metric: the mean-normalised L_proj then favours infinite depth (its residual stays ~|t| while
+# the mean grows), and through the pose the raw one falls fastest by t -> 0 with depth -> 0.
+# Both drove the L_proj rows flat in first runs (docs/study/results.md).
 # Rows: the day teacher (trained once, evaluated on day and night), the night-only Monodepth2
 # baseline, Table III #1/#2 with a plain PatchGAN discriminator (the paper's "SPLB x"), #5
 # (SPLB only), #8 (full DASP, T=3), T=1, and #8 with the other reading of STLM's Eq. 10.
@@ -16,7 +21,7 @@ base_overrides:
   method:
     optim: {batch_size: 4, warmup_steps: 20, decay_epochs: []}
   eval: {max_val_samples: 32, num_pictures: 3}
-  tracking: {log_model: false}
+  tracking: {log_model: false, system_metrics: false}  # 2 processes share one sqlite store
 height: 64
 width: 160
 steps: 300
@@ -56,7 +61,7 @@ rows:
     label: "#2 Proj, plain D"
     overrides:
       stage: dasp
-      method: {loss: {use_proj: true}, discriminator: {kind: patch}}
+      method: {loss: {use_proj: true, proj_normalize: false, proj_trains_pose: false}, discriminator: {kind: patch}}
     table3: 2
   - name: p5_splb_only
     label: "#5 SPLB only"
@@ -68,7 +73,7 @@ rows:
     label: "#8 full DASP (T=3)"
     overrides:
       stage: dasp
-      method: {loss: {use_proj: true}, discriminator: {use_stlm: true, use_aslm: true, num_frames: 3}}
+      method: {loss: {use_proj: true, proj_normalize: false, proj_trains_pose: false}, discriminator: {use_stlm: true, use_aslm: true, num_frames: 3}}
     table1: DASP (ours, full)
     table2: true
     table3: 8
@@ -76,10 +81,10 @@ rows:
     label: full DASP, T=1
     overrides:
       stage: dasp
-      method: {loss: {use_proj: true}, discriminator: {num_frames: 1}}
+      method: {loss: {use_proj: true, proj_normalize: false, proj_trains_pose: false}, discriminator: {num_frames: 1}}
     table2: true
   - name: p8_stlm_axial
     label: "#8, STLM conv over (W,T), (H,T)"
     overrides:
       stage: dasp
-      method: {loss: {use_proj: true}, discriminator: {num_frames: 3, stlm_temporal: axial}}
+      method: {loss: {use_proj: true, proj_normalize: false, proj_trains_pose: false}, discriminator: {num_frames: 3, stlm_temporal: axial}}

@@ -220,3 +220,25 @@ def test_monodepth2_loss_without_source_depths_equals_the_loss_with_them():
     assert set(full) == set(target_only) == {"loss_self", "loss_photo", "loss_smooth"}
     for k in full:
         assert torch.allclose(full[k], target_only[k])
+
+
+def test_proj_trains_pose_false_stops_l_proj_at_the_pose_only():
+    """Same L_proj value; its gradient reaches the depths either way, the pose only by default."""
+    def grads(trains_pose: bool):
+        views = _views()
+        pose = views.poses[0].clone().requires_grad_(True)
+        disp_t = views.target_disps[0].clone().requires_grad_(True)
+        disp_s = disp_t.detach().clone().mul(1.1).requires_grad_(True)  # an inconsistent source depth
+        views.poses, views.target_disps, views.source_disps = [pose], [disp_t], [[disp_s]]
+        cfg = LossConfig(lambda_photo=0.0, lambda_smooth=0.0, use_geom=False, proj_normalize=False,
+                         proj_trains_pose=trains_pose)
+        out = SelfSupervisedLoss(cfg, 0.1, 100)(views)
+        out["loss_self"].backward()
+        return out["loss_proj"].item(), pose.grad, disp_t.grad, disp_s.grad
+
+    value, pose_grad, t_grad, s_grad = grads(True)
+    value_fixed, pose_grad_fixed, t_grad_fixed, s_grad_fixed = grads(False)
+    assert value > 0 and value_fixed == pytest.approx(value, rel=1e-6)
+    assert pose_grad is not None and pose_grad.abs().sum() > 0
+    assert pose_grad_fixed is None or pose_grad_fixed.abs().sum() == 0
+    assert t_grad_fixed.abs().sum() > 0 and s_grad_fixed.abs().sum() > 0
