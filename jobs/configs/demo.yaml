@@ -27,7 +27,8 @@ method:
     lambda_geom: 0.5       # lambda_3 (off below)
     lambda_proj: 0.5       # lambda_4 (off below)
     use_geom: false        # L_geom and M_s; the paper: on
-    use_proj: false        # Table III "Proj"; the paper: on
+    use_proj: false        # Table III "Proj"; the paper: on. Turned on with the velocity term, also set
+                           # proj_normalize: false and proj_trains_pose: false (benchmarks/studies/small.yaml)
     baseline_loss: monodepth2  # the teacher and the night baseline train Monodepth2's own loss (the paper's)
     lambda_velocity: 0.1   # small protocol: weak scale supervision from GT ego-motion (packnet-sfm's weight)
     velocity_target: vector  # small protocol: the translation vector; its length alone left seed 0 in a bad basin
