@@ -486,10 +486,10 @@ def _log_mlflow_model(job: JobConfig, run_id: str, state: dict) -> None:
         output = predictor.as_module()(torch.from_numpy(example)).numpy()
     # The depth net alone (no optimiser, pose net or D), for DepthPredictor.load: what a
     # models:/ URI resolves to wherever a checkpoint is accepted (pipeline.checkpoint.fetch).
-    slim = Path(tempfile.mkdtemp(prefix="dasp-model-")) / ckpt_io.FILENAME
-    torch.save({k: state[k] for k in ("format", "step", "stage", "method_config", "depth_net")}, slim)
     mlflow.set_tracking_uri(job.tracking.tracking_uri)
-    with mlflow.start_run(run_id=run_id):
+    with tempfile.TemporaryDirectory(prefix="dasp-model-") as tmp, mlflow.start_run(run_id=run_id):
+        slim = Path(tmp) / ckpt_io.FILENAME
+        torch.save({k: state[k] for k in ("format", "step", "stage", "method_config", "depth_net")}, slim)
         mlflow.pytorch.log_model(predictor.as_module(), name="model", input_example=example,
                                  signature=infer_signature(example, output), extra_files=[str(slim)],
                                  registered_model_name=job.tracking.registered_model)
