@@ -14,6 +14,7 @@ from dasp.config import MethodConfig
 from dasp.geometry import disp_to_depth
 from dasp.monodepth2 import check_state_dict, load_monodepth2
 from dasp.nets.depth_net import DepthNet
+from dasp.torch_file import CheckpointError, load_torch_file
 
 CHECKPOINT_FORMAT = "dasp-checkpoint-v1"
 
@@ -66,7 +67,7 @@ class DepthPredictor:
     def from_checkpoint(cls, path: str, device=None) -> "DepthPredictor":
         """From a ``torch.save``d dict with ``format`` = "dasp-checkpoint-v1", ``method_config``
         (a MethodConfig dict) and ``depth_net`` (its state dict); other entries are ignored."""
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+        ckpt = load_torch_file(path, f"a {CHECKPOINT_FORMAT} file written by dasp train")
         return cls.from_state(ckpt, device, source=str(path))
 
     @classmethod
@@ -75,10 +76,10 @@ class DepthPredictor:
         path = source
         if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
             found = ckpt.get("format") if isinstance(ckpt, dict) else type(ckpt).__name__
-            raise ValueError(f"{path} is not a {CHECKPOINT_FORMAT} checkpoint (format: {found!r})")
+            raise CheckpointError(f"{path} is not a {CHECKPOINT_FORMAT} checkpoint (format: {found!r})")
         for key in ("method_config", "depth_net"):
             if key not in ckpt:
-                raise ValueError(f"{path} lacks the entry {key!r}")
+                raise CheckpointError(f"{path} lacks the entry {key!r}")
         cfg = MethodConfig.model_validate(ckpt["method_config"])
         # The ImageNet file only initialises training; the checkpoint holds every weight.
         model_cfg = cfg.model.model_copy(update={"imagenet_weights": None})

@@ -17,6 +17,7 @@ from dasp.nets.depth_decoder import DepthDecoder
 from dasp.nets.depth_net import DepthNet, PoseNet
 from dasp.nets.encoder import ResnetEncoder
 from dasp.nets.pose_decoder import PoseDecoder
+from dasp.torch_file import CheckpointError, load_torch_file
 
 FILES = ("encoder.pth", "depth.pth", "pose_encoder.pth", "pose.pth")
 # Entries of encoder.pth that are not tensors of the encoder.
@@ -24,7 +25,7 @@ ENCODER_EXTRAS = ("height", "width", "use_stereo")
 
 
 def check_state_dict(module: nn.Module, state_dict: dict, source_name: str) -> None:
-    """Raise ValueError listing the missing, unexpected and wrong-shape keys of ``state_dict``.
+    """Raise CheckpointError listing the missing, unexpected and wrong-shape keys of ``state_dict``.
 
     A missing BatchNorm ``num_batches_tracked`` is accepted: files saved before that buffer
     existed lack it, and ``load_state_dict`` fills it in.
@@ -45,7 +46,7 @@ def check_state_dict(module: nn.Module, state_dict: dict, source_name: str) -> N
             parts.append(f"unexpected keys {unexpected}")
         if wrong_shape:
             parts.append(f"wrong shapes {wrong_shape}")
-        raise ValueError(
+        raise CheckpointError(
             f"{source_name} does not match {type(module).__name__}: " + "; ".join(parts)
         )
 
@@ -53,16 +54,16 @@ def check_state_dict(module: nn.Module, state_dict: dict, source_name: str) -> N
 def _load_file(folder: str, name: str) -> dict:
     path = os.path.join(folder, name)
     if not os.path.isfile(path):
-        raise FileNotFoundError(
+        raise CheckpointError(
             f"Monodepth2 folder {folder!r} has no {name} (needs {', '.join(FILES)})"
         )
-    return torch.load(path, map_location="cpu", weights_only=True)
+    return load_torch_file(path, f"the Monodepth2 release file {name}")
 
 
 def _num_layers(state: dict, source_name: str) -> int:
     """ResNet-50 blocks are bottlenecks (conv3); ResNet-18's are not."""
     if "encoder.conv1.weight" not in state:
-        raise ValueError(
+        raise CheckpointError(
             f"{source_name} has no encoder.conv1.weight: not a Monodepth2 ResNet encoder"
         )
     return 50 if "encoder.layer1.0.conv3.weight" in state else 18

@@ -8,14 +8,16 @@ optimisers, the scheduler, the step, the configs and rank 0's RNG states. It loa
 from __future__ import annotations
 
 import random
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from dasp.inference import CHECKPOINT_FORMAT as FORMAT
 from dasp.step import unwrap
+from dasp.torch_file import CheckpointError, load_torch_file
 
-FORMAT = "dasp-checkpoint-v1"
 FILENAME = "checkpoint.pt"
 
 
@@ -86,10 +88,27 @@ def load(path: str | Path, map_location="cpu") -> dict:
     path = Path(path)
     if path.is_dir():
         path = path / FILENAME
-    state = torch.load(path, map_location=map_location, weights_only=True)
+    state = load_torch_file(path, f"a {FORMAT} file written by dasp train", map_location=map_location)
     if not isinstance(state, dict) or state.get("format") != FORMAT:
-        raise ValueError(f"{path} is not a {FORMAT} checkpoint (format={state.get('format')!r})")
+        found = state.get("format") if isinstance(state, dict) else type(state).__name__
+        raise CheckpointError(f"{path} is not a {FORMAT} checkpoint (format: {found!r})")
     return state
+
+
+def load_latest(candidates: Iterable[str]) -> tuple[dict, str] | tuple[None, None]:
+    """The newest checkpoint of ``candidates`` (newest first) that loads, and its path. One
+    that does not (truncated by a crash while writing, say) is reported and skipped; when
+    there were checkpoints but none loads, the run stops rather than start again from zero."""
+    skipped = []
+    for path in candidates:
+        try:
+            return load(path), path
+        except CheckpointError as err:
+            skipped.append(str(err))
+            print(f"WARNING: checkpoint unusable, falling back to the previous one: {err}", flush=True)
+    if skipped:
+        raise CheckpointError(f"none of the run's {len(skipped)} checkpoints loads: {skipped[-1]}")
+    return None, None
 
 
 def restore(state: dict, depth_net, pose_net, discriminator=None, opt_g=None, opt_d=None,
@@ -130,17 +149,26 @@ def fetch(uri: str, cache_dir: str | Path | None = None, tracking_uri: str | Non
     target.mkdir(parents=True, exist_ok=True)
     if uri.startswith("models:/"):
         import mlflow
+        from mlflow.exceptions import MlflowException
 
-        local = Path(mlflow.artifacts.download_artifacts(artifact_uri=uri, dst_path=str(target),
-                                                         tracking_uri=tracking_uri))
+        try:
+            local = Path(mlflow.artifacts.download_artifacts(artifact_uri=uri, dst_path=str(target),
+                                                             tracking_uri=tracking_uri))
+        except MlflowException as err:
+            reason = (str(err.message).strip().splitlines() or ["unknown"])[0][:200]
+            raise CheckpointError(f"{uri}: cannot resolve the registered model ({reason}); expected "
+                                  f"models:/NAME/VERSION or models:/NAME@ALIAS of {tracking_uri or 'MLflow'}") from None
         found = sorted(local.rglob(FILENAME))
         if not found:
-            raise FileNotFoundError(f"{uri} holds no {FILENAME}: a model registered by dasp train carries one")
+            raise CheckpointError(f"{uri} holds no {FILENAME}: a model registered by dasp train carries one")
         return str(found[0])
     names = [FILENAME, "encoder.pth", "depth.pth", "pose_encoder.pth", "pose.pth"]
     if uri.endswith((".pt", ".pth")):
         local = target / uri.rstrip("/").rsplit("/", 1)[-1]
-        local.write_bytes(storage.read_bytes(uri))
+        try:
+            local.write_bytes(storage.read_bytes(uri))
+        except FileNotFoundError:
+            raise CheckpointError(f"{uri}: no such checkpoint file") from None
         return str(local)
     found = False
     for name in names:
@@ -149,5 +177,5 @@ def fetch(uri: str, cache_dir: str | Path | None = None, tracking_uri: str | Non
             (target / name).write_bytes(storage.read_bytes(remote))
             found = True
     if not found:
-        raise FileNotFoundError(f"no {FILENAME} or Monodepth2 files at {uri}")
+        raise CheckpointError(f"{uri}: no {FILENAME} or Monodepth2 files there")
     return str(target)

@@ -39,7 +39,14 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
-    result = args.func(args)
+    from dasp.torch_file import CheckpointError
+    from pipeline.config import ConfigError
+
+    try:
+        result = args.func(args)
+    except (ConfigError, CheckpointError) as err:  # bad input: one line naming it, not a traceback
+        print(f"dasp {args.command}: error: {err}", file=sys.stderr)
+        return 2
     return int(result or 0)
 
 

@@ -62,7 +62,11 @@ class TrainConfig(StrictModel):
         True, description="Continue a run of the same name from its latest checkpoint if one exists."
     )
     fail_at_step: int | None = Field(
-        None, description="Test-only fault injection: rank 1 (or 0) raises once at this step."
+        None, description="Test-only fault injection: rank 1 (or 0) fails once at this step."
+    )
+    fail_mode: Literal["raise", "sigkill"] = Field(
+        "raise", description="Test-only: how the injected fault fails: a Python exception, or the "
+        "worker process killed with SIGKILL (as the OOM killer does).",
     )
 
 

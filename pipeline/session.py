@@ -7,6 +7,7 @@ the latest checkpoint, ``report`` and an all-reduce for evaluation sums.
 from __future__ import annotations
 
 import shutil
+from collections.abc import Iterator
 from pathlib import Path
 
 import torch
@@ -21,8 +22,12 @@ class Session:
     def prepare(self, module: torch.nn.Module) -> torch.nn.Module:
         return module.to(self.device)
 
-    def latest_checkpoint(self) -> str | None:
+    def checkpoints(self) -> Iterator[str]:
+        """Local folders of the run's checkpoints, newest first (fetched one at a time)."""
         raise NotImplementedError
+
+    def latest_checkpoint(self) -> str | None:
+        return next(iter(self.checkpoints()), None)
 
     def report(self, metrics: dict, checkpoint_dir: str | None) -> None:
         raise NotImplementedError
@@ -53,11 +58,25 @@ class RaySession(Session):
         # A module whose every parameter is used each step: no find_unused_parameters cost.
         return ray.train.torch.prepare_model(module, parallel_strategy_kwargs={"find_unused_parameters": False})
 
-    def latest_checkpoint(self) -> str | None:
-        if self._checkpoint is None:
-            return None
-        self._tmp = self._checkpoint.to_directory()
-        return self._tmp
+    def checkpoints(self) -> Iterator[str]:
+        """Ray's latest checkpoint, then the older ones beside it in the run's storage
+        (Ray names them ``checkpoint_<timestamp>``, so names sort by age)."""
+        import posixpath
+
+        import pyarrow.fs as pafs
+        import ray.train
+
+        latest = self._checkpoint
+        if latest is None:
+            return
+        yield latest.to_directory()
+        folder, name = posixpath.split(latest.path.rstrip("/"))
+        infos = latest.filesystem.get_file_info(pafs.FileSelector(folder))
+        older = sorted((i.path for i in infos if i.type == pafs.FileType.Directory
+                        and posixpath.basename(i.path).startswith("checkpoint_")
+                        and posixpath.basename(i.path) < name), reverse=True)
+        for path in older:
+            yield ray.train.Checkpoint(path, filesystem=latest.filesystem).to_directory()
 
     def report(self, metrics: dict, checkpoint_dir: str | None) -> None:
         import ray.train
@@ -76,14 +95,17 @@ class LocalSession(Session):
         self.keep = keep
         self.device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
         self.last_metrics: dict = {}
-        self._count = len(self._checkpoints())
+        for partial in self.run_dir.glob("checkpoint_*.partial"):  # a copy a crash cut short
+            shutil.rmtree(partial, ignore_errors=True)
+        found = self._checkpoints()
+        self._count = int(found[-1].name.removeprefix("checkpoint_")) + 1 if found else 0
 
     def _checkpoints(self) -> list[Path]:
-        return sorted(self.run_dir.glob("checkpoint_*"))
+        """Complete checkpoint folders, oldest first (a folder is renamed into place whole)."""
+        return sorted(p for p in self.run_dir.glob("checkpoint_*") if not p.name.endswith(".partial"))
 
-    def latest_checkpoint(self) -> str | None:
-        found = [p for p in self._checkpoints() if (p / "checkpoint.pt").exists()]
-        return str(found[-1]) if found else None
+    def checkpoints(self) -> Iterator[str]:
+        yield from (str(p) for p in reversed(self._checkpoints()))
 
     def report(self, metrics: dict, checkpoint_dir: str | None) -> None:
         self.last_metrics = dict(metrics)

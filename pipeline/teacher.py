@@ -24,6 +24,7 @@ import torch
 from pydantic import Field
 
 from dasp.config import StrictModel
+from dasp.torch_file import CheckpointError
 from pipeline import storage, tracking
 from pipeline.config import TrackingConfig, absolute_url, load_config
 from pipeline.shards.manifest_hash import manifest_sha256
@@ -75,10 +76,10 @@ def teacher_files(checkpoint: str) -> list[Path]:
         files = [p / "encoder.pth", p / "depth.pth"]
         missing = [str(f) for f in files if not f.exists()]
         if missing:
-            raise FileNotFoundError(f"teacher folder {p} has neither checkpoint.pt nor {missing}")
+            raise CheckpointError(f"teacher folder {p} has neither checkpoint.pt nor {missing}")
         return files
     if not p.exists():
-        raise FileNotFoundError(f"teacher checkpoint not found: {p}")
+        raise CheckpointError(f"{p}: no such file (expected a day-stage checkpoint or a Monodepth2 folder)")
     return [p]
 
 
@@ -205,8 +206,8 @@ def run_teacher(cfg: TeacherConfig, ray_address: str | None = None, executor=Non
     from pipeline.checkpoint import fetch
 
     local_checkpoint = fetch(cfg.checkpoint, tracking_uri=cfg.tracking.tracking_uri)
+    load_teacher(local_checkpoint, device="cpu")  # a bad file is named here, in one line
     teacher_hash = teacher_sha256(local_checkpoint)
-    load_teacher(local_checkpoint, device="cpu")
     source = read_manifest(cfg.windows_url)
     source_hash = manifest_sha256(cfg.windows_url)
     shards = source.select(cfg.split, cfg.domain)

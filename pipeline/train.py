@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import signal
 import tempfile
 import time
 from dataclasses import dataclass
@@ -171,9 +172,8 @@ def train_loop_per_worker(loop_config: dict) -> None:
     scheduler_d = make_discriminator_scheduler(opt_d, per_epoch, method.optim)
     start_step = 0
     best = float("inf")
-    restored = session.latest_checkpoint()
-    if restored is not None:
-        state = ckpt_io.load(restored)
+    state, restored = ckpt_io.load_latest(session.checkpoints())
+    if state is not None:
         best = float(state["extra"].get("best", best))
         start_step = ckpt_io.restore(state, depth_net, pose_net, discriminator, opt_g, opt_d, scheduler,
                                      scheduler_d=scheduler_d)
@@ -230,7 +230,9 @@ def train_loop_per_worker(loop_config: dict) -> None:
 
         if job.train.fail_at_step is not None and step == job.train.fail_at_step and fault_marker:
             if rank == min(1, world - 1) and not os.path.exists(fault_marker):
-                Path(fault_marker).write_text(f"injected at step {step}\n")
+                Path(fault_marker).write_text(f"injected at step {step} ({job.train.fail_mode})\n")
+                if job.train.fail_mode == "sigkill":
+                    os.kill(os.getpid(), signal.SIGKILL)
                 raise RuntimeError(f"fault injected at step {step} (train.fail_at_step)")
 
         if log_now:

@@ -10,6 +10,8 @@ import torch
 import torch.nn as nn
 from torchvision import models
 
+from dasp.torch_file import load_torch_file
+
 _RESNETS = {18: models.resnet18, 50: models.resnet50}
 _SETTING = "method.model.imagenet_weights"
 
@@ -37,7 +39,7 @@ def load_imagenet_state(spec: str, num_layers: int) -> dict:
     from pathlib import Path
 
     if Path(spec).is_file():
-        return torch.load(spec, map_location="cpu", weights_only=True)
+        return load_torch_file(spec, f"an ImageNet ResNet state dict ({_SETTING})")
     if "/" in spec or spec.endswith((".pth", ".pt")):
         raise FileNotFoundError(f"{_SETTING}: no such file {spec!r}")
     weights = torchvision_weights(spec, num_layers)

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import sys
-
 
 def register(sub) -> None:
     p = sub.add_parser("quickstart", help="Data, teacher, priors, DASP, baseline and evaluation, locally.")
@@ -15,13 +13,8 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from pipeline.config import ConfigError
     from pipeline.quickstart import load_quickstart_config, run_quickstart
 
-    try:
-        cfg = load_quickstart_config(args.config, args.overrides, tiny=args.tiny)
-    except ConfigError as err:
-        print(err, file=sys.stderr)
-        return 2
+    cfg = load_quickstart_config(args.config, args.overrides, tiny=args.tiny)
     run_quickstart(cfg, fresh=args.fresh)
     return 0

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import sys
-
 
 def register(sub) -> None:
     p = sub.add_parser("teacher", help="Run the frozen day teacher over day shards (Ray Data) into prior shards.")
@@ -17,14 +15,9 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from pipeline.config import ConfigError
     from pipeline.teacher import load_teacher_config, run_teacher
 
     extra = {k: getattr(args, k) for k in ("windows_url", "checkpoint", "out_url") if getattr(args, k)}
-    try:
-        cfg = load_teacher_config(args.config, args.overrides, extra=extra)
-    except ConfigError as err:
-        print(err, file=sys.stderr)
-        return 2
+    cfg = load_teacher_config(args.config, args.overrides, extra=extra)
     run_teacher(cfg, ray_address=args.address)
     return 0

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import sys
-
 
 def register(sub) -> None:
     p = sub.add_parser("train", help="Train a stage (day | dasp | night_baseline) on Ray Train.")
@@ -27,14 +25,10 @@ def register(sub) -> None:
 
 
 def _load(args):
-    from pipeline.config import ConfigError, load_job_config
+    from pipeline.config import load_job_config
 
     extra = {"stage": args.stage} if getattr(args, "stage", None) else None
-    try:
-        return load_job_config(args.config, args.overrides, extra=extra)
-    except ConfigError as err:
-        print(err, file=sys.stderr)
-        raise SystemExit(2) from None
+    return load_job_config(args.config, args.overrides, extra=extra)
 
 
 def run_train(args) -> int:

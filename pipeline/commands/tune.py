@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import sys
-
 
 def register(sub) -> None:
     p = sub.add_parser("tune", help="Search λ weights and the lr schedule with Ray Tune (ASHA + Optuna).")
@@ -17,15 +15,10 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from pipeline.config import ConfigError
     from pipeline.tune import load_tune_config, run_tune
 
-    try:
-        cfg = load_tune_config(args.config, args.overrides)
-        outcome = run_tune(cfg, resume=args.resume, ray_address=args.address)
-    except ConfigError as err:
-        print(err, file=sys.stderr)
-        return 2
+    cfg = load_tune_config(args.config, args.overrides)
+    outcome = run_tune(cfg, resume=args.resume, ray_address=args.address)
     if outcome.best_yaml is None:
         return 1
     print(f"\nbest config: {outcome.best_yaml}\n  train it: dasp train --config {outcome.best_yaml}")

@@ -11,6 +11,7 @@ import torch
 from torchvision import models
 
 from dasp.monodepth2 import check_state_dict, load_monodepth2, save_monodepth2
+from dasp.torch_file import CheckpointError
 
 H, W = 64, 96
 ENC = [64, 64, 128, 256, 512]  # ResNet-18 num_ch_enc
@@ -157,7 +158,7 @@ def test_files_without_num_batches_tracked_load(tmp_path):
 def test_missing_file_is_named(tmp_path):
     _write_folder(tmp_path)
     (tmp_path / "pose.pth").unlink()
-    with pytest.raises(FileNotFoundError, match=r"pose\.pth"):
+    with pytest.raises(CheckpointError, match=r"pose\.pth"):
         load_monodepth2(str(tmp_path))
 
 

@@ -65,5 +65,5 @@ def test_fetch_from_s3_file_and_folder(s3_bucket, random_teacher, tmp_path):
     local_dir = ckpt_io.fetch(f"{s3_bucket}/runs/day", tmp_path / "b")
     assert (Path(local_dir) / "checkpoint.pt").read_bytes() == data
     assert ckpt_io.load(local_dir)["step"] == 0
-    with pytest.raises(FileNotFoundError, match="runs/nothing"):
+    with pytest.raises(ckpt_io.CheckpointError, match="runs/nothing"):
         ckpt_io.fetch(f"{s3_bucket}/runs/nothing", tmp_path / "c")

@@ -82,8 +82,9 @@ def test_two_worker_dasp_run_on_s3_logs_everything(s3_data, mlflow_store, s3_ser
     assert out.shape == (1, 1, 64, 96) and torch.isfinite(out).all()
 
 
-def test_worker_failure_restarts_from_checkpoint_in_the_same_run(tiny_local_dataset, mlflow_store, tmp_path, ray_local):
-    """A worker raises once at step 4; Ray restarts the group from the step-3 checkpoint.
+def test_killed_worker_restarts_from_checkpoint_in_the_same_run(tiny_local_dataset, mlflow_store, tmp_path, ray_local):
+    """A worker process is SIGKILLed at step 4 (as the OOM killer does); Ray restarts the group
+    from the step-3 checkpoint.
 
     Bitwise equality with an uninterrupted run is not promised: the resampled shard stream is
     reseeded at the resume step, so the batches after it differ. What is guaranteed, and
@@ -95,11 +96,11 @@ def test_worker_failure_restarts_from_checkpoint_in_the_same_run(tiny_local_data
         "stage=night_baseline", f"data.windows_url={tiny_local_dataset}", "train.num_workers=2",
         "method.optim.batch_size=4",  # global: 2 per worker
         "train.max_steps=8", "train.checkpoint_every=3", "train.eval_every=4", "train.log_every=1",
-        "train.fail_at_step=4", "train.max_failures=1", f"train.storage_path={tmp_path}",
+        "train.fail_at_step=4", "train.fail_mode=sigkill", "train.max_failures=1", f"train.storage_path={tmp_path}",
         f"tracking.tracking_uri={mlflow_store}", "tracking.log_model=false",
     ])
     result = train(job)
-    assert (tmp_path / "faulty" / ".fault_injected").exists()
+    assert "sigkill" in (tmp_path / "faulty" / ".fault_injected").read_text()
     state = ckpt_io.load(result.checkpoint_path)
     assert state["step"] == 8
     client = mlflow.MlflowClient(mlflow_store)
@@ -169,3 +170,34 @@ def test_teacher_and_baseline_train_monodepth2_loss_unless_asked_otherwise():
         assert dasp_terms.loss.lambda_smooth == 0.1 and dasp_terms.loss.use_proj
     dasp = method_for_stage(load_job_config(None, ["stage=dasp", "data.prior_url=somewhere"]))
     assert dasp.discriminator.enabled and dasp.loss.use_proj and dasp.loss.lambda_smooth == 0.1
+
+
+def test_truncated_latest_checkpoint_falls_back_to_the_previous_one(tiny_local_dataset, tmp_path, capsys):
+    """A crash while writing leaves the newest checkpoint truncated: resume says so, continues
+    from the previous complete one and ends at the requested step."""
+    from pipeline.train import train
+
+    def job(steps):
+        return _job("truncated", [
+            "stage=night_baseline", f"data.windows_url={tiny_local_dataset}", "train.num_workers=0",
+            f"train.max_steps={steps}", "train.checkpoint_every=2", "train.eval_every=100",
+            "train.num_checkpoints_kept=2", f"train.storage_path={tmp_path}", "tracking.enabled=false"])
+
+    train(job(4))
+    folders = sorted((tmp_path / "truncated").glob("checkpoint_*"))
+    assert [ckpt_io.load(f)["step"] for f in folders] == [2, 4]
+    newest = folders[-1] / ckpt_io.FILENAME
+    newest.write_bytes(newest.read_bytes()[: newest.stat().st_size // 2])
+    (tmp_path / "truncated" / "checkpoint_000009.partial").mkdir()  # a copy cut short: never read
+    capsys.readouterr()
+    result = train(job(6))
+    out = capsys.readouterr().out
+    assert f"{newest}: truncated or not a torch checkpoint" in out and "falling back" in out
+    assert "resumed from step 2" in out
+    assert ckpt_io.load(result.checkpoint_path)["step"] == 6
+    assert not (tmp_path / "truncated" / "checkpoint_000009.partial").exists()
+
+    for folder in (tmp_path / "truncated").glob("checkpoint_*"):  # nothing loads: stop, say why
+        (folder / ckpt_io.FILENAME).write_bytes(b"")
+    with pytest.raises(ckpt_io.CheckpointError, match="none of the run's 2 checkpoints loads.*is empty"):
+        train(job(8))
