@@ -13,7 +13,10 @@ take them (nothing here reads a config file of ours, and credentials are never l
 - ``DASP_S3_ANON=1``: anonymous (unsigned) access to public buckets;
 - ``DASP_S3_CONNECT_TIMEOUT`` (s, default 5), ``DASP_S3_READ_TIMEOUT`` (s, default 60) and
   ``DASP_S3_MAX_ATTEMPTS`` (default 3): how long an unreachable endpoint is retried before
-  the error names the URL.
+  the error names the URL;
+- ``DASP_S3_STREAM_RETRY_S`` (s, default 60): how long a shard stream that fails mid-way
+  (connections dropped, 503s beyond botocore's own retries) keeps reopening at the byte it
+  reached, with exponential backoff, before the error names the shard.
 
 Webdataset opens shards with ``webdataset.gopen``; :func:`register_s3_gopen` adds an ``s3``
 scheme to ``webdataset.gopen.gopen_schemes`` (the dispatch table of webdataset 1.0.2) that
@@ -30,8 +33,10 @@ import os
 import posixpath
 import queue
 import threading
+import time
 import uuid
-from typing import IO, Any, Iterator
+import warnings
+from typing import IO, Any, Callable, Iterator
 
 import fsspec
 
@@ -289,10 +294,9 @@ def gopen_fsspec(url: str, mode: str = "rb", bufsize: int = 8192, **kw: Any) -> 
     if mode not in ("rb", "wb"):
         raise ValueError(f"{url}: gopen mode must be rb or wb, not {mode}")
     try:
-        f = open_url(url, mode)
         if mode == "rb" and protocol_of(url) in _OBJECT_STORES:
-            return io.BufferedReader(PrefetchReader(f, url), buffer_size=2**20)
-        return f
+            return io.BufferedReader(PrefetchReader(lambda: open_url(url, mode), url), buffer_size=2**20)
+        return open_url(url, mode)
     except FileNotFoundError:
         raise
     except StorageError:
@@ -302,24 +306,69 @@ def gopen_fsspec(url: str, mode: str = "rb", bufsize: int = 8192, **kw: Any) -> 
 
 
 class PrefetchReader(io.RawIOBase):
-    """Sequential reader that fetches the next blocks of ``f`` in a background thread, so
-    that network transfer overlaps decoding. At most ``depth`` blocks are buffered (memory
-    stays bounded: streaming, not loading). Errors of the fetch thread are raised by read()."""
+    """Sequential reader that fetches the next blocks of ``opener()``'s file in a background
+    thread, so that network transfer overlaps decoding. At most ``depth`` blocks are buffered
+    (memory stays bounded: streaming, not loading). Errors of the fetch thread are raised by
+    read().
 
-    def __init__(self, f: IO[bytes], url: str, block_size: int = 4 * 2**20, depth: int = 2):
+    A stream that fails mid-way (a dropped connection, a 503 burst) is reopened at the byte
+    it reached, with exponential backoff, for up to ``retry_s`` seconds
+    (``DASP_S3_STREAM_RETRY_S``); so a short outage costs time, not samples, and a long one
+    fails with an error naming the URL. A missing file is not retried."""
+
+    def __init__(self, opener: Callable[[], IO[bytes]], url: str, block_size: int = 4 * 2**20, depth: int = 2,
+                 retry_s: float | None = None):
         super().__init__()
-        self._f, self.url, self._bs = f, url, block_size
+        self._open, self.url, self._bs = opener, url, block_size
+        self.retry_s = _env_float("DASP_S3_STREAM_RETRY_S", 60.0) if retry_s is None else retry_s
+        self.retries = 0
+        self._offset = 0
+        self._f: IO[bytes] | None = None
         self._q: queue.Queue = queue.Queue(maxsize=depth)
         self._buf = b""
         self._eof = False
         self._stop = threading.Event()
+        self._retrying(lambda: None)  # open now: a missing or unreachable file fails at open
         self._thread = threading.Thread(target=self._run, name="dasp-prefetch", daemon=True)
         self._thread.start()
+
+    def _retrying(self, read: Callable[[], bytes | None]):
+        """``read()`` on the open file (reopened at ``_offset`` after a failure), retried."""
+        deadline, delay = None, 0.25
+        while True:
+            try:
+                if self._f is None:
+                    self._f = self._open()
+                    if self._offset:
+                        self._f.seek(self._offset)
+                return read()
+            except FileNotFoundError:
+                raise
+            except Exception as err:  # noqa: BLE001 - whatever the store and its client raise
+                now = time.monotonic()
+                deadline = deadline or now + self.retry_s
+                with contextlib.suppress(Exception):
+                    self._f.close()
+                self._f = None
+                if now >= deadline or self._stop.is_set():
+                    raise StorageError(f"cannot read {self.url} at byte {self._offset} after retrying for "
+                                       f"{self.retry_s:g} s: {type(err).__name__}: {err}") from err
+                if not self.retries:
+                    warnings.warn(f"{self.url}: read failed at byte {self._offset} ({type(err).__name__}); "
+                                  f"retrying for up to {self.retry_s:g} s", stacklevel=2)
+                self.retries += 1
+                self._stop.wait(min(delay, max(deadline - now, 0.0)))
+                delay = min(2 * delay, 8.0)
+
+    def _read_block(self) -> bytes:
+        block = self._f.read(self._bs)
+        self._offset += len(block)
+        return block
 
     def _run(self) -> None:
         try:
             while not self._stop.is_set():
-                block = self._f.read(self._bs)
+                block = self._retrying(self._read_block)
                 self._put(block)
                 if not block:
                     return
@@ -340,6 +389,8 @@ class PrefetchReader(io.RawIOBase):
     def readinto(self, b) -> int:
         while not self._buf and not self._eof:
             item = self._q.get()
+            if isinstance(item, StorageError):
+                raise item
             if isinstance(item, BaseException):
                 raise StorageError(f"cannot read {self.url}: {type(item).__name__}: {item}") from item
             if not item:
@@ -355,7 +406,8 @@ class PrefetchReader(io.RawIOBase):
             self._stop.set()
             self._thread.join(timeout=5)
             with contextlib.suppress(Exception):
-                self._f.close()
+                if self._f is not None:
+                    self._f.close()
         super().close()
 
 

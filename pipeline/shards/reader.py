@@ -303,6 +303,9 @@ def iter_tar_samples(
                 current[suffix] = entry["data"]
         except ShardError:
             raise
+        except storage.StorageError as err:  # the store failed for longer than its retries
+            key = current["__key__"] if current is not None else last_key
+            raise ShardError(url, key, f"storage failure: {_short(err)}") from err
         except Exception as err:  # noqa: BLE001 - tarfile.ReadError, EOFError, OSError, botocore...
             key = current["__key__"] if current is not None else last_key
             raise ShardError(

@@ -1,0 +1,96 @@
+"""S3 that fails mid-stream, as networks do: a loopback TCP proxy in front of moto resets
+every connection for a while. A short outage costs time, not samples; a long one fails
+with an error naming the shard."""
+
+import time
+
+import pytest
+
+from pipeline.shards.reader import eval_loader, read_manifest
+from pipeline.shards.schema import ShardError
+from tests.fixtures.s3 import FlakyProxy
+from tests.pipeline.conftest import tiny_synthetic_config
+
+pytestmark = pytest.mark.timeout(300)
+
+
+@pytest.fixture(scope="module")
+def s3_windows(s3_server):
+    from pipeline.sources.synthetic import generate_dataset
+
+    s3_server.client().create_bucket(Bucket="outage-tests")
+    url = "s3://outage-tests/windows"
+    generate_dataset(tiny_synthetic_config(num_val_sequences=3, max_samples_per_shard=4), url, progress=False)
+    return url
+
+
+def _val_keys(url):
+    keys = []
+    for batch in eval_loader(url, split="val", batch_size=2):
+        keys.extend(batch["key"])
+    return keys
+
+
+def _shard_bytes(s3_server, url):
+    bucket, prefix = url.removeprefix("s3://").split("/", 1)
+    objs = s3_server.client().list_objects_v2(Bucket=bucket, Prefix=prefix)["Contents"]
+    return sum(o["Size"] for o in objs if "/val-" in o["Key"])
+
+
+def test_short_outage_mid_stream_loses_no_sample(s3_windows, s3_server, monkeypatch):
+    expected = _val_keys(s3_windows)
+    manifest = read_manifest(s3_windows)
+    assert len(expected) == sum(s.num_samples for s in manifest.shards if s.split == "val") >= 8
+    # Drop every connection once half of the val shards' bytes have gone through (so in the
+    # middle of a shard's body), and refuse connections for 8 s: longer than botocore's and
+    # s3fs's own retries (about 3 s here), so the reader's stream retry is what rides it out.
+    proxy = FlakyProxy(s3_server.port, fail_after_bytes=_shard_bytes(s3_server, s3_windows) // 2, outage_s=8.0)
+    try:
+        monkeypatch.setenv("AWS_ENDPOINT_URL", proxy.endpoint_url)
+        monkeypatch.setenv("DASP_S3_STREAM_RETRY_S", "30")
+        t0 = time.monotonic()
+        with pytest.warns(UserWarning, match=r"read failed at byte \d+ .*retrying"):
+            keys = _val_keys(s3_windows)
+        elapsed = time.monotonic() - t0
+    finally:
+        proxy.close()
+    assert proxy.outages == 1 and elapsed >= 8.0  # the outage happened, and was waited out
+    assert keys == expected  # every sample exactly once, in order
+
+
+def test_stream_resumes_at_the_byte_it_reached(s3_windows, s3_server, monkeypatch):
+    """Small ranged reads, so that the drop comes after several blocks: the reopened stream
+    seeks to where it was, and the bytes equal the object's."""
+    from pipeline.storage import PrefetchReader, open_url, read_bytes
+
+    shard = read_manifest(s3_windows).shards[0]
+    url = f"{s3_windows}/{shard.name}"
+    expected = read_bytes(url)
+    proxy = FlakyProxy(s3_server.port, fail_after_bytes=len(expected) // 2, outage_s=5.0)
+    try:
+        monkeypatch.setenv("AWS_ENDPOINT_URL", proxy.endpoint_url)
+        monkeypatch.setenv("DASP_S3_MAX_ATTEMPTS", "1")
+        reader = PrefetchReader(lambda: open_url(url, "rb", block_size=2**15), url, block_size=2**15, retry_s=30)
+        with pytest.warns(UserWarning, match=r"read failed at byte [1-9]\d+"):
+            got = b"".join(iter(lambda: reader.read(10_000), b""))
+        reader.close()
+    finally:
+        proxy.close()
+    assert proxy.outages == 1 and reader.retries >= 1
+    assert got == expected
+
+
+def test_long_outage_fails_naming_the_shard(s3_windows, s3_server, monkeypatch):
+    proxy = FlakyProxy(s3_server.port, fail_after_bytes=_shard_bytes(s3_server, s3_windows) // 2, outage_s=120.0)
+    try:
+        monkeypatch.setenv("AWS_ENDPOINT_URL", proxy.endpoint_url)
+        monkeypatch.setenv("DASP_S3_STREAM_RETRY_S", "2")
+        monkeypatch.setenv("DASP_S3_MAX_ATTEMPTS", "1")
+        monkeypatch.setenv("DASP_S3_CONNECT_TIMEOUT", "1")
+        t0 = time.monotonic()
+        with pytest.raises(ShardError, match=rf"shard {s3_windows}/val-[a-z]+-\d+\.tar.*(storage failure|cannot open)"), \
+                pytest.warns(UserWarning):
+            _val_keys(s3_windows)
+        assert time.monotonic() - t0 < 60
+    finally:
+        proxy.close()
