@@ -112,6 +112,10 @@ class TrackingConfig(StrictModel):
         True, description="Log MLflow's system metrics (CPU, memory, disk, network; GPU where there is one) "
         "beside the training curves, as system/* metrics.")
     system_metrics_interval_s: float = Field(10.0, gt=0, description="Seconds between system-metric samples.")
+    request_retries: int = Field(
+        2, ge=0, le=10, description="HTTP retries per MLflow request in the training process "
+        "(MLFLOW_HTTP_REQUEST_MAX_RETRIES, unless set; MLflow's own default, 7, stalls each call ~4 min "
+        "while a server is down). The points wait in the logger until the server is back.")
 
     def resolved(self, base: str | os.PathLike | None = None) -> "TrackingConfig":
         """Absolute sqlite database and artifact paths (Ray workers run elsewhere)."""

@@ -12,6 +12,7 @@ import os
 import re
 import subprocess
 import sys
+import time
 import warnings
 from pathlib import Path
 from typing import Any
@@ -232,62 +233,112 @@ def log_params(tracking_uri: str, run_id: str, params: dict[str, Any]) -> None:
 
 class RunLogger:
     """Rank-0 logger bound to one run. Metric points are buffered and flushed at checkpoints,
-    so that after a restart from a checkpoint no step is logged twice."""
+    so that after a restart from a checkpoint no step is logged twice.
+
+    An MLflow server that is down does not stop training: a failed flush keeps its points,
+    a failed tag, text, image or artifact is kept as well, a warning says so once per outage,
+    and everything is sent, in order, at the next flush that reaches the server."""
 
     def __init__(self, tracking_uri: str, run_id: str, enabled: bool = True):
         self.tracking_uri = tracking_uri
         self.run_id = run_id
         self.enabled = enabled
         self._pending: list = []
+        self._deferred: list = []  # calls that failed while the server was unreachable
+        self.outage = False
         if enabled:
             import mlflow
 
             self.client = mlflow.MlflowClient(tracking_uri)
 
+    def _call(self, fn, *args) -> None:
+        """``fn(*args)`` now if nothing is waiting and the server answers, else kept for later."""
+        self._deferred.append((fn, args))
+        self._send_deferred()
+
+    def _send_deferred(self) -> bool:
+        while self._deferred:
+            fn, args = self._deferred[0]
+            try:
+                fn(*args)
+            except Exception as err:  # noqa: BLE001 - connection refused, 5xx, timeouts
+                if not self.outage:
+                    warnings.warn(f"MLflow at {self.tracking_uri} is unreachable ({type(err).__name__}: "
+                                  f"{str(err)[:200]}); training goes on and the points are kept until it is back",
+                                  stacklevel=3)
+                self.outage = True
+                return False
+            self._deferred.pop(0)
+        if self.outage:
+            print(f"MLflow at {self.tracking_uri} is back; the kept points were sent", flush=True)
+        self.outage = False
+        return True
+
     def metrics(self, values: dict[str, float], step: int) -> None:
         if not self.enabled:
             return
-        import time
-
         from mlflow.entities import Metric
 
         now = int(time.time() * 1000)
         self._pending.extend(Metric(k, float(v), now, step) for k, v in values.items())
 
     def flush(self) -> None:
-        if not self.enabled or not self._pending:
+        if not self.enabled:
             return
         for i in range(0, len(self._pending), 500):
-            self.client.log_batch(self.run_id, metrics=self._pending[i : i + 500])
+            self._deferred.append((self._log_metrics, (self._pending[i : i + 500],)))
         self._pending = []
+        self._send_deferred()
+
+    def _log_metrics(self, batch: list) -> None:
+        self.client.log_batch(self.run_id, metrics=batch)
 
     def discard(self) -> None:
         self._pending = []
 
     def image(self, image, artifact_file: str) -> None:
         if self.enabled:
-            self.client.log_image(self.run_id, image, artifact_file=artifact_file)
+            self._call(lambda: self.client.log_image(self.run_id, image, artifact_file=artifact_file))
 
     def text(self, text: str, artifact_file: str) -> None:
         if self.enabled:
-            self.client.log_text(self.run_id, text, artifact_file)
+            self._call(self.client.log_text, self.run_id, text, artifact_file)
 
     def artifact(self, local_path: str, artifact_path: str | None = None) -> None:
-        if self.enabled:
+        """Sent now, not kept: the file may be temporary (the best checkpoint is also in the
+        run's storage, and is logged again at its next improvement)."""
+        if not self.enabled:
+            return
+        try:
             self.client.log_artifact(self.run_id, local_path, artifact_path)
+        except Exception as err:  # noqa: BLE001
+            warnings.warn(f"MLflow at {self.tracking_uri}: {local_path} not logged as "
+                          f"{artifact_path or 'an artifact'} ({type(err).__name__}: {str(err)[:200]})", stacklevel=2)
 
     def tag(self, key: str, value: str) -> None:
         if self.enabled:
-            self.client.set_tag(self.run_id, key, value)
+            self._call(self.client.set_tag, self.run_id, key, value)
 
     def note(self, text: str) -> None:
         """The run's description in the MLflow UI (the standard tag ``mlflow.note.content``)."""
         self.tag("mlflow.note.content", text)
 
-    def finish(self, status: str = "FINISHED") -> None:
-        if self.enabled:
-            self.flush()
-            self.client.set_terminated(self.run_id, status=status)
+    def finish(self, status: str = "FINISHED", wait_s: float = 120.0) -> None:
+        """Send what is kept and end the run; an unreachable server is waited for up to
+        ``wait_s`` seconds (with backoff), then a warning says what was not sent."""
+        if not self.enabled:
+            return
+        self.flush()
+        self._call(lambda: self.client.set_terminated(self.run_id, status=status))
+        deadline, delay = time.monotonic() + wait_s, 1.0
+        while self._deferred and time.monotonic() < deadline:
+            time.sleep(min(delay, max(deadline - time.monotonic(), 0.0)))
+            delay = min(2 * delay, 15.0)
+            self._send_deferred()
+        if self._deferred:
+            warnings.warn(f"MLflow at {self.tracking_uri} stayed unreachable for {wait_s:g} s: "
+                          f"{len(self._deferred)} calls of run {self.run_id} (points, tags, its end) were not sent",
+                          stacklevel=2)
 
 
 def mlflow_ui_hint(tracking_uri: str) -> str:

@@ -153,6 +153,7 @@ def train_loop_per_worker(loop_config: dict) -> None:
     job = JobConfig.model_validate(loop_config["job"])
     run_id = loop_config.get("run_id")
     torch.set_num_threads(job.train.torch_threads)
+    os.environ.setdefault("MLFLOW_HTTP_REQUEST_MAX_RETRIES", str(job.tracking.request_retries))
     from pipeline.shards.reader import prior_train_loader, train_loader
     from pipeline.storage import register_s3_gopen
 

@@ -3,8 +3,10 @@ as inputs and system metrics, checked through a real `mlflow server`'s REST API.
 
 import contextlib
 import json
+import time
 import urllib.request
 
+import mlflow
 import pytest
 
 from pipeline import tracking
@@ -132,3 +134,43 @@ def test_disabled_run_logs_nothing(mlflow_store):
         logger.metrics({"x": 1.0}, step=1)
         logger.text("t", "a.txt")
     assert logger.run_id is None
+
+
+def test_mlflow_server_down_mid_run_loses_no_point(tmp_path, monkeypatch, capsys):
+    """The server stops in the middle of a run: logging warns and goes on, the points wait,
+    and they all reach the server, once each, when it is back on the same port."""
+    from tests.fixtures.services import start_mlflow_server, stop_mlflow_server
+
+    monkeypatch.setenv("MLFLOW_HTTP_REQUEST_MAX_RETRIES", "0")  # as train sets it (tracking.request_retries)
+    url, proc = start_mlflow_server(tmp_path)
+    port = int(url.rsplit(":", 1)[1])
+    try:
+        run_id = mlflow.MlflowClient(url).create_run(
+            mlflow.MlflowClient(url).create_experiment("outage")).info.run_id
+        logger = tracking.RunLogger(url, run_id)
+        for step in (1, 2, 3):
+            logger.metrics({"train/loss": 1.0 / step}, step=step)
+        logger.flush()
+        stop_mlflow_server(proc)
+
+        t0 = time.monotonic()
+        for step in (4, 5, 6):
+            logger.metrics({"train/loss": 1.0 / step}, step=step)
+        with pytest.warns(UserWarning, match=f"MLflow at {url} is unreachable.*points are kept"):
+            logger.flush()
+            logger.tag("dasp.note", "logged while the server was down")
+            logger.flush()
+        assert logger.outage and time.monotonic() - t0 < 30  # a warning, not a stall or a crash
+
+        url, proc = start_mlflow_server(tmp_path, port)
+        for step in (7, 8):
+            logger.metrics({"train/loss": 1.0 / step}, step=step)
+        logger.finish("FINISHED", wait_s=30)
+        assert not logger.outage and "is back" in capsys.readouterr().out
+        run = mlflow.MlflowClient(url).get_run(run_id)
+        steps = sorted(m.step for m in mlflow.MlflowClient(url).get_metric_history(run_id, "train/loss"))
+        assert steps == list(range(1, 9))
+        assert run.data.tags["dasp.note"] == "logged while the server was down"
+        assert run.info.status == "FINISHED"
+    finally:
+        stop_mlflow_server(proc)
