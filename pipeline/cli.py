@@ -41,10 +41,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from dasp.torch_file import CheckpointError
     from pipeline.config import ConfigError
+    from pipeline.storage import DestinationError
 
     try:
         result = args.func(args)
-    except (ConfigError, CheckpointError) as err:  # bad input: one line naming it, not a traceback
+    except (ConfigError, CheckpointError, DestinationError) as err:  # bad input: one line naming it
         print(f"dasp {args.command}: error: {err}", file=sys.stderr)
         return 2
     return int(result or 0)

@@ -28,10 +28,12 @@ in the driver and again inside every DataLoader worker); it is idempotent.
 from __future__ import annotations
 
 import contextlib
+import errno
 import io
 import os
 import posixpath
 import queue
+import re
 import threading
 import time
 import uuid
@@ -50,6 +52,11 @@ STREAM_BLOCK_SIZE = 8 * 2**20
 
 class StorageError(OSError):
     """A storage operation failed; the message names the URL."""
+
+
+class DestinationError(StorageError):
+    """A destination that refuses writes (no such bucket, access denied, a read-only or full
+    filesystem); the message names it. :func:`check_writable` raises it before any work."""
 
 
 def _env_float(name: str, default: float) -> float:
@@ -127,10 +134,17 @@ def basename(url: str) -> str:
     return posixpath.basename(str(url).rstrip("/"))
 
 
-def _wrap(err: Exception, url: str, what: str) -> StorageError:
+# Errors of a destination that refuses writes, rather than of a flaky connection.
+_REFUSED_ERRNOS = {errno.ENOSPC, errno.EROFS, errno.EACCES, errno.EPERM, errno.EDQUOT}
+
+
+def storage_error(err: Exception, url: str, what: str) -> StorageError:
+    """``err`` as a StorageError naming ``url`` (a DestinationError when a write is refused)."""
     if isinstance(err, StorageError):
         return err
-    return StorageError(f"cannot {what} {url}: {type(err).__name__}: {err}")
+    refused = what == "write" and (isinstance(err, (PermissionError, FileNotFoundError))
+                                   or getattr(err, "errno", None) in _REFUSED_ERRNOS)
+    return (DestinationError if refused else StorageError)(f"cannot {what} {url}: {type(err).__name__}: {err}")
 
 
 def exists(url: str) -> bool:
@@ -142,7 +156,7 @@ def exists(url: str) -> bool:
     except FileNotFoundError:
         return False
     except Exception as err:  # noqa: BLE001 - anything from the store is re-raised with the URL
-        raise _wrap(err, url, "reach") from err
+        raise storage_error(err, url, "reach") from err
 
 
 def open_url(url: str, mode: str = "rb", **kwargs: Any) -> IO:
@@ -157,7 +171,7 @@ def open_url(url: str, mode: str = "rb", **kwargs: Any) -> IO:
     except FileNotFoundError as err:
         raise FileNotFoundError(f"no such file: {url}") from err
     except Exception as err:  # noqa: BLE001
-        raise _wrap(err, url, "open") from err
+        raise storage_error(err, url, "open") from err
 
 
 def read_bytes(url: str) -> bytes:
@@ -173,7 +187,7 @@ def list_urls(url: str) -> list[str]:
     except FileNotFoundError:
         return []
     except Exception as err:  # noqa: BLE001
-        raise _wrap(err, url, "list") from err
+        raise storage_error(err, url, "list") from err
     names = sorted(basename(e) for e in entries)
     return [join(url, n) for n in names if n]
 
@@ -186,7 +200,7 @@ def remove(url: str, missing_ok: bool = True) -> None:
         if not missing_ok:
             raise
     except Exception as err:  # noqa: BLE001
-        raise _wrap(err, url, "remove") from err
+        raise storage_error(err, url, "remove") from err
 
 
 def makedirs(url: str) -> None:
@@ -197,12 +211,39 @@ def makedirs(url: str) -> None:
     try:
         fs.makedirs(path, exist_ok=True)
     except Exception as err:  # noqa: BLE001
-        raise _wrap(err, url, "create folder") from err
+        raise storage_error(err, url, "create folder") from err
+
+
+def check_writable(url: str) -> None:
+    """Write and remove a small probe object under ``url``, so that a destination that
+    refuses writes fails now, naming the location, rather than after the work is done."""
+    probe = join(url, f".dasp-write-probe-{uuid.uuid4().hex[:12]}")
+    try:
+        makedirs(url)
+        atomic_write_bytes(probe, b"dasp write probe\n")
+    except Exception as err:  # noqa: BLE001 - NoSuchBucket, AccessDenied, EROFS, ENOSPC, ...
+        cause = err.__cause__ or err
+        reason = (str(cause).strip().splitlines() or [""])[0][:200]
+        raise DestinationError(f"cannot write to {url}: {type(cause).__name__}: {reason}") from err
+    remove(probe)
+
+
+_TMP_PATTERN = re.compile(r"^\..+\.tmp-[0-9a-f]{12}$")
 
 
 def _tmp_name(path: str) -> str:
     head, tail = posixpath.split(path)
     return posixpath.join(head, f".{tail}.tmp-{uuid.uuid4().hex[:12]}")
+
+
+def remove_temporaries(url: str) -> list[str]:
+    """Remove the temporary files that a killed writer left in the folder ``url`` (the hidden
+    names of :func:`atomic_writer`; object stores leave none). Returns their URLs. Call it
+    only where no other writer is writing into the same folder."""
+    found = [u for u in list_urls(url) if _TMP_PATTERN.match(basename(u))]
+    for u in found:
+        remove(u)
+    return found
 
 
 @contextlib.contextmanager
@@ -221,7 +262,7 @@ def atomic_writer(url: str) -> Iterator[IO[bytes]]:
         try:
             f = fs.open(path, "wb")
         except Exception as err:  # noqa: BLE001
-            raise _wrap(err, url, "write") from err
+            raise storage_error(err, url, "write") from err
         try:
             yield f
         except BaseException:
@@ -235,7 +276,7 @@ def atomic_writer(url: str) -> Iterator[IO[bytes]]:
         except Exception as err:  # noqa: BLE001
             with contextlib.suppress(Exception):
                 f.discard()
-            raise _wrap(err, url, "write") from err
+            raise storage_error(err, url, "write") from err
         return
     if is_local(url):
         os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
@@ -258,7 +299,7 @@ def atomic_writer(url: str) -> Iterator[IO[bytes]]:
     try:
         f = fs.open(tmp, "wb")
     except Exception as err:  # noqa: BLE001
-        raise _wrap(err, url, "write") from err
+        raise storage_error(err, url, "write") from err
     try:
         yield f
         f.close()
@@ -278,7 +319,7 @@ def atomic_write_bytes(url: str, data: bytes) -> None:
         try:
             fs.pipe_file(path, data)
         except Exception as err:  # noqa: BLE001
-            raise _wrap(err, url, "write") from err
+            raise storage_error(err, url, "write") from err
         return
     with atomic_writer(url) as f:
         f.write(data)
@@ -302,7 +343,7 @@ def gopen_fsspec(url: str, mode: str = "rb", bufsize: int = 8192, **kw: Any) -> 
     except StorageError:
         raise
     except Exception as err:  # noqa: BLE001
-        raise _wrap(err, url, "open") from err
+        raise storage_error(err, url, "open") from err
 
 
 class PrefetchReader(io.RawIOBase):

@@ -305,31 +305,14 @@ def prepare(study: Study) -> None:
 
 def write_priors_in_process(windows_url: str, checkpoint: str, out_url: str, tracking_uri: str,
                             experiment: str, torch_threads: int = 1) -> dict:
-    """``pipeline.teacher.run_teacher`` (same shards, sidecars, manifest and checks) with its Ray
-    Data actor pool replaced by a loop in this process: on a 2-core machine ``ray.init`` alone
-    costs 4-11 s and 1-2 GB, more than the priors of a small study."""
-    import torch
-
+    """The teacher job with ``executor: local``: on a 2-core machine ``ray.init`` alone costs
+    4-11 s and 1-2 GB, more than the priors of a small study."""
     from pipeline import teacher as teacher_mod
 
     cfg = teacher_mod.TeacherConfig(windows_url=windows_url, checkpoint=checkpoint, out_url=out_url,
-                                    torch_threads=torch_threads, overwrite=True,
+                                    torch_threads=torch_threads, overwrite=True, executor="local",
                                     tracking={"tracking_uri": tracking_uri, "experiment": experiment})
-
-    def run_here(cfg_, todo, teacher_hash, _address):  # the rows teacher.run_actors returns
-        torch.set_num_threads(cfg_.torch_threads)
-        from pipeline.checkpoint import fetch
-
-        local = fetch(cfg_.checkpoint, tracking_uri=cfg_.tracking.tracking_uri)  # as the actors do
-        predictor = teacher_mod.load_teacher(local, device="cpu")
-        rows = []
-        for s in todo:  # the same row fields as PriorShardActor.__call__
-            t0 = time.perf_counter()
-            info, frames = teacher_mod.process_shard(cfg_, predictor, s.name, s.num_samples, s.sha256, teacher_hash)
-            rows.append({**info.model_dump(), "frames": frames, "seconds": time.perf_counter() - t0})
-        return rows
-
-    return teacher_mod.run_teacher(cfg, executor=run_here)
+    return teacher_mod.run_teacher(cfg)
 
 
 def _tag_run(study: Study, run_id: str | None, row: str, seed: int) -> None:

@@ -18,6 +18,7 @@ import hashlib
 import json
 import time
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import torch
@@ -50,6 +51,9 @@ class TeacherConfig(StrictModel):
     )
     out_url: str = Field("demo_runs/data/priors", description="Prior dataset written by the job.")
     batch_size: int = Field(16, ge=1, description="Frames per teacher forward pass.")
+    executor: Literal["ray", "local"] = Field(
+        "ray", description="Who writes the prior shards: a Ray Data actor pool (ray), or a loop in this "
+        "process (local: no Ray start-up, which on a small job costs more than the priors).")
     concurrency: int = Field(2, ge=1, description="Ray Data actors holding the teacher.")
     num_gpus_per_actor: float = Field(0, ge=0, description="GPUs per actor (0: CPU).")
     num_cpus_per_actor: float = Field(1, gt=0, description="Logical CPUs per actor.")
@@ -198,8 +202,8 @@ def run_teacher(cfg: TeacherConfig, ray_address: str | None = None, executor=Non
     """Make (or complete) the prior dataset. Returns a summary dict.
 
     ``executor(cfg, todo, teacher_hash, ray_address) -> rows`` writes the missing prior shards;
-    the default is the Ray Data actor pool (:func:`run_actors`). The study passes an
-    in-process loop: same shards, sidecars, manifest and checks, without starting Ray."""
+    the default follows ``cfg.executor``: the Ray Data actor pool (:func:`run_actors`) or a loop
+    in this process (:func:`run_in_process`), with the same shards, sidecars, manifest and checks."""
     cfg = cfg.resolved()
     storage.register_s3_gopen()
     # Everything that can be wrong is checked before any work starts.
@@ -210,6 +214,9 @@ def run_teacher(cfg: TeacherConfig, ray_address: str | None = None, executor=Non
     teacher_hash = teacher_sha256(local_checkpoint)
     source = read_manifest(cfg.windows_url)
     source_hash = manifest_sha256(cfg.windows_url)
+    storage.check_writable(cfg.out_url)
+    for orphan in storage.remove_temporaries(cfg.out_url):  # of a run that was killed mid-shard
+        print(f"[teacher] removed {orphan}, left by an interrupted run")
     shards = source.select(cfg.split, cfg.domain)
     if not shards:
         raise ValueError(f"{cfg.windows_url} has no {cfg.split}/{cfg.domain} shards for the teacher")
@@ -240,7 +247,8 @@ def run_teacher(cfg: TeacherConfig, ray_address: str | None = None, executor=Non
     t0 = time.perf_counter()
     frames, busy = 0, 0.0
     if todo:
-        rows = (executor or run_actors)(cfg, todo, teacher_hash, ray_address)
+        executor = executor or {"ray": run_actors, "local": run_in_process}[cfg.executor]
+        rows = executor(cfg, todo, teacher_hash, ray_address)
         for row in rows:
             done[row["name"]] = ShardInfo(**{k: row[k] for k in ShardInfo.model_fields})
             frames += int(row["frames"])
@@ -279,6 +287,20 @@ def run_actors(cfg: TeacherConfig, todo: list[ShardInfo], teacher_hash: str, ray
         num_cpus=cfg.num_cpus_per_actor,
     )
     return [{k: (v.item() if hasattr(v, "item") else v) for k, v in row.items()} for row in ds.take_all()]
+
+
+def run_in_process(cfg: TeacherConfig, todo: list[ShardInfo], teacher_hash: str, _address=None) -> list[dict]:
+    """The rows :func:`run_actors` returns, from a loop in this process (``executor: local``)."""
+    from pipeline.checkpoint import fetch
+
+    torch.set_num_threads(cfg.torch_threads)
+    predictor = load_teacher(fetch(cfg.checkpoint, tracking_uri=cfg.tracking.tracking_uri), device="cpu")
+    rows = []
+    for s in todo:  # the same row fields as PriorShardActor.__call__
+        t0 = time.perf_counter()
+        info, frames = process_shard(cfg, predictor, s.name, s.num_samples, s.sha256, teacher_hash)
+        rows.append({**info.model_dump(), "frames": frames, "seconds": time.perf_counter() - t0})
+    return rows
 
 
 def _log(cfg: TeacherConfig, summary: dict) -> None:

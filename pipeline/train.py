@@ -29,7 +29,7 @@ from dasp.losses import SelfSupervisedLoss
 from dasp.schedule import make_discriminator_scheduler, make_scheduler
 from dasp.step import build_models, build_optimizers, training_step, unwrap
 from pipeline import checkpoint as ckpt_io
-from pipeline import tracking
+from pipeline import storage, tracking
 from pipeline.config import JobConfig, dump_yaml, flatten
 from pipeline.session import LocalSession, RaySession, Session
 from pipeline.tracking import local_ray_kwargs
@@ -359,6 +359,7 @@ def train(job: JobConfig, ray_address: str | None = None, parent_run_id: str | N
     per_epoch = steps_per_epoch(job, world)
     steps = total_steps(job, per_epoch)
     run_dir = f"{job.train.storage_path.rstrip('/')}/{job.name}"
+    storage.check_writable(run_dir)  # checkpoints go there: a refusing destination fails now
     described = {}
     if job.tracking.enabled:  # reading the manifests only when there is a run to describe
         described = {"params": flatten(job.model_dump(mode="json")) | {"batch_per_worker": per_worker_batch(job, world)},

@@ -5,6 +5,7 @@ domain: day
 checkpoint: demo_runs/teacher/checkpoint.pt # a day-stage checkpoint, or a Monodepth2 release folder
 out_url: demo_runs/data/priors
 batch_size: 16           # frames per forward pass
+executor: ray            # ray: a Ray Data actor pool; local: a loop in this process (no Ray start-up)
 concurrency: 2           # Ray Data actors
 num_gpus_per_actor: 0    # 1 on a GPU cluster
 num_cpus_per_actor: 1

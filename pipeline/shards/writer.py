@@ -50,9 +50,9 @@ MANIFEST_NAME = "manifest.json"
 class _HashingWriter(io.RawIOBase):
     """Passes writes through to ``f`` while computing sha256 and the byte count."""
 
-    def __init__(self, f):
+    def __init__(self, f, url: str):
         super().__init__()
-        self._f = f
+        self._f, self.url = f, url
         self.sha = hashlib.sha256()
         self.nbytes = 0
         self.dropped = False  # after an abort, late writes (tarfile's __del__) go nowhere
@@ -66,7 +66,10 @@ class _HashingWriter(io.RawIOBase):
         mv = memoryview(b)
         self.sha.update(mv)
         self.nbytes += mv.nbytes
-        self._f.write(b)
+        try:
+            self._f.write(b)
+        except OSError as err:  # e.g. ENOSPC: name the shard (the OSError names no file)
+            raise storage.storage_error(err, self.url, "write") from err
         return mv.nbytes
 
 
@@ -104,7 +107,7 @@ class _OpenShard:
         self.url, self.name, self.split, self.domain = url, name, split, domain
         self._cm = storage.atomic_writer(url)
         self._file = self._cm.__enter__()
-        self._hash = _HashingWriter(self._file)
+        self._hash = _HashingWriter(self._file, url)
         self._tar = wds.TarWriter(self._hash, encoder=False, mtime=0.0)
         self.num_samples = 0
 
@@ -216,6 +219,8 @@ class ShardWriter:
         self._closed = False
         self._old_shards: list[str] = []
 
+        storage.check_writable(self.dataset_url)  # a refusing destination fails before any work
+        storage.remove_temporaries(self.dataset_url)  # left by a writer that was killed
         if storage.exists(self.manifest_url):
             if not overwrite:
                 raise FileExistsError(
@@ -231,7 +236,6 @@ class ShardWriter:
             # new manifest is written.
             storage.remove(self.manifest_url)
             log.info("overwriting dataset at %s: old manifest removed", self.dataset_url)
-        storage.makedirs(self.dataset_url)
 
     # -- writing --------------------------------------------------------------------------
     def _shard_for(self, split: str, domain: str) -> _OpenShard:

@@ -373,6 +373,8 @@ def convert_to_shards(
     from pipeline.shards.writer import MANIFEST_NAME, write_manifest
 
     out_url = str(out_url).rstrip("/") or str(out_url)
+    storage.check_writable(out_url)  # a refusing destination fails before any conversion
+    storage.remove_temporaries(out_url)  # left by a conversion that was killed
     manifest_url = storage.join(out_url, MANIFEST_NAME)
     old_shards: list[str] = []
     if storage.exists(manifest_url):
@@ -386,7 +388,6 @@ def convert_to_shards(
         except (ValueError, KeyError, TypeError):
             old_shards = []
         storage.remove(manifest_url)
-    storage.makedirs(out_url)
 
     tasks = []
     index: dict[tuple[str, str], int] = {}

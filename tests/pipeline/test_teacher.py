@@ -100,3 +100,44 @@ def test_wrong_architecture_checkpoint_fails_before_writing(day_windows, tmp_pat
         run_teacher(TeacherConfig(windows_url=day_windows, checkpoint=str(bad), out_url=str(out),
                                   tracking={"enabled": False}))
     assert not os.path.exists(out)
+
+
+def test_killed_teacher_job_rerun_writes_only_the_missing_shards(random_teacher, tmp_path):
+    """`dasp teacher` SIGKILLed once its first prior shard is complete: no manifest is left,
+    and a re-run keeps every complete shard (same bytes, same mtime), writes the rest, and
+    only then the manifest."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from pipeline.sources.synthetic import generate_dataset
+
+    windows = tmp_path / "windows"
+    generate_dataset(tiny_synthetic_config(num_train_night_sequences=0, num_val_sequences=0, num_test_sequences=0,
+                                           num_train_day_sequences=3, max_samples_per_shard=1), str(windows),
+                     progress=False)
+    day = read_manifest(str(windows)).select("train", "day")
+    assert len(day) >= 8
+    out = tmp_path / "priors"
+    argv = [sys.executable, "-m", "pipeline.cli", "teacher", "--windows", str(windows), "--checkpoint",
+            random_teacher, "--out", str(out), "executor=local", "batch_size=3", "tracking.enabled=false"]
+    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None and not list(out.glob("*.tar.info.json")):
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=30)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr.read().decode()[-2000:]
+    assert not (out / "manifest.json").exists()  # a killed job never looks complete
+    complete = {p.name.removesuffix(".info.json") for p in out.glob("*.tar.info.json")}
+    kept = {name: (out / name).stat().st_mtime_ns for name in complete}
+    assert 1 <= len(complete) < len(day)
+
+    again = run_teacher(TeacherConfig(windows_url=str(windows), checkpoint=random_teacher, out_url=str(out),
+                                      executor="local", batch_size=3, tracking={"enabled": False}))
+    assert again["shards_skipped"] == len(complete) and again["shards_written"] == len(day) - len(complete)
+    assert {name: (out / name).stat().st_mtime_ns for name in complete} == kept
+    priors = read_manifest(str(out))
+    assert [s.name for s in priors.shards] == [s.name for s in day]
+    assert not [p.name for p in out.iterdir() if ".tmp-" in p.name]  # no half-written file left
