@@ -21,17 +21,44 @@ SECRET_PATTERN = re.compile(r"(secret|password|token|credential|access_key|api_k
 REDACTED = "***"
 
 
+URL_CREDENTIALS = re.compile(r"://[^/@:\s]+:[^/@\s]+@")
+
+
+def redact_text(text: str) -> str:
+    """``text`` without credentials: ``user:password@`` in URLs, and the value of every
+    environment variable whose name looks like a credential (AWS_SECRET_ACCESS_KEY,
+    MLFLOW_TRACKING_PASSWORD, ...) wherever it appears. Everything that leaves for MLflow
+    (params, tags, the note, dataset sources, texts) or a log line passes through here."""
+    text = URL_CREDENTIALS.sub("://" + REDACTED + "@", str(text))
+    for name, value in os.environ.items():
+        if SECRET_PATTERN.search(name) and len(value) >= 6 and value in text:
+            text = text.replace(value, REDACTED)
+    return text
+
+
+def quiet_credential_urls(tracking_uri: str) -> None:
+    """MLflow prints "View run at: <tracking URI>/..." when a run ends, credentials and all:
+    for a URI with ``user:password@`` in it, that printing is turned off (the ``dasp``
+    commands print the run's link themselves, redacted). Better still, pass MLflow's
+    credentials as MLFLOW_TRACKING_USERNAME / MLFLOW_TRACKING_PASSWORD."""
+    if URL_CREDENTIALS.search(tracking_uri or ""):
+        os.environ["MLFLOW_SUPPRESS_PRINTING_URL_TO_STDOUT"] = "true"
+
+
+def redact_tree(value: Any) -> Any:
+    """:func:`redact` through nested dicts and lists (a job config saved in a checkpoint)."""
+    if isinstance(value, dict):
+        return {k: REDACTED if SECRET_PATTERN.search(str(k)) and isinstance(v, str) else redact_tree(v)
+                for k, v in value.items()}
+    if isinstance(value, list):
+        return [redact_tree(v) for v in value]
+    return redact_text(value) if isinstance(value, str) else value
+
+
 def redact(params: dict[str, Any]) -> dict[str, Any]:
-    """Replace the value of every key that looks like a credential, and credentials in URLs."""
-    out = {}
-    for k, v in params.items():
-        if SECRET_PATTERN.search(k):
-            out[k] = REDACTED
-        elif isinstance(v, str):
-            out[k] = re.sub(r"://[^/@:]+:[^/@]+@", "://" + REDACTED + "@", v)
-        else:
-            out[k] = v
-    return out
+    """Replace the value of every key that looks like a credential, and credentials in values."""
+    return {k: REDACTED if SECRET_PATTERN.search(k) else redact_text(v) if isinstance(v, str) else v
+            for k, v in params.items()}
 
 
 def git_commit() -> str:
@@ -86,8 +113,8 @@ def log_datasets(tracking_uri: str, run_id: str, inputs: list[tuple[str, str]]) 
         meta = MetaDataset(source, name=f"{manifest.kind}:{url.rstrip('/').rsplit('/', 1)[-1]}",
                            digest=manifest_sha256(url)[:16]).to_dict()
         profile = json.dumps({"kind": manifest.kind, "num_samples": sum(counts.values()), "samples": counts})
-        dataset = Dataset(name=meta["name"], digest=meta["digest"], source_type=meta["source_type"],
-                          source=meta["source"], profile=profile)
+        dataset = Dataset(name=redact_text(meta["name"]), digest=meta["digest"], source_type=meta["source_type"],
+                          source=redact_text(meta["source"]), profile=redact_text(profile))
         entries.append(DatasetInput(dataset, tags=[InputTag("mlflow.data.context", context)]))
     if entries:
         mlflow.MlflowClient(tracking_uri).log_inputs(run_id, datasets=entries)
@@ -123,6 +150,7 @@ def setup(tracking_uri: str, experiment: str, artifact_location: str | None = No
     """Create the store and the experiment (driver side). Returns the experiment id."""
     import mlflow
 
+    quiet_credential_urls(tracking_uri)
     if tracking_uri.startswith("sqlite:///"):
         Path(tracking_uri[len("sqlite:///") :]).parent.mkdir(parents=True, exist_ok=True)
     mlflow.set_tracking_uri(tracking_uri)
@@ -173,7 +201,8 @@ def start_run(
         all_tags["mlflow.note.content"] = description
     if parent_run_id:
         all_tags["mlflow.parentRunId"] = parent_run_id
-    run = client.create_run(experiment_id, run_name=run_name, tags=all_tags)
+    all_tags = {k: redact_text(v) for k, v in all_tags.items()}
+    run = client.create_run(experiment_id, run_name=redact_text(run_name), tags=all_tags)
     log_params(tracking_uri, run.info.run_id, params)
     if datasets:
         log_datasets(tracking_uri, run.info.run_id, datasets)
@@ -249,6 +278,7 @@ class RunLogger:
         if enabled:
             import mlflow
 
+            quiet_credential_urls(tracking_uri)
             self.client = mlflow.MlflowClient(tracking_uri)
 
     def _call(self, fn, *args) -> None:
@@ -302,7 +332,7 @@ class RunLogger:
 
     def text(self, text: str, artifact_file: str) -> None:
         if self.enabled:
-            self._call(self.client.log_text, self.run_id, text, artifact_file)
+            self._call(self.client.log_text, self.run_id, redact_text(text), artifact_file)
 
     def artifact(self, local_path: str, artifact_path: str | None = None) -> None:
         """Sent now, not kept: the file may be temporary (the best checkpoint is also in the
@@ -317,7 +347,7 @@ class RunLogger:
 
     def tag(self, key: str, value: str) -> None:
         if self.enabled:
-            self._call(self.client.set_tag, self.run_id, key, value)
+            self._call(self.client.set_tag, self.run_id, key, redact_text(value))
 
     def note(self, text: str) -> None:
         """The run's description in the MLflow UI (the standard tag ``mlflow.note.content``)."""
@@ -344,7 +374,7 @@ class RunLogger:
 def mlflow_ui_hint(tracking_uri: str) -> str:
     if tracking_uri.startswith("sqlite:///"):
         return f"mlflow ui --backend-store-uri {tracking_uri}   # then open http://127.0.0.1:5000"
-    return f"open {tracking_uri} in a browser"
+    return f"open {redact_text(tracking_uri)} in a browser"
 
 
 def env_for_workers() -> dict[str, str]:

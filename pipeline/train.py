@@ -257,7 +257,7 @@ def train_loop_per_worker(loop_config: dict) -> None:
         if (step + 1) % job.train.checkpoint_every == 0 or is_last:
             with tempfile.TemporaryDirectory() as tmp:
                 if rank == 0:
-                    ckpt_io.save(tmp, step=step + 1, job_config=job.model_dump(mode="json"),
+                    ckpt_io.save(tmp, step=step + 1, job_config=tracking.redact_tree(job.model_dump(mode="json")),
                                  depth_net=depth_net, pose_net=pose_net, discriminator=discriminator,
                                  opt_g=opt_g, opt_d=opt_d, scheduler=scheduler, scheduler_d=scheduler_d,
                                  extra={"mlflow_run_id": run_id or "", "best": best, "steps_per_epoch": per_epoch})
@@ -373,7 +373,7 @@ def train(job: JobConfig, ray_address: str | None = None, parent_run_id: str | N
         logger.text(dump_yaml(job), "config.yaml")
         print(f"[{job.stage}] {job.name}: {steps} steps ({per_epoch}/epoch) on {world} worker(s), batch "
               f"{job.method.optim.batch_size} ({per_worker_batch(job, world)} per worker); "
-              f"storage {run_dir}" + (f"; MLflow run {run_id}" if run_id else ""), flush=True)
+              f"storage {tracking.redact_text(run_dir)}" + (f"; MLflow run {run_id}" if run_id else ""), flush=True)
         loop_config = {"job": job.model_dump(mode="json"), "run_id": run_id, "steps_per_epoch": per_epoch,
                        "total_steps": steps, "fault_marker": _fault_marker(job, run_dir)}
         with tracking.system_metrics(job.tracking.tracking_uri, run_id, job.tracking.system_metrics,

@@ -5,6 +5,7 @@ import contextlib
 import json
 import time
 import urllib.request
+from pathlib import Path
 
 import mlflow
 import pytest
@@ -174,3 +175,57 @@ def test_mlflow_server_down_mid_run_loses_no_point(tmp_path, monkeypatch, capsys
         assert run.info.status == "FINISHED"
     finally:
         stop_mlflow_server(proc)
+
+
+def test_no_credential_reaches_mlflow_or_the_log(tiny_local_dataset, mlflow_server, tmp_path, monkeypatch, capfd):
+    """Credentials in the environment and in the tracking URL appear in no param, tag, note,
+    dataset source or profile, artifact (checkpoints and the model included) or log line."""
+    from pipeline.cli import main
+
+    secrets = {"AWS_SECRET_ACCESS_KEY": "env-secret-4f7a1c", "AWS_SESSION_TOKEN": "env-token-9b2e6d",
+               "MLFLOW_TRACKING_PASSWORD": "env-password-3c8d0e"}
+    for name, value in secrets.items():
+        monkeypatch.setenv(name, value)
+    url_secret = "url-secret-7e5a2b"
+    uri = mlflow_server.replace("http://", f"http://dasp-user:{url_secret}@")
+    assert main(["train", "stage=night_baseline", f"data.windows_url={tiny_local_dataset}", "train.num_workers=0",
+                 "train.max_steps=2", "train.eval_every=2", "train.checkpoint_every=2", "data.reader.num_workers=0",
+                 "method.model.height=64", "method.model.width=96", "method.optim.batch_size=2",
+                 "eval.max_val_samples=2", f"train.storage_path={tmp_path / 'runs'}", f"tracking.tracking_uri={uri}",
+                 "tracking.experiment=secrets", "tracking.system_metrics=false", "name=secrets"]) == 0
+    markers = [*secrets.values(), url_secret]
+    logs = "".join(capfd.readouterr())
+    assert "[night_baseline] validation at step 2" in logs
+    assert not [m for m in markers if m in logs], [line for line in logs.splitlines() if url_secret in line]
+
+    client = mlflow.MlflowClient(mlflow_server)
+    (run,) = client.search_runs([client.get_experiment_by_name("secrets").experiment_id])
+    record = json.dumps(_rest(mlflow_server, f"runs/get?run_id={run.info.run_id}"))  # params, tags, inputs
+    assert run.data.tags["mlflow.note.content"] and '"dataset"' in record
+    assert not [m for m in markers if m in record]
+    local = Path(mlflow.artifacts.download_artifacts(run_id=run.info.run_id, dst_path=str(tmp_path / "art"),
+                                                     tracking_uri=mlflow_server))
+    files = [p for p in local.rglob("*") if p.is_file()]
+    assert any(p.name == "checkpoint.pt" for p in files) and any(p.name == "config.yaml" for p in files)
+    leaked = [(p.name, m) for p in files for m in markers if m.encode() in p.read_bytes()]
+    assert leaked == []
+    saved = Path(next(iter((tmp_path / "runs" / "secrets").glob("checkpoint_*")))) / "checkpoint.pt"
+    assert not [m for m in markers if m.encode() in saved.read_bytes()]
+
+
+def test_run_page_renders_in_headless_chromium(tiny_local_dataset, mlflow_server, chromium):
+    """The MLflow UI's run page, rendered by a real browser, names the run, its note and its dataset."""
+    import subprocess
+
+    with tracking.run(mlflow_server, "ui-check", "dasp-ui-run", run_key="ui/check", resume=False,
+                      datasets=[(tiny_local_dataset, "training")], description="Stage night_baseline: a UI check.") as logger:
+        logger.metrics({"train/loss_self": 0.5}, step=1)
+    experiment = mlflow.MlflowClient(mlflow_server).get_experiment_by_name("ui-check").experiment_id
+    page = f"{mlflow_server}/#/experiments/{experiment}/runs/{logger.run_id}"
+    proc = subprocess.run([chromium, "--headless", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
+                           "--virtual-time-budget=20000", "--dump-dom", page],
+                          capture_output=True, text=True, timeout=180, stdin=subprocess.DEVNULL)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    dom = proc.stdout
+    for text in ("dasp-ui-run", "Stage night_baseline: a UI check.", "windows:synthetic"):
+        assert text in dom, f"{text!r} is not on the rendered run page"
