@@ -44,6 +44,10 @@ class TrainConfig(StrictModel):
     """Ray Train: workers, checkpoints, cadence."""
 
     num_workers: int = Field(2, ge=0, description="Ray Train workers (DDP ranks); 0 runs in-process.")
+    min_workers: int | None = Field(
+        None, ge=1, description="Elastic training: after a worker or node is lost, go on from the last "
+        "checkpoint with as few as this many workers (Ray Train's ScalingConfig(num_workers=(min, max))); "
+        "None: wait until all num_workers fit again. The global batch stays method.optim.batch_size.")
     use_gpu: bool = Field(False, description="One GPU per worker; NCCL instead of gloo.")
     cpus_per_worker: float = Field(1, gt=0, description="Logical CPUs reserved per worker.")
     torch_threads: int = Field(1, ge=1, description="torch intra-op threads per worker.")

@@ -87,6 +87,12 @@ def tables(study: Study, summary: dict) -> dict:
     return {"table1": t1, "table2": t2, "table3": t3}
 
 
+def markdown_table(header: list, rows: list[list]) -> list[str]:
+    """The lines of a Markdown table, and a blank line after it."""
+    return ["| " + " | ".join(map(str, header)) + " |", "|" + "---|" * len(header),
+            *("| " + " | ".join(map(str, row)) + " |" for row in rows), ""]
+
+
 def tables_markdown(study: Study, tabs: dict, summary: dict) -> str:
     c = study.cfg
     n_seeds = len(c.seeds)
@@ -98,37 +104,29 @@ def tables_markdown(study: Study, tabs: dict, summary: dict) -> str:
             f"at the final step (nothing selected on test).", ""]
     tick = lambda b: "✓" if b else "×"  # noqa: E731
     if tabs["table1"]:
-        out += ["## Table I: comparison (night test)", "",
-                "| Method | Max Depth | " + " | ".join(METRIC_HEAD[m] for m in METRICS) + " |",
-                "|" + "---|" * (2 + len(METRICS))]
-        out += [f"| {r['method']} | {r['max_depth']} | " + " | ".join(format_mean_std(r[m]) for m in METRICS) + " |"
-                for r in tabs["table1"]]
-        out.append("")
+        out += ["## Table I: comparison (night test)", ""] + markdown_table(
+            ["Method", "Max Depth", *(METRIC_HEAD[m] for m in METRICS)],
+            [[r["method"], r["max_depth"], *(format_mean_std(r[m]) for m in METRICS)] for r in tabs["table1"]])
     if tabs["table2"]:
-        out += ["## Table II: number of prior frames T (60 m)", "",
-                "| Number of Frames | " + " | ".join(METRIC_HEAD[m] for m in TABLE2_METRICS) + " |",
-                "|" + "---|" * (1 + len(TABLE2_METRICS))]
-        out += [f"| Frame({r['frames']}) | " + " | ".join(format_mean_std(r[m]) for m in TABLE2_METRICS) + " |"
-                for r in tabs["table2"]]
-        out.append("")
+        out += ["## Table II: number of prior frames T (60 m)", ""] + markdown_table(
+            ["Number of Frames", *(METRIC_HEAD[m] for m in TABLE2_METRICS)],
+            [[f"Frame({r['frames']})", *(format_mean_std(r[m]) for m in TABLE2_METRICS)] for r in tabs["table2"]])
     if tabs["table3"]:
-        out += ["## Table III: ablation (60 m)", "",
-                "| # | Proj | STLM | ASLM | D | " + " | ".join(METRIC_HEAD[m] for m in METRICS) + " |",
-                "|" + "---|" * (5 + len(METRICS))]
-        out += [f"| {r['#']} | {tick(r['proj'])} | {tick(r['stlm'])} | {tick(r['aslm'])} | {r['discriminator'] or '–'} | "
-                + " | ".join(format_mean_std(r[m]) for m in METRICS) + " |" for r in tabs["table3"]]
-        out.append("")
-    out += ["## Every row (abs_rel @ 60 m)", "",
-            "| Row | Stage | D | Proj | STLM | ASLM | T | seeds | test abs_rel@60 | val abs_rel@60 | s/run |",
-            "|---|---|---|---|---|---|---|---|---|---|---|"]
+        out += ["## Table III: ablation (60 m)", ""] + markdown_table(
+            ["#", "Proj", "STLM", "ASLM", "D", *(METRIC_HEAD[m] for m in METRICS)],
+            [[r["#"], tick(r["proj"]), tick(r["stlm"]), tick(r["aslm"]), r["discriminator"] or "–",
+              *(format_mean_std(r[m]) for m in METRICS)] for r in tabs["table3"]])
+    rows = []
     for s in summary.values():
         test = s["test"].get("60", {}).get("abs_rel", {"mean": None, "n": 0})
         sec = s["seconds_per_run"]
-        out.append(f"| {s['label']} | {s['stage']} | {s['discriminator'] or '–'} | {tick(s['proj'])} | {tick(s['stlm'])} | {tick(s['aslm'])} | "
-                   f"{s['num_frames'] or '–'} | {len(s['seeds'])}/{1 if s['kind'] == 'teacher' else n_seeds} | "
-                   f"{format_mean_std(test)} | {format_mean_std(s['val_abs_rel_60'])} | "
-                   f"{'–' if sec['mean'] is None else format(sec['mean'], '.0f')} |")
-    out.append("")
+        rows.append([s["label"], s["stage"], s["discriminator"] or "–", tick(s["proj"]), tick(s["stlm"]),
+                     tick(s["aslm"]), s["num_frames"] or "–",
+                     f"{len(s['seeds'])}/{1 if s['kind'] == 'teacher' else n_seeds}",
+                     format_mean_std(test), format_mean_std(s["val_abs_rel_60"]),
+                     "–" if sec["mean"] is None else format(sec["mean"], ".0f")])
+    out += ["## Every row (abs_rel @ 60 m)", ""] + markdown_table(
+        ["Row", "Stage", "D", "Proj", "STLM", "ASLM", "T", "seeds", "test abs_rel@60", "val abs_rel@60", "s/run"], rows)
     return "\n".join(out)
 
 

@@ -179,7 +179,7 @@ def train_loop_per_worker(loop_config: dict) -> None:
         start_step = ckpt_io.restore(state, depth_net, pose_net, discriminator, opt_g, opt_d, scheduler,
                                      scheduler_d=scheduler_d)
         if rank == 0:
-            print(f"[{job.stage}] resumed from step {start_step} ({restored})", flush=True)
+            print(f"[{job.stage}] resumed from step {start_step} on {world} worker(s) ({restored})", flush=True)
     # Each rank draws its own data and noise; the checkpoint restores rank 0's RNG exactly.
     torch.manual_seed(job.seed * 1000 + rank + 7919 * start_step)
     np.random.seed((job.seed * 1000 + rank + 7919 * start_step) % 2**32)
@@ -356,6 +356,11 @@ def train(job: JobConfig, ray_address: str | None = None, parent_run_id: str | N
     job = job.resolved()
     stage_settings(job)  # fail before any start-up cost
     world = max(1, job.train.num_workers)
+    if job.train.min_workers:
+        if job.train.min_workers > world:
+            raise ValueError(f"train.min_workers={job.train.min_workers} exceeds train.num_workers={world}")
+        for size in range(job.train.min_workers, world):  # every world size it may shrink to
+            per_worker_batch(job, size)
     per_epoch = steps_per_epoch(job, world)
     steps = total_steps(job, per_epoch)
     run_dir = f"{job.train.storage_path.rstrip('/')}/{job.name}"
@@ -413,7 +418,8 @@ def _run_on_ray(job: JobConfig, loop_config: dict, ray_address: str | None, call
         train_loop_per_worker,
         train_loop_config=loop_config,
         scaling_config=ScalingConfig(
-            num_workers=job.train.num_workers, use_gpu=job.train.use_gpu,
+            num_workers=(job.train.min_workers, job.train.num_workers) if job.train.min_workers
+            else job.train.num_workers, use_gpu=job.train.use_gpu,
             resources_per_worker={"CPU": job.train.cpus_per_worker},
         ),
         torch_config=TorchConfig(backend="nccl" if job.train.use_gpu else "gloo"),

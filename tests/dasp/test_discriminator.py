@@ -98,18 +98,24 @@ def _stlm_frames(stlm, seq):
     return stlm(seq.flatten(0, 1), t).view(seq.shape)
 
 
-def test_stlm_output_of_frame_t_depends_on_frames_t_and_t_plus_1_only():
-    torch.manual_seed(0)
-    stlm = STLM(8, reduction=2, heads=2)
-    seq = torch.randn(1, 4, 8, 6, 10)
+def _frames_changed_by(stlm, seq):
+    """``changed(frame)``: which output frames change when input frame ``frame`` is perturbed."""
     base = _stlm_frames(stlm, seq)
 
-    def changed_frames(frame):
+    def changed(frame):
         s = seq.clone()
         s[:, frame] += torch.randn_like(s[:, frame])
         diff = (_stlm_frames(stlm, s) - base).abs().flatten(2).amax(dim=2)[0]
         return [bool(d > 1e-6) for d in diff]
 
+    return changed
+
+
+def test_stlm_output_of_frame_t_depends_on_frames_t_and_t_plus_1_only():
+    torch.manual_seed(0)
+    stlm = STLM(8, reduction=2, heads=2)
+    seq = torch.randn(1, 4, 8, 6, 10)
+    changed_frames = _frames_changed_by(stlm, seq)
     assert changed_frames(0) == [True, False, False, False]
     assert changed_frames(2) == [False, True, True, False]
     # The last frame is its own successor (replicated time padding).
@@ -121,14 +127,7 @@ def test_axial_stlm_mixes_neighbouring_frames_through_its_time_convolution():
     torch.manual_seed(0)
     stlm = STLM(8, reduction=2, heads=2, temporal="axial")
     seq = torch.randn(1, 5, 8, 6, 10)
-    base = _stlm_frames(stlm, seq)
-
-    def changed_frames(frame):
-        s = seq.clone()
-        s[:, frame] += torch.randn_like(s[:, frame])
-        diff = (_stlm_frames(stlm, s) - base).abs().flatten(2).amax(dim=2)[0]
-        return [bool(d > 1e-6) for d in diff]
-
+    changed_frames = _frames_changed_by(stlm, seq)
     assert changed_frames(0) == [True, False, False, False, False]  # only through its conv's past tap
     assert changed_frames(2) == [True, True, True, False, False]
     # The last frame's conv is replicated: frame 4 sees frames 3 and 4.

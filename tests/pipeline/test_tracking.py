@@ -22,6 +22,16 @@ def _rest(server: str, path: str) -> dict:
         return json.load(r)
 
 
+def _tiny_run(name: str, steps: int, dataset: str, tracking_uri: str, tmp_path) -> list[str]:
+    """Overrides of a tiny in-process run that validates and checkpoints at its last step,
+    logged to experiment ``name``."""
+    return [f"name={name}", "method.model.height=64", "method.model.width=96", "method.optim.batch_size=2",
+            "data.reader.num_workers=0", f"data.windows_url={dataset}", "train.num_workers=0",
+            f"train.max_steps={steps}", f"train.eval_every={steps}", f"train.checkpoint_every={steps}",
+            f"train.storage_path={tmp_path / 'runs'}", "eval.max_val_samples=2", "eval.num_pictures=0",
+            f"tracking.tracking_uri={tracking_uri}", f"tracking.experiment={name}", "tracking.log_checkpoints=false"]
+
+
 def test_redact_hides_credentials_in_keys_and_urls():
     out = tracking.redact({"aws_secret_access_key": "x", "url": "s3://user:pw@host/b", "lr": 1e-4})
     assert out == {"aws_secret_access_key": "***", "url": "s3://***@host/b", "lr": 1e-4}
@@ -40,14 +50,8 @@ def test_source_tags_name_the_entry_point_and_commit(monkeypatch):
 def test_training_run_has_standard_tags_note_inputs_and_system_metrics(tiny_local_dataset, mlflow_server, tmp_path):
     from pipeline.train import train
 
-    job = load_job_config(None, [
-        "stage=day", "name=std-fields", "method.model.height=64", "method.model.width=96",
-        "method.optim.batch_size=2", "data.reader.num_workers=0", f"data.windows_url={tiny_local_dataset}",
-        "train.num_workers=0", "train.max_steps=3", "train.eval_every=3", "train.checkpoint_every=3",
-        f"train.storage_path={tmp_path / 'runs'}", "eval.max_val_samples=4", "eval.num_pictures=0",
-        f"tracking.tracking_uri={mlflow_server}", "tracking.experiment=std-fields",
-        "tracking.log_model=false", "tracking.log_checkpoints=false", "tracking.system_metrics_interval_s=0.5",
-    ])
+    job = load_job_config(None, _tiny_run("std-fields", 3, tiny_local_dataset, mlflow_server, tmp_path) + [
+        "stage=day", "eval.max_val_samples=4", "tracking.log_model=false", "tracking.system_metrics_interval_s=0.5"])
     result = train(job)
     run = _rest(mlflow_server, f"runs/get?run_id={result.run_id}")["run"]
     tags = {t["key"]: t["value"] for t in run["data"]["tags"]}
@@ -81,14 +85,8 @@ def test_registered_model_has_a_signature_and_loads_by_models_uri(tiny_local_dat
     from pipeline.study import write_priors_in_process
     from pipeline.train import train
 
-    job = load_job_config(None, [
-        "stage=day", "name=registry", "method.model.height=64", "method.model.width=96",
-        "method.optim.batch_size=2", "data.reader.num_workers=0", f"data.windows_url={tiny_local_dataset}",
-        "train.num_workers=0", "train.max_steps=2", "train.eval_every=2", "train.checkpoint_every=2",
-        f"train.storage_path={tmp_path / 'runs'}", "eval.max_val_samples=2", "eval.num_pictures=0",
-        f"tracking.tracking_uri={mlflow_server}", "tracking.experiment=registry",
-        "tracking.log_checkpoints=false", "tracking.system_metrics=false", "tracking.registered_model=dasp-test",
-    ])
+    job = load_job_config(None, _tiny_run("registry", 2, tiny_local_dataset, mlflow_server, tmp_path) + [
+        "stage=day", "tracking.system_metrics=false", "tracking.registered_model=dasp-test"])
     result = train(job)
     versions = _rest(mlflow_server, "registered-models/search")["registered_models"]
     (model,) = [m for m in versions if m["name"] == "dasp-test"]
@@ -188,11 +186,8 @@ def test_no_credential_reaches_mlflow_or_the_log(tiny_local_dataset, mlflow_serv
         monkeypatch.setenv(name, value)
     url_secret = "url-secret-7e5a2b"
     uri = mlflow_server.replace("http://", f"http://dasp-user:{url_secret}@")
-    assert main(["train", "stage=night_baseline", f"data.windows_url={tiny_local_dataset}", "train.num_workers=0",
-                 "train.max_steps=2", "train.eval_every=2", "train.checkpoint_every=2", "data.reader.num_workers=0",
-                 "method.model.height=64", "method.model.width=96", "method.optim.batch_size=2",
-                 "eval.max_val_samples=2", f"train.storage_path={tmp_path / 'runs'}", f"tracking.tracking_uri={uri}",
-                 "tracking.experiment=secrets", "tracking.system_metrics=false", "name=secrets"]) == 0
+    assert main(["train", *_tiny_run("secrets", 2, tiny_local_dataset, uri, tmp_path), "stage=night_baseline",
+                 "eval.num_pictures=2", "tracking.log_checkpoints=true", "tracking.system_metrics=false"]) == 0
     markers = [*secrets.values(), url_secret]
     logs = "".join(capfd.readouterr())
     assert "[night_baseline] validation at step 2" in logs
