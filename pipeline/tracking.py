@@ -274,6 +274,7 @@ class RunLogger:
         self.enabled = enabled
         self._pending: list = []
         self._deferred: list = []  # calls that failed while the server was unreachable
+        self._logged_through = 0  # steps up to here reached MLflow before a restart
         self.outage = False
         if enabled:
             import mlflow
@@ -304,8 +305,19 @@ class RunLogger:
         self.outage = False
         return True
 
+    def skip_logged_steps(self, key: str) -> int:
+        """After a restart: points of steps that already reached MLflow for ``key`` (before the
+        checkpoint the run resumed from was committed, say) are not logged again. Returns that step."""
+        if self.enabled:
+            try:
+                self._logged_through = max((m.step for m in self.client.get_metric_history(self.run_id, key)),
+                                           default=0)
+            except Exception as err:  # noqa: BLE001 - MLflow down: the checkpoint's guarantee still holds
+                warnings.warn(f"MLflow at {self.tracking_uri}: cannot read {key}'s last step ({err})", stacklevel=2)
+        return self._logged_through
+
     def metrics(self, values: dict[str, float], step: int) -> None:
-        if not self.enabled:
+        if not self.enabled or step <= self._logged_through:
             return
         from mlflow.entities import Metric
 

@@ -191,6 +191,7 @@ def train_loop_per_worker(loop_config: dict) -> None:
     autocast, scaler = _autocast(job, device)
     loss_fn = SelfSupervisedLoss(method.loss, method.model.min_depth, method.model.max_depth)
     logger = tracking.RunLogger(job.tracking.tracking_uri, run_id, enabled=(rank == 0 and bool(run_id)))
+    logger.skip_logged_steps("train/loss_self")  # after a restart, never log a step twice
 
     bs = per_worker_batch(job, world)
     shuffle_seed = job.seed + 7919 * start_step
@@ -481,6 +482,19 @@ def _finalise(job: JobConfig, run_id: str | None, final) -> str | None:
     return str(local_file)
 
 
+# What MLflow 3.18's requirement inference finds for the logged depth model (a pt2 graph),
+# listed so that logging skips that inference: it loads the model in a subprocess, 9.4-10.5 s
+# per model against 1.2-1.3 s with the list (64x96, this 2-core CPU, 2026-12-15).
+MODEL_REQUIREMENTS = ("mlflow", "cloudpickle", "numpy", "pandas", "torch", "tqdm")
+
+
+def model_requirements() -> list[str]:
+    """MODEL_REQUIREMENTS pinned to the versions installed here (local labels such as +cu dropped)."""
+    from importlib.metadata import version
+
+    return [f"{name}=={version(name).split('+')[0]}" for name in MODEL_REQUIREMENTS]
+
+
 def _log_mlflow_model(job: JobConfig, run_id: str, state: dict) -> None:
     import mlflow
     import torch
@@ -502,4 +516,5 @@ def _log_mlflow_model(job: JobConfig, run_id: str, state: dict) -> None:
         torch.save({k: state[k] for k in ("format", "step", "stage", "method_config", "depth_net")}, slim)
         mlflow.pytorch.log_model(predictor.as_module(), name="model", input_example=example,
                                  signature=infer_signature(example, output), extra_files=[str(slim)],
-                                 registered_model_name=job.tracking.registered_model)
+                                 registered_model_name=job.tracking.registered_model,
+                                 pip_requirements=model_requirements())

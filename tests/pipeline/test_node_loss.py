@@ -19,7 +19,7 @@ import pytest
 from pipeline import checkpoint as ckpt_io
 from tests.fixtures.services import free_port
 
-pytestmark = pytest.mark.timeout(600)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
 
 RAY = str(Path(sys.executable).with_name("ray"))
 
@@ -74,6 +74,16 @@ def _checkpoints(storage: Path) -> list[Path]:
     return sorted(p for p in storage.glob("node-loss/checkpoint_*") if p.is_dir())
 
 
+def _committed(storage: Path) -> bool:
+    """Whether Ray Train has registered a checkpoint (every worker reported it), not only
+    written its folder: the controller's snapshot then lists it."""
+    snapshot = storage / "node-loss" / "checkpoint_manager_snapshot.json"
+    try:
+        return "checkpoint_" in snapshot.read_text()
+    except OSError:
+        return False
+
+
 def test_node_lost_mid_run_goes_on_with_the_workers_left(two_node_cluster, tiny_local_dataset, mlflow_store, tmp_path):
     gcs, node_manager_port = two_node_cluster
     storage = tmp_path / "runs"
@@ -88,10 +98,12 @@ def test_node_lost_mid_run_goes_on_with_the_workers_left(two_node_cluster, tiny_
     proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 300
-        while time.monotonic() < deadline and proc.poll() is None and not _checkpoints(storage):
+        while time.monotonic() < deadline and proc.poll() is None and not _committed(storage):
             time.sleep(0.2)
         assert proc.poll() is None, (tmp_path / "train.log").read_text()[-3000:]
-        _raylet(node_manager_port).send_signal(signal.SIGKILL)  # the node is gone, with its worker
+        raylet = _raylet(node_manager_port)
+        for proc_ in [raylet, *raylet.children(recursive=True)]:  # the node is gone, with its worker
+            proc_.send_signal(signal.SIGKILL)
         assert proc.wait(timeout=400) == 0, (tmp_path / "train.log").read_text()[-3000:]
     finally:
         if proc.poll() is None:

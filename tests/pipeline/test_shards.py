@@ -397,6 +397,7 @@ def test_missing_shard_and_unreachable_endpoint(s3_bucket, monkeypatch):
     monkeypatch.setenv("AWS_ENDPOINT_URL", dead)
     monkeypatch.setenv("DASP_S3_MAX_ATTEMPTS", "1")
     monkeypatch.setenv("DASP_S3_CONNECT_TIMEOUT", "1")
+    monkeypatch.setenv("DASP_S3_STREAM_RETRY_S", "1")  # the stream's own retries: short here
     shard0 = storage.join(url, "train-night-000000.tar")
     with pytest.raises(ShardError, match=f"shard {shard0}: cannot open"):
         list(loader)
