@@ -56,6 +56,11 @@ class GeometricConsistency(nn.Module):
         diff = (computed_depth - sampled_depth).abs() / (computed_depth + sampled_depth).clamp_min(1e-7)
         return diff.clamp(0, 1)
 
+    @staticmethod
+    def self_discovered_mask(diff: torch.Tensor) -> torch.Tensor:
+        """M_s = 1 - D_diff, detached: the weight of the photometric term (SC-Depth)."""
+        return (1 - diff).detach()
+
 
 class ProjectionConsistencyLoss(nn.Module):
     """L_proj (the paper's 3D projection consistency loss, Eq. 7).
@@ -194,7 +199,7 @@ class SelfSupervisedLoss(nn.Module):
                 if cfg.use_geom:
                     diff = self.geometric(warped.computed_depth, warped.sampled_depth)
                     geoms.append((diff * valid).sum() / valid.sum().clamp_min(1.0))
-                    masks.append((1 - diff).detach())
+                    masks.append(GeometricConsistency.self_discovered_mask(diff))
                 else:
                     masks.append(torch.ones_like(valid))
                 if cfg.use_proj:

@@ -14,7 +14,7 @@ import yaml
 from pydantic import Field, ValidationError
 
 from dasp.config import MethodConfig, StrictModel
-from pipeline.shards.reader import ReaderConfig
+from pipeline.shards.reader_config import ReaderConfig
 
 
 class ConfigError(ValueError):

@@ -57,18 +57,17 @@ import json
 import logging
 import math
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterable, Iterator, Literal, Optional
+from typing import Any, Callable, Iterable, Iterator, Optional
 
 import numpy as np
 import torch
 import webdataset as wds
 from PIL import Image
-from pydantic import Field
 from torch.utils.data import DataLoader, IterableDataset
 
 from dasp import geometry
-from dasp.config import StrictModel
 from pipeline import storage
+from pipeline.shards.reader_config import ReaderConfig
 from pipeline.shards.schema import (
     Manifest,
     ShardError,
@@ -93,26 +92,6 @@ class ManifestNotFound(DatasetError, FileNotFoundError):
 
 class SkipLimitExceeded(RuntimeError):
     """More bad samples were skipped than ``max_skip_fraction`` allows."""
-
-
-class ReaderConfig(StrictModel):
-    """How readers treat bad input, shuffle and decode."""
-
-    on_error: Literal["fail", "skip"] = "fail"
-    #: skip policy: fail once more than this fraction of samples was bad
-    max_skip_fraction: float = Field(0.01, ge=0.0, le=1.0)
-    #: the fraction is taken of at least this many samples, so that one early bad sample
-    #: does not fail a run but a store that yields nothing good fails fast
-    min_samples_for_fraction: int = Field(100, ge=1)
-    #: training shuffle buffer (encoded samples, per DataLoader worker); 0 or 1 = no shuffle.
-    #: It starts yielding once a quarter full.
-    shuffle_buffer: int = Field(256, ge=0)
-    #: DataLoader workers (per rank) when a loader is not given num_workers
-    num_workers: int = Field(2, ge=0)
-    #: if set, every image must be exactly [H, W] (besides matching its json image_size)
-    expected_size: Optional[tuple[int, int]] = None
-    #: if set, read these frame ids (in this order) instead of the sample's own frame_ids
-    frame_ids: Optional[list[int]] = None
 
 
 # ---------------------------------------------------------------------------------------

@@ -242,3 +242,13 @@ def test_proj_trains_pose_false_stops_l_proj_at_the_pose_only():
     assert pose_grad is not None and pose_grad.abs().sum() > 0
     assert pose_grad_fixed is None or pose_grad_fixed.abs().sum() == 0
     assert t_grad_fixed.abs().sum() > 0 and s_grad_fixed.abs().sum() > 0
+
+
+def test_self_discovered_mask_is_one_minus_d_diff_and_detached():
+    from dasp.losses import GeometricConsistency
+
+    computed = torch.tensor([2.0, 3.0, 1.0], requires_grad=True)
+    sampled = torch.tensor([2.0, 1.0, 1e9])
+    diff = GeometricConsistency()(computed, sampled)
+    mask = GeometricConsistency.self_discovered_mask(diff)
+    assert torch.allclose(mask, torch.tensor([1.0, 0.5, 0.0]), atol=1e-6) and not mask.requires_grad
