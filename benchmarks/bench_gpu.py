@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
 import tempfile
 import time
@@ -126,13 +127,16 @@ def _onnxruntime(depth_net, images, device):
     wanted = ["TensorrtExecutionProvider", "CUDAExecutionProvider"] if device.type == "cuda" else []
     wanted.append("CPUExecutionProvider")
     providers = [p for p in wanted if p in ort.get_available_providers()]
-    path = Path(tempfile.mkdtemp(prefix="bench_gpu_")) / "depth.onnx"
-    export_onnx(depth_net.cpu(), str(path), images.shape[-2], images.shape[-1])
-    depth_net.to(device)
+    folder = tempfile.mkdtemp(prefix="bench_gpu_")
+    path = Path(folder) / "depth.onnx"
     try:
-        session = ort.InferenceSession(str(path), providers=providers)
+        export_onnx(depth_net.cpu(), str(path), images.shape[-2], images.shape[-1])
+        depth_net.to(device)
+        session = ort.InferenceSession(str(path), providers=providers)  # holds the model in memory
     except Exception as err:  # noqa: BLE001 - a provider that fails to load is a result, not a crash
         return f"onnxruntime session failed with {providers}: {err}"
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
     name = session.get_inputs()[0].name
     host = images.cpu().numpy()  # the exported batch axis is dynamic
     fn = lambda: session.run(None, {name: host})  # noqa: E731

@@ -100,12 +100,16 @@ def load_latest(candidates: Iterable[str]) -> tuple[dict, str] | tuple[None, Non
     that does not (truncated by a crash while writing, say) is reported and skipped; when
     there were checkpoints but none loads, the run stops rather than start again from zero."""
     skipped = []
-    for path in candidates:
-        try:
-            return load(path), path
-        except CheckpointError as err:
-            skipped.append(str(err))
-            print(f"WARNING: checkpoint unusable, falling back to the previous one: {err}", flush=True)
+    try:
+        for path in candidates:
+            try:
+                return load(path), path
+            except CheckpointError as err:
+                skipped.append(str(err))
+                print(f"WARNING: checkpoint unusable, falling back to the previous one: {err}", flush=True)
+    finally:
+        if hasattr(candidates, "close"):  # a generator's downloaded copy goes now
+            candidates.close()
     if skipped:
         raise CheckpointError(f"none of the run's {len(skipped)} checkpoints loads: {skipped[-1]}")
     return None, None

@@ -7,6 +7,7 @@ the latest checkpoint, ``report`` and an all-reduce for evaluation sums.
 from __future__ import annotations
 
 import shutil
+import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -50,7 +51,6 @@ class RaySession(Session):
         self.world_size = ctx.get_world_size()
         self.device = ray.train.torch.get_device()
         self._checkpoint = ray.train.get_checkpoint()
-        self._tmp = None
 
     def prepare(self, module):
         import ray.train.torch
@@ -69,14 +69,17 @@ class RaySession(Session):
         latest = self._checkpoint
         if latest is None:
             return
-        yield latest.to_directory()
         folder, name = posixpath.split(latest.path.rstrip("/"))
         infos = latest.filesystem.get_file_info(pafs.FileSelector(folder))
         older = sorted((i.path for i in infos if i.type == pafs.FileType.Directory
                         and posixpath.basename(i.path).startswith("checkpoint_")
                         and posixpath.basename(i.path) < name), reverse=True)
-        for path in older:
-            yield ray.train.Checkpoint(path, filesystem=latest.filesystem).to_directory()
+        for checkpoint in [latest, *(ray.train.Checkpoint(p, filesystem=latest.filesystem) for p in older)]:
+            if isinstance(checkpoint.filesystem, pafs.LocalFileSystem):
+                yield checkpoint.path  # read in place: a copy of ~300 MB per restart is not needed
+            else:  # downloaded, and removed once the caller moves on (or closes this generator)
+                with tempfile.TemporaryDirectory(prefix="dasp-resume-") as tmp:
+                    yield checkpoint.to_directory(tmp)
 
     def report(self, metrics: dict, checkpoint_dir: str | None) -> None:
         import ray.train

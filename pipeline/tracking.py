@@ -274,7 +274,7 @@ class RunLogger:
         self.enabled = enabled
         self._pending: list = []
         self._deferred: list = []  # calls that failed while the server was unreachable
-        self._logged_through = 0  # steps up to here reached MLflow before a restart
+        self._logged_through = -1  # steps up to here reached MLflow before a restart (-1: none)
         self.outage = False
         if enabled:
             import mlflow
@@ -311,7 +311,7 @@ class RunLogger:
         if self.enabled:
             try:
                 self._logged_through = max((m.step for m in self.client.get_metric_history(self.run_id, key)),
-                                           default=0)
+                                           default=-1)
             except Exception as err:  # noqa: BLE001 - MLflow down: the checkpoint's guarantee still holds
                 warnings.warn(f"MLflow at {self.tracking_uri}: cannot read {key}'s last step ({err})", stacklevel=2)
         return self._logged_through
