@@ -129,16 +129,18 @@ class PriorShardActor:
         self.predictor = load_teacher(fetch(self.cfg.checkpoint, tracking_uri=self.cfg.tracking.tracking_uri), device=device)
 
     def __call__(self, batch: dict) -> dict:
-        out = {k: [] for k in ("name", "split", "domain", "num_samples", "sha256", "bytes", "frames", "seconds")}
-        for name, expected, source_sha in zip(batch["name"], batch["num_samples"], batch["source_sha256"], strict=False):
-            t0 = time.perf_counter()
-            info, frames = process_shard(self.cfg, self.predictor, str(name), int(expected), str(source_sha),
-                                         self.teacher_hash)
-            for k, v in info.model_dump().items():
-                out[k].append(v)
-            out["frames"].append(frames)
-            out["seconds"].append(time.perf_counter() - t0)
-        return {k: np.asarray(v) for k, v in out.items()}
+        rows = [shard_row(self.cfg, self.predictor, str(name), int(expected), str(source_sha), self.teacher_hash)
+                for name, expected, source_sha in zip(batch["name"], batch["num_samples"], batch["source_sha256"],
+                                                      strict=False)]
+        return {k: np.asarray([row[k] for row in rows]) for k in rows[0]}
+
+
+def shard_row(cfg: TeacherConfig, predictor, name: str, expected: int, source_sha: str, teacher_hash: str) -> dict:
+    """One output shard written (:func:`process_shard`), as the row an executor returns: its
+    ShardInfo fields, the frames predicted and the seconds it took."""
+    t0 = time.perf_counter()
+    info, frames = process_shard(cfg, predictor, name, expected, source_sha, teacher_hash)
+    return {**info.model_dump(), "frames": frames, "seconds": time.perf_counter() - t0}
 
 
 def process_shard(cfg: TeacherConfig, predictor, name: str, expected: int, source_sha: str,
@@ -295,12 +297,7 @@ def run_in_process(cfg: TeacherConfig, todo: list[ShardInfo], teacher_hash: str,
 
     torch.set_num_threads(cfg.torch_threads)
     predictor = load_teacher(fetch(cfg.checkpoint, tracking_uri=cfg.tracking.tracking_uri), device="cpu")
-    rows = []
-    for s in todo:  # the same row fields as PriorShardActor.__call__
-        t0 = time.perf_counter()
-        info, frames = process_shard(cfg, predictor, s.name, s.num_samples, s.sha256, teacher_hash)
-        rows.append({**info.model_dump(), "frames": frames, "seconds": time.perf_counter() - t0})
-    return rows
+    return [shard_row(cfg, predictor, s.name, s.num_samples, s.sha256, teacher_hash) for s in todo]
 
 
 def _log(cfg: TeacherConfig, summary: dict) -> None:
