@@ -26,7 +26,7 @@ def main() -> None:
     from pipeline import checkpoint as ckpt_io
     from pipeline import storage
     from pipeline.config import JobConfig
-    from pipeline.shards.reader import ReaderConfig, decode_window, iter_tar_samples, read_manifest
+    from pipeline.shards import ReaderConfig, decode_window, iter_tar_samples, read_manifest
     from pipeline.sources.synthetic import SyntheticConfig, generate_dataset
     from pipeline.teacher import TeacherConfig, load_teacher, run_teacher
 

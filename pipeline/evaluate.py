@@ -141,7 +141,7 @@ def evaluate_depth_net(
     num_pictures: int = 0, all_reduce=None, reader_cfg=None, domain: str | None = None,
 ) -> EvalResult:
     """Evaluate a depth net on ``split`` (of ``domain``, or all) of a window dataset; each rank scores its share."""
-    from pipeline.shards.reader import eval_loader
+    from pipeline.shards import eval_loader
 
     device = device or next(depth_net.parameters()).device
     was_training = depth_net.training
@@ -167,7 +167,7 @@ def evaluate_checkpoint(checkpoint: str, dataset_url: str, split: str = "test",
 
     eval_cfg = eval_cfg or EvalConfig()
     predictor = DepthPredictor.load(fetch(checkpoint, tracking_uri=tracking_uri), device=device)
-    from pipeline.shards.reader import eval_loader
+    from pipeline.shards import eval_loader
 
     loader = eval_loader(dataset_url, split=split, rank=0, world_size=1, batch_size=eval_cfg.batch_size,
                          domain=domain)

@@ -21,7 +21,7 @@ take them (nothing here reads a config file of ours, and credentials are never l
 Webdataset opens shards with ``webdataset.gopen``; :func:`register_s3_gopen` adds an ``s3``
 scheme to ``webdataset.gopen.gopen_schemes`` (the dispatch table of webdataset 1.0.2) that
 streams through s3fs. ``pipe:aws s3 cp`` is about 8x slower (docs/DESIGN.md). It must be called
-in every process that reads shards (the readers in :mod:`pipeline.shards.reader` call it
+in every process that reads shards (the readers in :mod:`pipeline.shards.loaders` call it
 in the driver and again inside every DataLoader worker); it is idempotent.
 """
 
@@ -84,6 +84,9 @@ def s3_storage_options() -> dict[str, Any]:
         options["client_kwargs"] = client_kwargs
     if os.environ.get("DASP_S3_ANON", "0").strip().lower() in ("1", "true", "yes"):
         options["anon"] = True
+    # Other processes (Ray workers, the teacher's actors, a second job) write the same bucket:
+    # a listings cache in a long-lived process would report their deletions and writes late.
+    options["use_listings_cache"] = False
     options["config_kwargs"] = {
         "connect_timeout": _env_float("DASP_S3_CONNECT_TIMEOUT", 5.0),
         "read_timeout": _env_float("DASP_S3_READ_TIMEOUT", 60.0),

@@ -403,7 +403,7 @@ def run_unit(study: Study, row: RowConfig, seed: int, rerun: bool = False) -> di
 def _evaluate_val(checkpoint: str, url: str, ev: JobConfig):
     from dasp.inference import DepthPredictor
     from pipeline.evaluate import evaluate_predictions
-    from pipeline.shards.reader import eval_loader
+    from pipeline.shards import eval_loader
 
     predictor = DepthPredictor.load(checkpoint, device="cpu")
     loader = eval_loader(url, split=ev.data.val_split, batch_size=ev.eval.batch_size, domain="night")

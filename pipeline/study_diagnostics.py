@@ -258,7 +258,7 @@ def collect_normalisation_samples(prior_url: str, windows_url: str, split: str, 
     import torch
 
     from dasp.inference import DepthPredictor
-    from pipeline.shards.reader import eval_loader, prior_train_loader
+    from pipeline.shards import eval_loader, prior_train_loader
 
     samples: dict[str, np.ndarray] = {}
     loader = prior_train_loader(prior_url, batch_size=max_maps, steps_per_epoch=1, num_frames=1, seed=seed,

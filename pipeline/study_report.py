@@ -186,7 +186,7 @@ def picture_grid(study: Study, results: dict[str, list[dict]], path: Path) -> bo
     import torch.nn.functional as F
 
     from dasp.inference import DepthPredictor
-    from pipeline.shards.reader import eval_loader
+    from pipeline.shards import eval_loader
     from pipeline.viz import colorize_depth, contact_sheet, save_png
 
     g = study.cfg.grid
@@ -253,7 +253,7 @@ def sanity_checks(study: Study, results: dict[str, list[dict]]) -> dict:
 
     from dasp.inference import DepthPredictor
     from pipeline.evaluate import evaluate_predictions
-    from pipeline.shards.reader import eval_loader
+    from pipeline.shards import eval_loader
 
     ev = study.eval_job()
     torch.set_num_threads(study.cfg.runner.torch_threads)

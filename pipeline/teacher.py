@@ -26,13 +26,13 @@ from pydantic import Field
 
 from dasp.config import StrictModel
 from dasp.torch_file import CheckpointError
-from pipeline import storage, tracking
+from pipeline import runtime, storage, tracking
 from pipeline.config import TrackingConfig, absolute_url, load_config
-from pipeline.shards.manifest_hash import manifest_sha256
-from pipeline.shards.reader import ReaderConfig, decode_window, iter_tar_samples, read_manifest
-from pipeline.shards.schema import Manifest, ShardInfo
-from pipeline.shards.writer import write_manifest, write_shard
-from pipeline.tracking import local_ray_kwargs
+from pipeline.shards.decode import decode_window, iter_tar_samples
+from pipeline.shards.manifest import manifest_sha256, manifest_url, read_manifest
+from pipeline.shards.reader_config import ReaderConfig
+from pipeline.shards.schema import ShardInfo
+from pipeline.shards.writer import DatasetCommit, write_shard
 
 SIDECAR = ".info.json"
 
@@ -216,26 +216,25 @@ def run_teacher(cfg: TeacherConfig, ray_address: str | None = None, executor=Non
     teacher_hash = teacher_sha256(local_checkpoint)
     source = read_manifest(cfg.windows_url)
     source_hash = manifest_sha256(cfg.windows_url)
-    storage.check_writable(cfg.out_url)
-    for orphan in storage.remove_temporaries(cfg.out_url):  # of a run that was killed mid-shard
-        print(f"[teacher] removed {orphan}, left by an interrupted run")
     shards = source.select(cfg.split, cfg.domain)
     if not shards:
         raise ValueError(f"{cfg.windows_url} has no {cfg.split}/{cfg.domain} shards for the teacher")
     manifest_config = {"teacher_checkpoint": cfg.checkpoint, "teacher_sha256": teacher_hash,
                        "source_url": cfg.windows_url, "source_manifest_sha256": source_hash,
                        "split": cfg.split, "domain": cfg.domain}
-    if storage.exists(storage.join(cfg.out_url, "manifest.json")):
+    if storage.exists(manifest_url(cfg.out_url)):
         existing = read_manifest(cfg.out_url)
-        same = (existing.config.get("teacher_sha256") == teacher_hash
-                and existing.config.get("source_manifest_sha256") == source_hash)
-        if same:
+        if (existing.config.get("teacher_sha256") == teacher_hash
+                and existing.config.get("source_manifest_sha256") == source_hash):
             print(f"[teacher] {cfg.out_url} is complete for this teacher and source; nothing to do")
             return {"frames": 0, "shards_written": 0, "shards_skipped": len(existing.shards),
                     "teacher_sha256": teacher_hash, "out_url": cfg.out_url}
         if not cfg.overwrite:
             raise FileExistsError(f"{cfg.out_url} holds priors of another teacher or source; set overwrite=true")
-        storage.remove(storage.join(cfg.out_url, "manifest.json"))
+    # Shards of a killed run are kept when their sidecar matches (resume); the manifest is not.
+    commit = DatasetCommit(cfg.out_url, "priors", overwrite=True)
+    for orphan in commit.removed_temporaries:
+        print(f"[teacher] removed {orphan}, left by an interrupted run")
 
     done: dict[str, ShardInfo] = {}
     todo = []
@@ -258,9 +257,7 @@ def run_teacher(cfg: TeacherConfig, ray_address: str | None = None, executor=Non
     seconds = time.perf_counter() - t0
     # Throughput once the actors hold the model: frames over the busy time per actor.
     steady = frames / (busy / min(cfg.concurrency, max(len(todo), 1))) if busy else 0.0
-    manifest = Manifest(kind="priors", shards=[done[s.name] for s in shards], config=manifest_config,
-                        created=time.strftime("%Y-%m-%dT%H:%M:%S"))
-    write_manifest(cfg.out_url, manifest)
+    commit.commit([done[s.name] for s in shards], manifest_config)
     summary = {"frames": frames, "seconds": seconds, "frames_per_s": frames / seconds if seconds else 0.0,
                "frames_per_s_steady": steady,
                "shards_written": len(todo), "shards_skipped": len(shards) - len(todo),
@@ -275,9 +272,7 @@ def run_teacher(cfg: TeacherConfig, ray_address: str | None = None, executor=Non
 def run_actors(cfg: TeacherConfig, todo: list[ShardInfo], teacher_hash: str, ray_address: str | None) -> list[dict]:
     import ray
 
-    if not ray.is_initialized():
-        ray.init(address=ray_address, runtime_env={"env_vars": tracking.env_for_workers()},
-                 **local_ray_kwargs(ray_address))
+    runtime.start_ray(ray_address)
     items = [{"name": s.name, "num_samples": s.num_samples, "source_sha256": s.sha256} for s in todo]
     ds = ray.data.from_items(items, override_num_blocks=len(items))
     ds = ds.map_batches(

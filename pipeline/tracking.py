@@ -97,8 +97,7 @@ def log_datasets(tracking_uri: str, run_id: str, inputs: list[tuple[str, str]]) 
     from mlflow.data.meta_dataset import MetaDataset
     from mlflow.entities import Dataset, DatasetInput, InputTag
 
-    from pipeline.shards.manifest_hash import manifest_sha256
-    from pipeline.shards.reader import read_manifest
+    from pipeline.shards import manifest_sha256, read_manifest
 
     entries = []
     for url, context in inputs:
@@ -387,17 +386,3 @@ def mlflow_ui_hint(tracking_uri: str) -> str:
     if tracking_uri.startswith("sqlite:///"):
         return f"mlflow ui --backend-store-uri {tracking_uri}   # then open http://127.0.0.1:5000"
     return f"open {redact_text(tracking_uri)} in a browser"
-
-
-def env_for_workers() -> dict[str, str]:
-    """Non-secret env that workers need to reach the same stores."""
-    keys = ["MLFLOW_TRACKING_URI", "MLFLOW_S3_ENDPOINT_URL", "AWS_ENDPOINT_URL", "AWS_ENDPOINT_URL_S3",
-            "AWS_DEFAULT_REGION", "AWS_REGION"]
-    return {k: os.environ[k] for k in keys if k in os.environ}
-
-
-def local_ray_kwargs(address: str | None) -> dict:
-    """``ray.init`` options for a local Ray: the dashboard on loopback. Ray's State API lives
-    in the dashboard; without it Train's placement-group cleaner cannot query the controller
-    and trials stopped by ASHA keep their CPUs (docs/DESIGN.md)."""
-    return {} if address else {"include_dashboard": True, "dashboard_host": "127.0.0.1"}

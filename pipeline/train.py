@@ -29,10 +29,9 @@ from dasp.losses import SelfSupervisedLoss
 from dasp.schedule import make_discriminator_scheduler, make_scheduler
 from dasp.step import build_models, build_optimizers, training_step, unwrap
 from pipeline import checkpoint as ckpt_io
-from pipeline import storage, tracking
+from pipeline import runtime, storage, tracking
 from pipeline.config import JobConfig, dump_yaml, flatten
 from pipeline.session import LocalSession, RaySession, Session
-from pipeline.tracking import local_ray_kwargs
 
 VAL_METRIC = "val_abs_rel_60"
 
@@ -74,7 +73,7 @@ def per_worker_batch(job: JobConfig, world_size: int) -> int:
 def steps_per_epoch(job: JobConfig, world_size: int) -> int:
     if job.train.steps_per_epoch:
         return job.train.steps_per_epoch
-    from pipeline.shards.reader import read_manifest
+    from pipeline.shards import read_manifest
 
     domain, _ = stage_settings(job)
     manifest = read_manifest(job.data.windows_url)
@@ -154,7 +153,7 @@ def train_loop_per_worker(loop_config: dict) -> None:
     run_id = loop_config.get("run_id")
     torch.set_num_threads(job.train.torch_threads)
     os.environ.setdefault("MLFLOW_HTTP_REQUEST_MAX_RETRIES", str(job.tracking.request_retries))
-    from pipeline.shards.reader import prior_train_loader, train_loader
+    from pipeline.shards import prior_train_loader, train_loader
     from pipeline.storage import register_s3_gopen
 
     register_s3_gopen()
@@ -316,7 +315,7 @@ class TrainResult:
 
 
 def _manifest_hashes(job: JobConfig) -> dict[str, str]:
-    from pipeline.shards.manifest_hash import manifest_sha256
+    from pipeline.shards import manifest_sha256
 
     tags = {"windows_manifest_sha256": manifest_sha256(job.data.windows_url)}
     if job.stage == "dasp" and job.data.prior_url:
@@ -407,14 +406,11 @@ def _run_in_process(job: JobConfig, loop_config: dict, run_dir: str):
 
 
 def _run_on_ray(job: JobConfig, loop_config: dict, ray_address: str | None, callbacks=None):
-    import ray
     from ray.train import CheckpointConfig, FailureConfig, RunConfig, ScalingConfig
     from ray.train.torch import TorchConfig, TorchTrainer
 
-    if not ray.is_initialized():
-        ray.init(address=ray_address, runtime_env={"env_vars": tracking.env_for_workers()},
-                 **local_ray_kwargs(ray_address))
-    storage_path, storage_fs = ray_storage(job.train.storage_path)
+    runtime.start_ray(ray_address)
+    storage_path, storage_fs = runtime.ray_storage(job.train.storage_path)
     trainer = TorchTrainer(
         train_loop_per_worker,
         train_loop_config=loop_config,
@@ -437,20 +433,6 @@ def _run_on_ray(job: JobConfig, loop_config: dict, ray_address: str | None, call
         raise result.error
     final = result.checkpoint
     return (final.path if final else None, final.filesystem if final else None), dict(result.metrics or {})
-
-
-def ray_storage(url: str):
-    """pyarrow ignores AWS_ENDPOINT_URL: hand Ray an explicit filesystem for s3:// storage."""
-    if not url.startswith("s3://"):
-        return url, None
-    import pyarrow.fs as pafs
-
-    endpoint = os.environ.get("AWS_ENDPOINT_URL_S3") or os.environ.get("AWS_ENDPOINT_URL")
-    kwargs = {"region": os.environ.get("AWS_DEFAULT_REGION", os.environ.get("AWS_REGION", "us-east-1"))}
-    if endpoint:
-        scheme, _, host = endpoint.partition("://")
-        kwargs.update(endpoint_override=host, scheme=scheme)
-    return url[len("s3://"):], pafs.S3FileSystem(**kwargs)
 
 
 def _finalise(job: JobConfig, run_id: str | None, final) -> str | None:

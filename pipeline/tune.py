@@ -23,6 +23,7 @@ from typing import Any, Literal
 from pydantic import Field, ValidationError, field_validator, model_validator
 
 from dasp.config import StrictModel
+from pipeline import runtime
 from pipeline.config import (
     ConfigError,
     JobConfig,
@@ -425,18 +426,6 @@ def search_dir(cfg: TuneConfig) -> str:
     return f"{root}/{cfg.name}"
 
 
-def _init_ray(address: str | None) -> None:
-    import ray
-
-    from pipeline import tracking
-
-    if ray.is_initialized():
-        return
-    # The dashboard is needed locally: without it, trials that ASHA stopped keep their CPUs.
-    kwargs = {} if address else {"include_dashboard": True, "dashboard_host": "127.0.0.1"}
-    ray.init(address=address, runtime_env={"env_vars": tracking.env_for_workers()}, **kwargs)
-
-
 def _concurrency(cfg: TuneConfig) -> int:
     import ray
 
@@ -473,11 +462,11 @@ def run_tune(cfg: TuneConfig, resume: bool = False, ray_address: str | None = No
     from ray.tune.schedulers import ASHAScheduler
 
     from pipeline import tracking
-    from pipeline.train import ray_storage, steps_per_epoch, total_steps
+    from pipeline.train import steps_per_epoch, total_steps
 
     job = check_against_job(cfg)  # fail before Ray starts
     folder = search_dir(cfg)
-    storage, storage_fs = ray_storage(folder.rsplit("/", 1)[0])
+    storage, storage_fs = runtime.ray_storage(folder.rsplit("/", 1)[0])
     trials_storage = f"{folder}/trials"
     base = job.model_dump(mode="json")
     world = cfg.workers_per_trial
@@ -498,7 +487,7 @@ def run_tune(cfg: TuneConfig, resume: bool = False, ray_address: str | None = No
                                   f"{job.stage} over {', '.join(cfg.space)}; every trial is a child run.") as parent:
         parent_run_id = parent.run_id
         parent.text(dump_yaml(cfg), "tune.yaml")
-        _init_ray(ray_address)
+        runtime.start_ray(ray_address)
         concurrency = _concurrency(cfg)
         spec = {"tune": cfg.model_dump(mode="json"), "base": base, "trials_storage": trials_storage,
                 "parent_run_id": parent_run_id}

@@ -118,7 +118,7 @@ def _write_preview(synthetic, cfg, path: str) -> None:
 
 
 def run_inspect(args) -> int:
-    from pipeline.shards.reader import DatasetError, read_manifest
+    from pipeline.shards import DatasetError, read_manifest
 
     try:
         manifest = read_manifest(args.url)
@@ -148,7 +148,7 @@ def run_inspect(args) -> int:
 def pick_samples(dataset_url: str, manifest, n: int, seed: int = 0) -> list[dict[str, Any]]:
     """Raw samples at ``n`` random positions, reading only the shards (and shard heads)
     that hold them."""
-    from pipeline.shards.reader import iter_tar_samples, select_shards
+    from pipeline.shards import iter_tar_samples, select_shards
 
     selected = select_shards(dataset_url, manifest)
     total = sum(s.num_samples for _, s in selected)
@@ -177,7 +177,7 @@ def _viz():
 
 def contact_sheet_of(dataset_url: str, manifest, n: int, seed: int = 0) -> np.ndarray:
     """One row per sample: its frames (and colourised depth) or its prior frames."""
-    from pipeline.shards.reader import ReaderConfig, decode_prior, decode_window
+    from pipeline.shards import ReaderConfig, decode_prior, decode_window
 
     contact_sheet, colorize_depth = _viz()
     cfg = ReaderConfig()
@@ -231,7 +231,7 @@ def _fallback_sheet(rows, labels=None, pad: int = 2) -> np.ndarray:
 
 
 def run_verify(args) -> int:
-    from pipeline.shards.reader import DatasetError, read_manifest, verify_dataset
+    from pipeline.shards import DatasetError, read_manifest, verify_dataset
 
     try:
         manifest = read_manifest(args.url)

@@ -1,6 +1,9 @@
 """WebDataset shards on any fsspec URL: the data contract, the writer and the readers.
 
-See docs/DESIGN.md ("The data contract") and docs/INTERFACES.md. Import from here::
+See docs/DESIGN.md ("The data contract") and docs/INTERFACES.md. One module per concern:
+``schema`` (the contract), ``writer`` (the commit protocol), ``manifest`` (reading, selecting,
+verifying), ``decode`` (bytes to tensors), ``loaders`` (training and evaluation streams),
+``reader_config`` (the reader's settings, no torch). Import from here::
 
     from pipeline.shards import ShardWriter, read_manifest, train_loader, eval_loader
 """
@@ -8,36 +11,37 @@ See docs/DESIGN.md ("The data contract") and docs/INTERFACES.md. Import from her
 # Where each public name lives; imported on first use (PEP 562), so that importing the config
 # model alone pulls in no torch, webdataset or PIL.
 _HOME = {
-    "DatasetError": "pipeline.shards.reader",
-    "EvalLoader": "pipeline.shards.reader",
-    "MANIFEST_NAME": "pipeline.shards.writer",
+    "DatasetError": "pipeline.shards.manifest",
+    "EvalLoader": "pipeline.shards.loaders",
+    "MANIFEST_NAME": "pipeline.shards.schema",
     "Manifest": "pipeline.shards.schema",
-    "ManifestNotFound": "pipeline.shards.reader",
+    "ManifestNotFound": "pipeline.shards.manifest",
     "PriorMeta": "pipeline.shards.schema",
     "ReaderConfig": "pipeline.shards.reader_config",
     "SCHEMA_VERSION": "pipeline.shards.schema",
     "ShardError": "pipeline.shards.schema",
     "ShardInfo": "pipeline.shards.schema",
     "ShardWriter": "pipeline.shards.writer",
-    "SkipCounter": "pipeline.shards.reader",
-    "SkipLimitExceeded": "pipeline.shards.reader",
-    "TrainLoader": "pipeline.shards.reader",
+    "SkipCounter": "pipeline.shards.loaders",
+    "SkipLimitExceeded": "pipeline.shards.loaders",
+    "TrainLoader": "pipeline.shards.loaders",
     "WindowMeta": "pipeline.shards.schema",
-    "decode_prior": "pipeline.shards.reader",
-    "decode_window": "pipeline.shards.reader",
+    "decode_prior": "pipeline.shards.decode",
+    "decode_window": "pipeline.shards.decode",
     "encode_sample": "pipeline.shards.writer",
-    "eval_loader": "pipeline.shards.reader",
-    "iter_samples": "pipeline.shards.reader",
-    "iter_tar_samples": "pipeline.shards.reader",
-    "manifest_url": "pipeline.shards.reader",
-    "prior_train_loader": "pipeline.shards.reader",
-    "read_manifest": "pipeline.shards.reader",
-    "select_shards": "pipeline.shards.reader",
-    "sha256_of": "pipeline.shards.reader",
-    "train_loader": "pipeline.shards.reader",
+    "eval_loader": "pipeline.shards.loaders",
+    "iter_samples": "pipeline.shards.loaders",
+    "iter_tar_samples": "pipeline.shards.decode",
+    "manifest_sha256": "pipeline.shards.manifest",
+    "manifest_url": "pipeline.shards.manifest",
+    "prior_train_loader": "pipeline.shards.loaders",
+    "read_manifest": "pipeline.shards.manifest",
+    "select_shards": "pipeline.shards.manifest",
+    "sha256_of": "pipeline.shards.manifest",
+    "train_loader": "pipeline.shards.loaders",
     "validate_prior_sample": "pipeline.shards.schema",
     "validate_window_sample": "pipeline.shards.schema",
-    "verify_dataset": "pipeline.shards.reader",
+    "verify_dataset": "pipeline.shards.manifest",
     "write_manifest": "pipeline.shards.writer",
     "write_shard": "pipeline.shards.writer",
 }
@@ -64,6 +68,7 @@ __all__ = [
     "eval_loader",
     "iter_samples",
     "iter_tar_samples",
+    "manifest_sha256",
     "manifest_url",
     "prior_train_loader",
     "read_manifest",

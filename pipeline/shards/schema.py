@@ -15,6 +15,7 @@ from typing import Any, Literal, Optional
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 SCHEMA_VERSION = 1
+MANIFEST_NAME = "manifest.json"  # written last: a dataset without it is incomplete
 SUPPORTED_SCHEMA_VERSIONS = (1,)
 
 SPLITS = ("train", "val", "test")

@@ -1,17 +1,23 @@
 """Writing WebDataset tar shards and the manifest to any fsspec URL.
 
-Commit protocol (docs/DESIGN.md, "The data contract"):
+The commit protocol (docs/DESIGN.md, "The data contract"), one implementation,
+:class:`DatasetCommit`, used by :class:`ShardWriter` (the synthetic writer), the converters'
+``convert_to_shards`` and the teacher job:
 
-1. Each shard is written through :func:`pipeline.storage.atomic_writer`: a local shard is
+1. Before any work: the destination must accept writes, and temporaries left by a killed
+   writer are removed.
+2. Each shard is written through :func:`pipeline.storage.atomic_writer`: a local shard is
    written under a hidden temporary name and renamed when complete; an S3 shard appears only
    when its upload completes. Its sha256 and byte count are computed while it is written.
-2. ``manifest.json`` is written LAST, atomically, listing every shard. Readers trust only
+3. ``manifest.json`` is written LAST, atomically, listing every shard. Readers trust only
    the manifest, so a dataset whose writer failed (no manifest) is never read.
-3. A dataset that already has a manifest is refused unless ``overwrite=True``. With
+4. A dataset that already has a manifest is refused unless ``overwrite=True``. With
    overwrite, the old manifest is removed FIRST (so no reader trusts a half-replaced
-   dataset), new shards replace old ones as each completes, and shards of the old manifest
-   that the new one does not list are deleted only after the new manifest is written.
-4. An exception inside ``with ShardWriter(...)`` aborts the open shards and writes no
+   dataset), and new shards replace old ones as each completes.
+5. After the manifest is written, every ``.tar`` in the folder that it does not list (old
+   shards, shards of a killed run), and the files named after them, are removed: a dataset
+   folder belongs to its dataset.
+6. An exception inside ``with ShardWriter(...)`` aborts the open shards and writes no
    manifest.
 """
 
@@ -31,6 +37,7 @@ from pipeline import storage
 from pipeline.shards.schema import (
     DOMAINS,
     KINDS,
+    MANIFEST_NAME,
     SCHEMA_VERSION,
     SPLITS,
     Manifest,
@@ -43,8 +50,6 @@ from pipeline.shards.schema import (
 )
 
 log = logging.getLogger(__name__)
-
-MANIFEST_NAME = "manifest.json"
 
 
 class _HashingWriter(io.RawIOBase):
@@ -180,6 +185,51 @@ def _now() -> str:
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
 
 
+class DatasetCommit:
+    """The commit protocol of one dataset folder (steps 1, 4 and 5 of the module docstring).
+
+    ``DatasetCommit(dataset_url, kind, overwrite)`` checks the destination, removes left
+    temporaries and, if a manifest is there, refuses or (``overwrite``) removes it.
+    ``commit(shards, config)`` writes the manifest and removes the shards it does not list."""
+
+    def __init__(self, dataset_url: str, kind: str, overwrite: bool = False):
+        if kind not in KINDS:
+            raise ValueError(f"kind must be one of {KINDS}, not {kind!r}")
+        self.dataset_url = str(dataset_url).rstrip("/") or str(dataset_url)
+        self.kind = kind
+        self.manifest_url = storage.join(self.dataset_url, MANIFEST_NAME)
+        storage.check_writable(self.dataset_url)  # a refusing destination fails before any work
+        self.removed_temporaries = storage.remove_temporaries(self.dataset_url)  # of a killed writer
+        if storage.exists(self.manifest_url):
+            if not overwrite:
+                raise FileExistsError(
+                    f"a dataset already exists at {self.dataset_url} (it has {MANIFEST_NAME}); "
+                    "pass overwrite=True (--overwrite on the command line) to replace it"
+                )
+            # Remove the commit first: from now on no reader trusts this folder until the
+            # new manifest is written.
+            storage.remove(self.manifest_url)
+            log.info("overwriting dataset at %s: old manifest removed", self.dataset_url)
+
+    def shard_url(self, name: str) -> str:
+        return storage.join(self.dataset_url, name)
+
+    def commit(self, shards: Iterable[ShardInfo], config: dict[str, Any]) -> Manifest:
+        """Write the manifest (shards in split, domain, name order), then remove orphans."""
+        order = {s: i for i, s in enumerate(SPLITS)}
+        listed = sorted(shards, key=lambda s: (order.get(s.split, 9), s.domain, s.name))
+        manifest = Manifest(schema_version=SCHEMA_VERSION, kind=self.kind,  # type: ignore[arg-type]
+                            shards=listed, config=dict(config), created=_now())
+        write_manifest(self.dataset_url, manifest)
+        keep = {s.name for s in listed}
+        entries = [storage.basename(u) for u in storage.list_urls(self.dataset_url)]
+        orphans = {e for e in entries if e.endswith(".tar") and e not in keep}
+        for entry in entries:
+            if any(entry == o or entry.startswith(o + ".") for o in orphans):
+                storage.remove(storage.join(self.dataset_url, entry))
+        return manifest
+
+
 class ShardWriter:
     """Write a dataset of window or prior samples as shards plus a manifest.
 
@@ -201,8 +251,6 @@ class ShardWriter:
         overwrite: bool = False,
         shard_prefix: Optional[str] = None,
     ):
-        if kind not in KINDS:
-            raise ValueError(f"kind must be one of {KINDS}, not {kind!r}")
         if max_samples_per_shard < 1:
             raise ValueError("max_samples_per_shard must be >= 1")
         self.dataset_url = str(dataset_url).rstrip("/") or str(dataset_url)
@@ -211,31 +259,13 @@ class ShardWriter:
         self.max_samples = max_samples_per_shard
         self.max_bytes = max_bytes
         self.shard_prefix = shard_prefix or ""
-        self.manifest_url = storage.join(self.dataset_url, MANIFEST_NAME)
         self._open: dict[tuple[str, str], _OpenShard] = {}
         self._next_index: dict[tuple[str, str], int] = {}
         self._done: list[ShardInfo] = []
         self._keys: set[str] = set()
         self._closed = False
-        self._old_shards: list[str] = []
-
-        storage.check_writable(self.dataset_url)  # a refusing destination fails before any work
-        storage.remove_temporaries(self.dataset_url)  # left by a writer that was killed
-        if storage.exists(self.manifest_url):
-            if not overwrite:
-                raise FileExistsError(
-                    f"a dataset already exists at {self.dataset_url} (it has {MANIFEST_NAME}); "
-                    "pass overwrite=True (--overwrite on the command line) to replace it"
-                )
-            try:
-                old = json.loads(storage.read_bytes(self.manifest_url))
-                self._old_shards = [s["name"] for s in old.get("shards", [])]
-            except Exception as err:  # noqa: BLE001 - an unreadable old manifest is replaced anyway
-                log.warning("old manifest at %s is unreadable (%s); replacing it", self.manifest_url, err)
-            # Remove the commit first: from now on no reader trusts this folder until the
-            # new manifest is written.
-            storage.remove(self.manifest_url)
-            log.info("overwriting dataset at %s: old manifest removed", self.dataset_url)
+        self._commit = DatasetCommit(self.dataset_url, kind, overwrite)
+        self.manifest_url = self._commit.manifest_url
 
     # -- writing --------------------------------------------------------------------------
     def _shard_for(self, split: str, domain: str) -> _OpenShard:
@@ -245,7 +275,7 @@ class ShardWriter:
             index = self._next_index.get(sk, 0)
             self._next_index[sk] = index + 1
             name = f"{self.shard_prefix}{split}-{domain}-{index:06d}.tar"
-            shard = _OpenShard(storage.join(self.dataset_url, name), name, split, domain)
+            shard = _OpenShard(self._commit.shard_url(name), name, split, domain)
             self._open[sk] = shard
         return shard
 
@@ -290,20 +320,7 @@ class ShardWriter:
             self.abort(exc)
             raise
         self._closed = True
-        order = {s: i for i, s in enumerate(SPLITS)}
-        shards = sorted(self._done, key=lambda s: (order.get(s.split, 9), s.domain, s.name))
-        manifest = Manifest(
-            schema_version=SCHEMA_VERSION,
-            kind=self.kind,  # type: ignore[arg-type]
-            shards=shards,
-            config=self.config,
-            created=_now(),
-        )
-        write_manifest(self.dataset_url, manifest)
-        keep = {s.name for s in shards}
-        for name in self._old_shards:
-            if name not in keep:
-                storage.remove(storage.join(self.dataset_url, name))
+        manifest = self._commit.commit(self._done, self.config)
         return manifest
 
     def abort(self, exc: Optional[BaseException] = None) -> None:

@@ -28,6 +28,8 @@ from typing import Any, Literal
 import cv2
 import numpy as np
 
+from pipeline import runtime
+
 SCHEMA_VERSION = 1
 
 VerticalCrop = Literal["center", "top", "bottom"]
@@ -308,10 +310,7 @@ def run_units(
         raise ValueError(f"unknown parallel mode {parallel!r}")
     import ray
 
-    started = False
-    if not ray.is_initialized():
-        ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=False)
-        started = True
+    started = runtime.start_ray(num_cpus=num_cpus, dashboard=False, quiet=True)
     try:
         remote_fn = ray.remote(num_cpus=1)(fn)
         pending: list[Any] = []
@@ -359,36 +358,13 @@ def convert_to_shards(
 ) -> dict[str, int]:
     """Convert every unit (``unit.split``, ``unit.domain``) in its own task; each task
     writes its own shard ``<split>-<domain>-NNNNNN.tar`` (numbered here, in plan order).
-    The driver writes ``manifest.json`` last, once every task has succeeded, with the
-    same overwrite protocol as ``ShardWriter``: an existing dataset is refused unless
-    ``overwrite``; with it the old manifest is removed first and its shards that the new
-    manifest does not list are deleted after the new one is written. Returns the number
+    The driver commits the dataset with :class:`pipeline.shards.writer.DatasetCommit` once
+    every task has succeeded: an existing dataset is refused unless ``overwrite``, the
+    manifest is written last, and shards it does not list are removed. Returns the number
     of samples per ``<split>-<domain>``."""
-    import datetime as dt
-    import json
+    from pipeline.shards.writer import DatasetCommit
 
-    from pipeline import storage
-    from pipeline.shards.schema import SCHEMA_VERSION as SHARD_SCHEMA
-    from pipeline.shards.schema import SPLITS, Manifest
-    from pipeline.shards.writer import MANIFEST_NAME, write_manifest
-
-    out_url = str(out_url).rstrip("/") or str(out_url)
-    storage.check_writable(out_url)  # a refusing destination fails before any conversion
-    storage.remove_temporaries(out_url)  # left by a conversion that was killed
-    manifest_url = storage.join(out_url, MANIFEST_NAME)
-    old_shards: list[str] = []
-    if storage.exists(manifest_url):
-        if not overwrite:
-            raise FileExistsError(
-                f"a dataset already exists at {out_url} (it has {MANIFEST_NAME}); "
-                "pass overwrite=True (--overwrite on the command line) to replace it"
-            )
-        try:
-            old_shards = [s["name"] for s in json.loads(storage.read_bytes(manifest_url))["shards"]]
-        except (ValueError, KeyError, TypeError):
-            old_shards = []
-        storage.remove(manifest_url)
-
+    commit = DatasetCommit(out_url, "windows", overwrite)
     tasks = []
     index: dict[tuple[str, str], int] = {}
     for unit in units:
@@ -396,27 +372,10 @@ def convert_to_shards(
         n = index.get(sk, 0)
         index[sk] = n + 1
         name = f"{unit.split}-{unit.domain}-{n:06d}.tar"
-        tasks.append(ShardTask(unit, convert, storage.join(out_url, name), unit.split, unit.domain))
+        tasks.append(ShardTask(unit, convert, commit.shard_url(name), unit.split, unit.domain))
 
     infos = [info for info in run_units(run_shard_task, tasks, parallel, num_cpus, max_in_flight) if info]
-    order = {s: i for i, s in enumerate(SPLITS)}
-    infos.sort(key=lambda s: (order.get(s.split, 9), s.domain, s.name))
-    manifest = Manifest(
-        schema_version=SHARD_SCHEMA,
-        kind="windows",
-        shards=infos,
-        config=config,
-        created=dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
-    )
-    written = {s.name for s in infos}
-    for task in tasks:
-        name = storage.basename(task.url)
-        if name not in written:
-            storage.remove(task.url)
-    write_manifest(out_url, manifest)
-    for name in old_shards:
-        if name not in written:
-            storage.remove(storage.join(out_url, name))
+    commit.commit(infos, config)
     counts: dict[str, int] = {}
     for s in infos:
         counts[f"{s.split}-{s.domain}"] = counts.get(f"{s.split}-{s.domain}", 0) + s.num_samples

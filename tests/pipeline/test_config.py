@@ -22,5 +22,5 @@ def test_shards_package_names_resolve_lazily():
 
     assert {name: getattr(shards, name).__module__.rsplit(".", 1)[-1] for name in
             ("ReaderConfig", "ShardWriter", "read_manifest", "Manifest")} == {
-        "ReaderConfig": "reader_config", "ShardWriter": "writer", "read_manifest": "reader", "Manifest": "schema"}
+        "ReaderConfig": "reader_config", "ShardWriter": "writer", "read_manifest": "manifest", "Manifest": "schema"}
     assert all(getattr(shards, name) is not None for name in shards.__all__)  # every public name resolves

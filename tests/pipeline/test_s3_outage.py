@@ -6,7 +6,7 @@ import time
 
 import pytest
 
-from pipeline.shards.reader import eval_loader, read_manifest
+from pipeline.shards import eval_loader, read_manifest
 from pipeline.shards.schema import ShardError
 from tests.fixtures.s3 import FlakyProxy
 from tests.pipeline.conftest import tiny_synthetic_config

@@ -7,6 +7,7 @@ import hashlib
 import io
 import json
 import tarfile
+from datetime import datetime
 
 import numpy as np
 import pytest
@@ -138,6 +139,20 @@ def test_rerun_refuses_without_overwrite_and_overwrite_replaces(s3_bucket):
     left = sorted(storage.basename(u) for u in storage.list_urls(url))
     assert left == ["manifest.json", "train-night-000000.tar", "train-night-000001.tar"]
     assert verify_dataset(url) == []
+
+
+def test_commit_removes_shards_of_a_killed_run_and_keeps_other_files(tmp_path):
+    """No manifest, but shards of an interrupted writer and their sidecars: the commit removes
+    every .tar it does not list (and files named after them); other files stay."""
+    url = str(tmp_path / "ds")
+    (tmp_path / "ds").mkdir()
+    for name in ("train-night-000007.tar", "train-night-000007.tar.info.json", "README.txt"):
+        (tmp_path / "ds" / name).write_bytes(b"x")
+    write_windows(url, n_train=4, n_test=0, per_shard=4)
+    m = read_manifest(url)
+    assert sorted(p.name for p in (tmp_path / "ds").iterdir()) == [
+        "README.txt", "manifest.json", *[s.name for s in m.shards]]
+    assert datetime.fromisoformat(m.created).tzinfo is not None
 
 
 def test_failed_writer_leaves_no_manifest_and_reader_refuses(s3_bucket, tmp_path):

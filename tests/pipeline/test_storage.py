@@ -27,6 +27,19 @@ def test_s3_options_come_from_the_environment(monkeypatch):
     assert "key" not in opts and "secret" not in opts  # credentials stay in botocore's chain
 
 
+def test_changes_by_another_client_are_seen_at_once(s3_bucket, s3_server):
+    """A deletion or a write by another process is seen by the next exists/list: no listings
+    cache (a teacher re-run once trusted a manifest that another client had deleted)."""
+    storage.atomic_write_bytes(f"{s3_bucket}/d/a.bin", b"a")
+    assert storage.exists(f"{s3_bucket}/d/a.bin")
+    assert [storage.basename(u) for u in storage.list_urls(f"{s3_bucket}/d")] == ["a.bin"]
+    bucket = s3_bucket[len("s3://"):]
+    s3_server.client().delete_object(Bucket=bucket, Key="d/a.bin")
+    s3_server.client().put_object(Bucket=bucket, Key="d/b.bin", Body=b"b")
+    assert not storage.exists(f"{s3_bucket}/d/a.bin")
+    assert [storage.basename(u) for u in storage.list_urls(f"{s3_bucket}/d")] == ["b.bin"]
+
+
 def test_join_and_basename():
     assert storage.join("s3://b/x/", "y", "z.tar") == "s3://b/x/y/z.tar"
     assert storage.join("/tmp/a", "b") == "/tmp/a/b"

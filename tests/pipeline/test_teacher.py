@@ -2,13 +2,14 @@
 
 import io
 import os
+from datetime import datetime
 
 import numpy as np
 import pytest
 import torch
 
 from pipeline import storage
-from pipeline.shards.reader import ReaderConfig, decode_window, iter_tar_samples, read_manifest
+from pipeline.shards import ReaderConfig, decode_window, iter_tar_samples, read_manifest
 from pipeline.teacher import TeacherConfig, load_teacher, run_teacher, teacher_sha256
 from tests.pipeline.conftest import tiny_synthetic_config
 
@@ -133,6 +134,9 @@ def test_killed_teacher_job_rerun_writes_only_the_missing_shards(random_teacher,
     complete = {p.name.removesuffix(".info.json") for p in out.glob("*.tar.info.json")}
     kept = {name: (out / name).stat().st_mtime_ns for name in complete}
     assert 1 <= len(complete) < len(day)
+    # A shard no source shard maps to (an earlier run over another source) is an orphan.
+    (out / "train-day-000999.tar").write_bytes(b"stale")
+    (out / "train-day-000999.tar.info.json").write_text("{}")
 
     again = run_teacher(TeacherConfig(windows_url=str(windows), checkpoint=random_teacher, out_url=str(out),
                                       executor="local", batch_size=3, tracking={"enabled": False}))
@@ -141,3 +145,5 @@ def test_killed_teacher_job_rerun_writes_only_the_missing_shards(random_teacher,
     priors = read_manifest(str(out))
     assert [s.name for s in priors.shards] == [s.name for s in day]
     assert not [p.name for p in out.iterdir() if ".tmp-" in p.name]  # no half-written file left
+    assert not list(out.glob("train-day-000999*"))  # the commit removed the orphan and its sidecar
+    assert datetime.fromisoformat(priors.created).tzinfo is not None  # the one `created` format

@@ -12,7 +12,7 @@ import pytest
 
 from pipeline import tracking
 from pipeline.config import load_job_config
-from pipeline.shards.manifest_hash import manifest_sha256
+from pipeline.shards import manifest_sha256
 
 pytestmark = pytest.mark.timeout(300)
 

@@ -12,7 +12,7 @@ from dasp.schedule import lr_at
 from pipeline import checkpoint as ckpt_io
 from pipeline.config import EvalConfig, load_job_config
 from pipeline.evaluate import evaluate_predictions
-from pipeline.shards.reader import eval_loader, read_manifest
+from pipeline.shards import eval_loader, read_manifest
 from tests.pipeline.conftest import tiny_synthetic_config
 
 pytestmark = pytest.mark.timeout(900)
