@@ -31,6 +31,7 @@ from pipeline.config import TrackingConfig, absolute_url, load_config
 from pipeline.shards.decode import decode_window, iter_tar_samples
 from pipeline.shards.manifest import manifest_sha256, manifest_url, read_manifest
 from pipeline.shards.reader_config import ReaderConfig
+from pipeline.shards.samples import prior_sample
 from pipeline.shards.schema import ShardInfo
 from pipeline.shards.writer import DatasetCommit, write_shard
 
@@ -161,12 +162,8 @@ def process_shard(cfg: TeacherConfig, predictor, name: str, expected: int, sourc
             priors = predict_window_priors(predictor, stack)
             frames_done += priors.shape[0] * priors.shape[1]
             for d, prior in zip(pending, priors, strict=False):
-                yield {
-                    "__key__": d["key"],
-                    "json": {"schema_version": 1, "teacher_sha256": teacher_hash, "source_shard": name,
-                             "frame_ids": d["meta"]["frame_ids"]},
-                    "prior.npy": prior,
-                }
+                yield prior_sample(key=d["key"], teacher_sha256=teacher_hash, source_shard=name,
+                                   frame_ids=d["meta"]["frame_ids"], prior=prior)
             pending.clear()
 
         per_batch = max(1, cfg.batch_size // 3)

@@ -34,6 +34,7 @@ import numpy as np
 import webdataset as wds
 
 from pipeline import storage
+from pipeline.shards.samples import npy_bytes
 from pipeline.shards.schema import (
     DOMAINS,
     KINDS,
@@ -88,9 +89,7 @@ def encode_sample(sample: dict[str, Any]) -> dict[str, Any]:
         if isinstance(value, (bytes, bytearray, memoryview)):
             out[name] = bytes(value)
         elif isinstance(value, np.ndarray):
-            buf = io.BytesIO()
-            np.save(buf, value, allow_pickle=False)
-            out[name] = buf.getvalue()
+            out[name] = npy_bytes(value)
         elif isinstance(value, (dict, list)):
             out[name] = json.dumps(value, sort_keys=True).encode("utf-8")
         elif isinstance(value, str):

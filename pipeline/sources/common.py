@@ -30,8 +30,6 @@ import numpy as np
 
 from pipeline import runtime
 
-SCHEMA_VERSION = 1
-
 VerticalCrop = Literal["center", "top", "bottom"]
 
 
@@ -173,12 +171,6 @@ def decode_png(data: bytes) -> np.ndarray:
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
-def encode_npy(array: np.ndarray) -> bytes:
-    buf = io.BytesIO()
-    np.save(buf, array, allow_pickle=False)
-    return buf.getvalue()
-
-
 def decode_npy(data: bytes) -> np.ndarray:
     return np.load(io.BytesIO(data), allow_pickle=False)
 
@@ -213,37 +205,15 @@ def make_sample(
     depth: np.ndarray | None = None,
     poses: Sequence[np.ndarray] | None = None,
 ) -> dict:
-    """The window sample of ``docs/INTERFACES.md``; its key is
-    ``<dataset>/<sequence>/<timestamp of frame 0>``. ``poses`` (camera-to-world 4x4 per frame,
-    metres) are stored when the source has them: GT ego-motion for ``loss.lambda_velocity``."""
-    frame_ids = list(frame_ids)
-    if len(images) != len(frame_ids) or len(timestamps) != len(frame_ids):
+    """A window sample of RGB ``images`` (encoded as PNG) by :func:`pipeline.shards.samples.window_sample`."""
+    from pipeline.shards.samples import window_sample
+
+    if len(images) != len(list(frame_ids)):
         raise ValueError("one image and one timestamp per frame id")
-    h, w = images[0].shape[:2]
-    centre = frame_ids.index(0)
-    sample = {
-        "__key__": f"{dataset}/{sequence}/{timestamps[centre]}",
-        "json": {
-            "schema_version": SCHEMA_VERSION,
-            "dataset": dataset,
-            "split": split,
-            "domain": domain,
-            "sequence": sequence,
-            "frame_ids": frame_ids,
-            "timestamps": [int(t) for t in timestamps],
-            "K": np.asarray(K, dtype=np.float64)[:3, :3].tolist(),
-            "image_size": [int(h), int(w)],
-        },
-    }
-    if poses is not None:
-        if len(poses) != len(frame_ids):
-            raise ValueError("one pose per frame id")
-        sample["json"]["poses"] = [np.round(np.asarray(p, dtype=np.float64), 6).tolist() for p in poses]
-    for fid, img in zip(frame_ids, images, strict=True):
-        sample[f"frame{fid}.png"] = encode_png(img, sample["__key__"])
-    if depth is not None:
-        sample["depth.npy"] = encode_npy(np.asarray(depth, dtype=np.float32))
-    return sample
+    key = f"{dataset}/{sequence}/{timestamps[list(frame_ids).index(0)]}"
+    return window_sample(dataset=dataset, sequence=sequence, split=split, domain=domain, frame_ids=frame_ids,
+                         timestamps=timestamps, K=K, image_size=images[0].shape[:2],
+                         frames=[encode_png(img, key) for img in images], depth=depth, poses=poses)
 
 
 # ----------------------------------------------------------------------------- projection

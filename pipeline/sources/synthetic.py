@@ -18,7 +18,6 @@ Conventions:
 
 from __future__ import annotations
 
-import io
 import math
 import time
 from collections.abc import Iterator
@@ -30,9 +29,9 @@ import numpy as np
 from pydantic import Field, field_validator, model_validator
 
 from dasp.config import StrictModel
+from pipeline.shards.samples import window_sample
 
 DATASET_NAME = "synthetic"
-SCHEMA_VERSION = 1
 
 Split = Literal["train", "val", "test"]
 Domain = Literal["day", "night"]
@@ -1024,12 +1023,6 @@ def _encode(cfg: SyntheticConfig, image: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
-def _npy_bytes(array: np.ndarray) -> bytes:
-    buf = io.BytesIO()
-    np.save(buf, np.ascontiguousarray(array, dtype=np.float32), allow_pickle=False)
-    return buf.getvalue()
-
-
 def _wants_depth(cfg: SyntheticConfig, split: str, include_depth: bool | None) -> bool:
     return (split != "train" or cfg.train_depth) if include_depth is None else include_depth
 
@@ -1052,30 +1045,15 @@ def _windows(cfg: SyntheticConfig, split: str, domain: str, enc: dict) -> Iterat
     ext = "png" if cfg.image_format == "png" else "jpg"
     ids = cfg.frame_ids
     n = len(enc["frames"])
-    K = [[float(x) for x in row] for row in enc["K"]]
+    K = enc["K"]
     for i in range(-ids[0], n - ids[-1], cfg.window_stride):
-        ts = [enc["timestamps_us"][i + k] for k in ids]
-        sample = {
-            "__key__": f"{DATASET_NAME}/{enc['name']}/{enc['timestamps_us'][i]:09d}",
-            "json": {
-                "schema_version": SCHEMA_VERSION,
-                "dataset": DATASET_NAME,
-                "split": split,
-                "domain": domain,
-                "sequence": enc["name"],
-                "frame_ids": list(ids),
-                "timestamps": ts,
-                "K": K,
-                "image_size": [cfg.height, cfg.width],
-                # An extra the contract allows: ground-truth camera-to-world poses, for pose evaluation.
-                "poses": [np.round(enc["poses"][i + k], 6).tolist() for k in ids],
-            },
-        }
-        for k in ids:
-            sample[f"frame{k}.{ext}"] = enc["frames"][i + k]
-        if enc["depths"] is not None:
-            sample["depth.npy"] = _npy_bytes(enc["depths"][i])
-        yield sample
+        yield window_sample(
+            dataset=DATASET_NAME, sequence=enc["name"], split=split, domain=domain, frame_ids=ids,
+            timestamps=[enc["timestamps_us"][i + k] for k in ids], K=K, image_size=(cfg.height, cfg.width),
+            frames=[enc["frames"][i + k] for k in ids], frame_ext=ext,
+            depth=enc["depths"][i] if enc["depths"] is not None else None,
+            # An extra the contract allows: ground-truth camera-to-world poses, for pose evaluation.
+            poses=[enc["poses"][i + k] for k in ids], key_timestamp=f"{enc['timestamps_us'][i]:09d}")
 
 
 def _num_sequences(cfg: SyntheticConfig, split: str, domain: str) -> int:

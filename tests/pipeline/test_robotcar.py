@@ -238,18 +238,11 @@ def test_config_is_strict():
     assert RobotCarConfig(root="x").crop_height == 640
 
 
-def test_ray_parallel_conversion(raw_fixture, tmp_path):
-    """The same conversion as Ray tasks (a real local Ray, 2 CPUs), one task per unit."""
-    import ray
-
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    try:
-        out_ray = str(tmp_path / "ray")
-        out_local = str(tmp_path / "local")
-        cfg = small_cfg(raw_fixture.root, windows_per_task=2, parallel="ray")
-        counts = convert_robotcar(cfg, out_ray)
-    finally:
-        ray.shutdown()
+def test_ray_parallel_conversion(raw_fixture, tmp_path, ray_local):
+    """The same conversion as Ray tasks (the session's real local Ray), one task per unit."""
+    out_ray = str(tmp_path / "ray")
+    out_local = str(tmp_path / "local")
+    counts = convert_robotcar(small_cfg(raw_fixture.root, windows_per_task=2, parallel="ray"), out_ray)
     convert_robotcar(small_cfg(raw_fixture.root, windows_per_task=2), out_local)
     assert counts == {"train-night": 5, "test-night": 2}
     assert len(read_manifest(out_ray).shards) == 4  # 3 train units (2+2+1), 1 test unit

@@ -529,3 +529,38 @@ def test_malformed_poses_name_the_shard_key_and_field(tmp_path):
     with pytest.raises(ShardError, match="poses") as err:
         _eval_all(url)
     assert shard in str(err.value) and bad["__key__"] in str(err.value)
+
+
+def test_sample_builders_satisfy_the_contract_and_round_trip(tmp_path):
+    """window_sample and prior_sample (the one builder of each kind) write shards the reader
+    decodes back to the values given."""
+    from pipeline.shards.samples import prior_sample, window_sample
+    from pipeline.sources.common import encode_png
+
+    rng = np.random.default_rng(0)
+    images = [rng.integers(0, 255, (H, W, 3), dtype=np.uint8) for _ in FRAME_IDS]
+    depth = rng.uniform(1, 50, (H, W)).astype(np.float32)
+    poses = [np.eye(4) for _ in FRAME_IDS]
+    poses[2][0, 3] = 0.5
+    sample = window_sample(dataset="ds", sequence="s0", split="train", domain="night", frame_ids=FRAME_IDS,
+                           timestamps=[10, 20, 30], K=np.diag([20.0, 20.0, 1.0]), image_size=(H, W),
+                           frames=[encode_png(im) for im in images], depth=depth, poses=poses)
+    assert sample["__key__"] == "ds/s0/20"  # the timestamp of frame 0
+    url = str(tmp_path / "w")
+    with ShardWriter(url, "windows", {}) as w:
+        w.write(sample, "train", "night")
+    (got,) = list(iter_samples(url, decode=True))
+    np.testing.assert_array_equal((got["frames"] * 255).round().byte().permute(0, 2, 3, 1).numpy(), np.stack(images))
+    np.testing.assert_array_equal(got["depth"][0].numpy(), depth)
+    assert got["pose_gt"][2, 0, 3].item() == pytest.approx(-0.5)  # T_t->s of a camera 0.5 m to the right
+    with pytest.raises(ValueError, match="one frame and one timestamp"):
+        window_sample(dataset="ds", sequence="s0", split="train", domain="night", frame_ids=FRAME_IDS,
+                      timestamps=[1], K=np.eye(3), image_size=(H, W), frames=[b""] * 3)
+
+    prior = rng.uniform(1, 50, (3, H, W))
+    url = str(tmp_path / "p")
+    with ShardWriter(url, "priors", {}) as w:
+        w.write(prior_sample(key="ds/s0/20", teacher_sha256="0" * 64, source_shard="train-night-000000.tar",
+                             frame_ids=FRAME_IDS, prior=prior), "train", "night")
+    (got,) = list(iter_samples(url, decode=True))
+    np.testing.assert_allclose(got["prior"][:, 0].numpy(), prior.astype(np.float16).astype(np.float32))
