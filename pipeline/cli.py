@@ -17,6 +17,7 @@ COMMAND_MODULES = [
     "pipeline.commands.tune",
     "pipeline.commands.submit",
     "pipeline.commands.study",
+    "pipeline.commands.config",
 ]
 
 

@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import Field, ValidationError
+from pydantic import BaseModel, Field, ValidationError
 
 from dasp.config import MethodConfig, StrictModel
 from pipeline.shards.reader_config import ReaderConfig
@@ -208,6 +208,27 @@ def load_config(
         raise ConfigError(format_validation_error(err, source)) from None
 
 
+def config_relative(path: str | None, folder: str | os.PathLike) -> str | None:
+    """A path named inside a config file (a search's or a study's ``base``): URLs and absolute
+    paths as they are; a relative path against ``folder``, the folder of the file naming it."""
+    if not path or "://" in str(path) or os.path.isabs(path):
+        return path
+    return str((Path(folder) / path).resolve())
+
+
+def derive_job(base: str | os.PathLike | dict | None, *layers: dict, where: str) -> JobConfig:
+    """The one way to derive a job config: ``base`` (a YAML file, already resolved with
+    :func:`config_relative`, or a dict) deep-updated by each layer in order, then validated.
+    A validation error becomes a :class:`ConfigError` naming ``where`` and the fields."""
+    data = dict(base) if isinstance(base, dict) else (load_yaml(base) if base else {})
+    for layer in layers:
+        data = deep_update(data, layer or {})
+    try:
+        return JobConfig.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(format_validation_error(err, where)) from None
+
+
 def load_job_config(path=None, overrides=None, extra=None) -> JobConfig:
     """The training job config from a YAML file and overrides."""
     return load_config(JobConfig, path, overrides, extra)
@@ -227,3 +248,33 @@ def flatten(d: dict, prefix: str = "") -> dict[str, Any]:
         else:
             out[key] = v
     return out
+
+
+def commented_defaults(model: type[BaseModel], instance: BaseModel | None = None, indent: int = 0) -> str:
+    """Every key of ``model`` with its default, each under its description as a comment: the
+    YAML ``dasp config defaults KIND`` prints (md4all's commented default config, generated
+    from the tree instead of kept by hand). Required keys are written ``null`` and marked."""
+    import json
+    import textwrap
+
+    from pydantic_core import PydanticUndefined, to_jsonable_python
+
+    pad = " " * indent
+    lines: list[str] = []
+    if indent == 0 and model.__doc__:
+        lines += [f"# {line}".rstrip() for line in textwrap.dedent(model.__doc__).strip().splitlines()]
+    for name, info in model.model_fields.items():
+        value = getattr(instance, name) if instance is not None else info.get_default(call_default_factory=True)
+        if info.description:
+            lines += [f"{pad}# {line}" for line in textwrap.wrap(info.description, 96 - indent)]
+        if isinstance(value, BaseModel):
+            lines.append(f"{pad}{name}:")
+            lines.append(commented_defaults(type(value), value, indent + 2))
+        elif value is PydanticUndefined:
+            lines.append(f"{pad}{name}: null  # required")
+        elif isinstance(value, dict) and value:  # one entry a line; JSON is YAML
+            lines.append(f"{pad}{name}:")
+            lines += [f"{pad}  {json.dumps(str(k))}: {json.dumps(to_jsonable_python(v))}" for k, v in value.items()]
+        else:
+            lines.append(f"{pad}{name}: {json.dumps(to_jsonable_python(value))}")
+    return "\n".join(lines)

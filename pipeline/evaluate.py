@@ -2,8 +2,10 @@
 windows, every sample exactly once across ranks, the 7 metrics per image at each depth cap,
 averaged over images.
 
-Predict at the training size, resize to the ground-truth size with nearest-neighbour sampling,
-keep min_depth < gt < cap, median-scale per image, clip, then compute (``dasp.metrics``).
+Predict with :class:`dasp.inference.DepthPredictor` (the one prediction path): the image is
+resized to the training size, the disparity resized back bilinearly (Monodepth2's protocol) and
+turned into depth; then, at the ground-truth size, keep min_depth < gt < cap, median-scale per
+image, clip, and compute (``dasp.metrics``).
 """
 
 from __future__ import annotations
@@ -17,7 +19,6 @@ import torch.nn.functional as F
 
 from dasp import health
 from dasp.config import MethodConfig
-from dasp.geometry import disp_to_depth
 from dasp.metrics import (
     METRIC_NAMES,
     MetricAccumulator,
@@ -48,15 +49,6 @@ class EvalResult:
 
     def to_json(self) -> str:
         return json.dumps({"count": self.count, "metrics": {f"{c:g}": m for c, m in self.metrics.items()}}, indent=2)
-
-
-def predict_depth(depth_net, images: torch.Tensor, method: MethodConfig) -> torch.Tensor:
-    """Relative depth B x 1 x h x w at the training size for images B x 3 x H x W in [0, 1]."""
-    size = (method.model.height, method.model.width)
-    if images.shape[-2:] != size:
-        images = F.interpolate(images, size, mode="bilinear", align_corners=False)
-    disp = depth_net(images)[0]
-    return disp_to_depth(disp, method.model.min_depth, method.model.max_depth)[1]
 
 
 @torch.no_grad()
@@ -141,16 +133,19 @@ def evaluate_depth_net(
     num_pictures: int = 0, all_reduce=None, reader_cfg=None, domain: str | None = None,
 ) -> EvalResult:
     """Evaluate a depth net on ``split`` (of ``domain``, or all) of a window dataset; each rank scores its share."""
+    from dasp.inference import DepthPredictor
     from pipeline.shards import eval_loader
 
     device = device or next(depth_net.parameters()).device
     was_training = depth_net.training
-    depth_net.eval()
+    # The one prediction path (validation, `dasp eval`, the study, serving): DepthPredictor.
+    predictor = DepthPredictor(depth_net, method.model.min_depth, method.model.max_depth, device,
+                               method.model.height, method.model.width)
     loader = eval_loader(dataset_url, split=split, rank=rank, world_size=world_size,
                          batch_size=eval_cfg.batch_size, reader_cfg=reader_cfg, domain=domain)
     per_rank = None if max_samples is None else max(1, max_samples // world_size)
     try:
-        return evaluate_predictions(lambda x: predict_depth(depth_net, x, method), loader, eval_cfg,
+        return evaluate_predictions(lambda x: predictor(x)[0], loader, eval_cfg,
                                     per_rank, num_pictures, all_reduce, device,
                                     depth_range=(method.model.min_depth, method.model.max_depth))
     finally:

@@ -19,7 +19,7 @@ from pydantic import Field
 
 from dasp.config import StrictModel
 from pipeline import tracking
-from pipeline.config import JobConfig, deep_update, load_config, load_yaml
+from pipeline.config import JobConfig, derive_job, load_config
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -67,8 +67,7 @@ def _data_url(qs: QuickstartConfig, root: Path) -> str:
 
 def _job(qs: QuickstartConfig, root: Path, name: str, stage: str, steps: int, workers: int, prior=None) -> JobConfig:
     """A stage's job: ``qs.base``'s method (the small-protocol recipe) at the quickstart's sizes."""
-    base = load_yaml(REPO / qs.base)
-    return JobConfig.model_validate(deep_update(base, {
+    return derive_job(REPO / qs.base, {
         "name": name, "stage": stage, "seed": qs.seed,
         "method": {"model": {"height": qs.height, "width": qs.width},
                    "optim": {"batch_size": qs.batch_size, "warmup_steps": qs.warmup_steps, "decay_epochs": []}},
@@ -79,7 +78,7 @@ def _job(qs: QuickstartConfig, root: Path, name: str, stage: str, steps: int, wo
                   "storage_path": str(root / "ray")},
         "eval": {"max_val_samples": 32, "num_pictures": 3},
         "tracking": {"tracking_uri": f"sqlite:///{root / 'mlflow.db'}", "experiment": qs.experiment},
-    }))
+    }, where=f"quickstart stage {name} ({qs.base})")
 
 
 def run_quickstart(qs: QuickstartConfig, fresh: bool = False) -> dict:

@@ -43,7 +43,15 @@ from pydantic import Field, model_validator
 
 from dasp.config import StrictModel
 from pipeline import storage
-from pipeline.config import ConfigError, JobConfig, deep_update, load_config, load_yaml
+from pipeline.config import (
+    ConfigError,
+    JobConfig,
+    config_relative,
+    deep_update,
+    derive_job,
+    load_config,
+    load_yaml,
+)
 from pipeline.study_report import METRICS, write_report
 
 # ---------------------------------------------------------------------------------------------
@@ -138,9 +146,10 @@ class StudyConfig(StrictModel):
 
 
 def load_study_config(path: str | os.PathLike, overrides: list[str] | None = None) -> tuple[StudyConfig, Path]:
-    """The study and the folder its relative ``base`` path is read from."""
+    """The study (its ``base`` resolved against the study file's folder) and that folder."""
     cfg = load_config(StudyConfig, path, overrides)
-    return cfg, Path(path).resolve().parent
+    folder = Path(path).resolve().parent
+    return cfg.model_copy(update={"base": config_relative(cfg.base, folder)}), folder
 
 
 # ---------------------------------------------------------------------------------------------
@@ -165,15 +174,10 @@ class Study:
 
     # -- config ---------------------------------------------------------------------------------
     def base_dict(self) -> dict:
+        """The base job file (resolved at load, or against ``config_dir``) plus ``base_overrides``."""
         if self._base is None:
-            base = {}
-            if self.cfg.base:
-                p = Path(self.cfg.base)
-                if not p.is_absolute():
-                    p = self.config_dir / p if (self.config_dir / p).exists() else Path.cwd() / p
-                base = load_yaml(p)
-            base = deep_update(base, self.cfg.base_overrides)
-            self._base = base
+            base = load_yaml(config_relative(self.cfg.base, self.config_dir)) if self.cfg.base else {}
+            self._base = deep_update(base, self.cfg.base_overrides)
         return self._base
 
     def common(self) -> dict:
@@ -197,26 +201,22 @@ class Study:
         raise KeyError(f"no row {name!r} in study {self.cfg.name}")
 
     def job(self, row: RowConfig, seed: int) -> JobConfig:
-        data = deep_update(self.base_dict(), self.common())
-        data = deep_update(data, row.overrides)
-        data = deep_update(data, {"name": f"{self.cfg.name}-{row.name}-s{seed}", "seed": seed})
-        return _validate_job(data, f"study {self.cfg.name} row {row.name}")
+        return derive_job(self.base_dict(), self.common(), row.overrides,
+                          {"name": f"{self.cfg.name}-{row.name}-s{seed}", "seed": seed},
+                          where=f"study {self.cfg.name} row {row.name}")
 
     def teacher_job(self) -> JobConfig:
         c = self.cfg
-        data = deep_update(self.base_dict(), self.common())
-        data = deep_update(data, {"name": f"{c.name}-day-teacher", "stage": "day", "seed": 0,
-                                  "train": {"max_steps": c.data.teacher_steps,
-                                            "eval_every": max(1, c.data.teacher_steps // 4),
-                                            "checkpoint_every": c.data.teacher_steps}})
-        data = deep_update(data, c.data.teacher_overrides)
-        return _validate_job(data, f"study {c.name} day teacher")
+        return derive_job(self.base_dict(), self.common(),
+                          {"name": f"{c.name}-day-teacher", "stage": "day", "seed": 0,
+                           "train": {"max_steps": c.data.teacher_steps, "eval_every": max(1, c.data.teacher_steps // 4),
+                                     "checkpoint_every": c.data.teacher_steps}},
+                          c.data.teacher_overrides, where=f"study {c.name} day teacher")
 
     def eval_job(self) -> JobConfig:
         """The eval/tracking sections used for the test evaluation of every row."""
-        data = deep_update(self.base_dict(), self.common())
-        return _validate_job(deep_update(data, {"name": f"{self.cfg.name}-eval", "stage": "night_baseline"}),
-                             f"study {self.cfg.name} evaluation")
+        return derive_job(self.base_dict(), self.common(), {"name": f"{self.cfg.name}-eval", "stage": "night_baseline"},
+                          where=f"study {self.cfg.name} evaluation")
 
     # -- results ----------------------------------------------------------------------------------
     def result_path(self, row: str, seed: int) -> Path:
@@ -243,17 +243,6 @@ class Study:
 
     def seeds_for(self, row: RowConfig) -> list[int]:
         return self.cfg.seeds[:1] if row.kind == "teacher" else list(self.cfg.seeds)
-
-
-def _validate_job(data: dict, where: str) -> JobConfig:
-    from pydantic import ValidationError
-
-    from pipeline.config import format_validation_error
-
-    try:
-        return JobConfig.model_validate(data)
-    except ValidationError as err:
-        raise ConfigError(format_validation_error(err, where)) from None
 
 
 # ---------------------------------------------------------------------------------------------

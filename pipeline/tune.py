@@ -27,7 +27,9 @@ from pipeline import runtime
 from pipeline.config import (
     ConfigError,
     JobConfig,
+    config_relative,
     deep_update,
+    derive_job,
     dump_yaml,
     format_validation_error,
     load_yaml,
@@ -300,8 +302,8 @@ def load_tune_config(path: str | os.PathLike | None = None, overrides: list[str]
                     space[key] = value
             data["space"] = space
         source += " with overrides " + " ".join(overrides)
-    if data.get("base") and path and not os.path.isabs(data["base"]) and "://" not in data["base"]:
-        data["base"] = str((Path(path).resolve().parent / data["base"]).resolve())
+    if data.get("base") and path:
+        data["base"] = config_relative(data["base"], Path(path).resolve().parent)
     try:
         cfg = TuneConfig.model_validate(data)
     except ValidationError as err:
@@ -312,12 +314,7 @@ def load_tune_config(path: str | os.PathLike | None = None, overrides: list[str]
 
 def base_job(cfg: TuneConfig) -> JobConfig:
     """The base training config (file + inline ``job`` overrides), validated."""
-    data = load_yaml(cfg.base) if cfg.base else {}
-    data = deep_update(data, cfg.job)
-    try:
-        return JobConfig.model_validate(data)
-    except ValidationError as err:
-        raise ConfigError(format_validation_error(err, f"base job of the search ({cfg.base or 'defaults'} + job)")) from None
+    return derive_job(cfg.base, cfg.job, where=f"base job of the search ({cfg.base or 'defaults'} + job)")
 
 
 def check_against_job(cfg: TuneConfig, source: str = "the search") -> JobConfig:
@@ -352,15 +349,14 @@ def check_against_job(cfg: TuneConfig, source: str = "the search") -> JobConfig:
 
 def trial_job(cfg: TuneConfig, base: dict, sample: dict, trial_id: str, trials_storage: str) -> JobConfig:
     """The JobConfig of one trial: the base + the sample, its own name and storage."""
-    data = apply_sample(base, sample)
-    data["name"] = f"{cfg.name}-{trial_id}"
-    data["train"].update(storage_path=trials_storage, num_workers=cfg.workers_per_trial,
-                         use_gpu=cfg.use_gpu, cpus_per_worker=cfg.cpus_per_worker, resume=True)
     # A trial's checkpoints stay in its Ray storage and best.yaml is the search's product;
     # copying ~330 MB per trial into MLflow (and pickling a model) only lengthens the
     # tear-down, during which Tune may already be reclaiming the trial.
-    data.setdefault("tracking", {}).update(log_model=False, log_checkpoints=False)
-    return JobConfig.model_validate(data)
+    return derive_job(apply_sample(base, sample), {
+        "name": f"{cfg.name}-{trial_id}",
+        "train": {"storage_path": trials_storage, "num_workers": cfg.workers_per_trial, "use_gpu": cfg.use_gpu,
+                  "cpus_per_worker": cfg.cpus_per_worker, "resume": True},
+        "tracking": {"log_model": False, "log_checkpoints": False}}, where=f"trial {trial_id} of {cfg.name}")
 
 
 class _TrainDriver:
@@ -464,7 +460,7 @@ def run_tune(cfg: TuneConfig, resume: bool = False, ray_address: str | None = No
     from pipeline import tracking
     from pipeline.train import steps_per_epoch, total_steps
 
-    job = check_against_job(cfg)  # fail before Ray starts
+    job = check_against_job(cfg).resolved()  # fail before Ray starts; local paths made absolute once
     folder = search_dir(cfg)
     storage, storage_fs = runtime.ray_storage(folder.rsplit("/", 1)[0])
     trials_storage = f"{folder}/trials"
@@ -478,11 +474,10 @@ def run_tune(cfg: TuneConfig, resume: bool = False, ray_address: str | None = No
     if not resume and exists:
         raise ConfigError(f"{folder} already holds a search: pass --resume, or choose another name")
 
-    resolved = job.resolved().tracking
-    with tracking.run(resolved.tracking_uri, job.tracking.experiment, cfg.name,
+    with tracking.run(job.tracking.tracking_uri, job.tracking.experiment, cfg.name,
                       run_key=f"{job.tracking.experiment}/tune:{folder}", params=cfg.spec_params(),
                       tags={"dasp.tune_search": cfg.name, "stage": job.stage}, resume=resume,
-                      artifact_location=resolved.artifact_location, enabled=job.tracking.enabled,
+                      artifact_location=job.tracking.artifact_location, enabled=job.tracking.enabled,
                       description=f"Ray Tune search {cfg.name}: {cfg.num_samples} trials ({cfg.search}) of "
                                   f"{job.stage} over {', '.join(cfg.space)}; every trial is a child run.") as parent:
         parent_run_id = parent.run_id
@@ -541,7 +536,7 @@ def _trial_rows(cfg, grid, base, trials_storage, steps, job) -> list[TrialRow]:
         status = "errored" if result.error else ("completed" if step >= steps else "stopped early")
         run_id = None
         if job.tracking.enabled:
-            tj = trial_job(cfg, base, sample, trial_id, trials_storage).resolved()
+            tj = trial_job(cfg, base, sample, trial_id, trials_storage)
             exp = tracking.setup(tj.tracking.tracking_uri, tj.tracking.experiment)
             run_key = f"{tj.tracking.experiment}/{tj.train.storage_path.rstrip('/')}/{tj.name}"
             run_id = tracking.find_run(tj.tracking.tracking_uri, exp, run_key)
@@ -647,17 +642,16 @@ def _write(url: str, text: str | bytes) -> None:
 
 def best_job(cfg: TuneConfig, base: dict, sample: dict) -> JobConfig:
     """The winner as a fresh training: the trial's config under its own name, in the base storage."""
-    data = trial_job(cfg, base, sample, "x", "x").model_dump(mode="json")
-    data["name"] = f"{cfg.name}-best"
-    data["train"]["storage_path"] = base["train"]["storage_path"]
-    return JobConfig.model_validate(data)
+    return derive_job(trial_job(cfg, base, sample, "x", "x").model_dump(mode="json"),
+                      {"name": f"{cfg.name}-best", "train": {"storage_path": base["train"]["storage_path"]}},
+                      where=f"best job of {cfg.name}")
 
 
 def _summarise(cfg, grid, base, trials_storage, steps, folder, parent_run_id, job) -> TuneOutcome:
     from pipeline import tracking
 
     rows = _trial_rows(cfg, grid, base, trials_storage, steps, job)
-    uri = job.resolved().tracking.tracking_uri
+    uri = job.tracking.tracking_uri
     if job.tracking.enabled:
         _tag_children(rows, uri, cfg.name)
     print(f"\n[tune] {cfg.name}: {len(rows)} trials, best first\n" + format_table(rows, list(cfg.space)), flush=True)

@@ -201,3 +201,26 @@ def test_truncated_latest_checkpoint_falls_back_to_the_previous_one(tiny_local_d
         (folder / ckpt_io.FILENAME).write_bytes(b"")
     with pytest.raises(ckpt_io.CheckpointError, match="none of the run's 2 checkpoints loads.*is empty"):
         train(job(8))
+
+
+def test_validation_and_dasp_eval_score_a_checkpoint_the_same(tiny_local_dataset, tmp_path):
+    """One prediction path: the in-training validation of a depth net and `dasp eval` of its
+    checkpoint give the same metrics on the same frames, also when the net runs at a size other
+    than the frames' (64x96 here, the net 96x128: both resize the disparity back bilinearly)."""
+    from dasp.config import MethodConfig
+    from dasp.step import build_models
+    from pipeline.evaluate import evaluate_checkpoint, evaluate_depth_net
+
+    job = load_job_config(None, ["stage=day", "method.model.height=96", "method.model.width=128"])
+    torch.manual_seed(0)
+    net, pose_net, _ = build_models(MethodConfig.model_validate(job.method.model_dump()), with_discriminator=False)
+    checkpoint = str(ckpt_io.save(tmp_path, step=0, job_config=job.model_dump(mode="json"), depth_net=net,
+                                  pose_net=pose_net))
+    net.train()
+    during = evaluate_depth_net(net, tiny_local_dataset, "test", job.method, EvalConfig(), domain="night")
+    assert net.training  # given back in the mode it came in
+    after = evaluate_checkpoint(checkpoint, tiny_local_dataset, "test", EvalConfig(), device="cpu")
+    assert during.count == after.count > 0 and during.keys == after.keys
+    for cap in (40.0, 60.0):
+        for name, value in after.metrics[cap].items():
+            assert during.metrics[cap][name] == pytest.approx(value, rel=1e-5, abs=1e-6), (cap, name)
