@@ -12,8 +12,8 @@
    on ``PYTHONPATH``, so the uploaded ``dasp``/``pipeline`` code wins over an installed copy.
 3. **Builds the runtime env**: the working dir, optionally pip requirements (``--pip``) or a
    container image (``--image``), and env vars for the MLflow URI and the S3 endpoint *only*.
-4. **Submits** ``python jobs/<kind>.py --config <that path> [overrides]`` and
-   returns the job id; ``follow`` streams the logs until the job ends.
+4. **Submits** the kind's entry script (:mod:`pipeline.kinds`), ``python jobs/<script>.py
+   --config <that path> [overrides]``, and returns the job id; ``follow`` streams the logs until the job ends.
 
 Credentials never travel in the runtime env: the Jobs API stores the runtime env in clear text
 (the dashboard shows it to anyone who can reach port 8265). ``dasp submit`` refuses env vars
@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import asyncio
 import fnmatch
-import importlib
 import os
 import shlex
 import shutil
@@ -45,20 +44,8 @@ from pathlib import Path
 from typing import IO, Any, Iterable
 from urllib.parse import urlsplit
 
-# The job kinds and their entry points (paths relative to the project root).
-ENTRYPOINTS: dict[str, str] = {
-    "train": "jobs/train.py",
-    "tune": "jobs/tune.py",
-    "teacher": "jobs/teacher.py",
-    "eval": "jobs/evaluate.py",
-    "data": "jobs/data.py",
-}
+from pipeline import kinds
 
-# Entry-point options besides --config, per kind: flag -> required.
-ENTRY_OPTIONS: dict[str, dict[str, bool]] = {
-    "data": {"--out": True},
-    "eval": {"--checkpoint": True, "--data": True, "--split": False},
-}
 LOCATION_OPTIONS = ("--out", "--checkpoint", "--data")
 
 # Never uploaded, whether or not .gitignore lists them (gitignore-style globs, matched
@@ -124,56 +111,12 @@ class Validation:
     warnings: list[str] = field(default_factory=list)
 
 
-def _import_optional(module: str, attr: str):
-    """``module.attr`` or None when the module (not one of its imports) does not exist yet."""
-    try:
-        mod = importlib.import_module(module)
-    except ModuleNotFoundError as err:
-        if err.name == module:
-            return None
-        raise
-    return getattr(mod, attr, None)
-
-
 def validate_config(kind: str, config_path: str | os.PathLike, overrides: list[str]) -> Validation:
-    """Validate the config file plus overrides with the model the job ``kind`` uses.
-
-    Raises ``pipeline.config.ConfigError`` (or ``pipeline.overrides.OverrideError``) with the
-    field's path when the config is wrong. teacher/tune configs are validated when their loader
-    (``pipeline.teacher.load_teacher_config`` / ``pipeline.tune.load_tune_config``) exists;
-    otherwise the result carries a warning and ``config`` is None.
-    """
-    from pipeline.config import load_config, load_yaml
-
-    if kind not in ENTRYPOINTS:
-        raise SubmitError(f"unknown job kind {kind!r}; expected one of {', '.join(ENTRYPOINTS)}")
+    """Validate the config file plus overrides with the model the job ``kind`` uses (its
+    loader in :mod:`pipeline.kinds`). Raises ``pipeline.config.ConfigError`` (or
+    ``pipeline.overrides.OverrideError``) with the field's path when the config is wrong."""
     result = Validation()
-    if kind in ("train", "eval"):
-        from pipeline.config import load_job_config
-
-        result.config = load_job_config(config_path, overrides)
-    elif kind == "data":
-        from pipeline.sources.synthetic import SyntheticConfig
-
-        result.config = load_config(SyntheticConfig, config_path, overrides)
-    else:
-        module, attr = {
-            "teacher": ("pipeline.teacher", "load_teacher_config"),
-            "tune": ("pipeline.tune", "load_tune_config"),
-        }[kind]
-        loader = _import_optional(module, attr)
-        if loader is None:
-            load_yaml(config_path)  # at least: the file exists and is a YAML mapping
-            if overrides:
-                from pipeline.overrides import parse_overrides
-
-                parse_overrides(overrides)
-            result.warnings.append(
-                f"{module}.{attr} is not available: the {kind} config was only checked to be "
-                "YAML; the job validates it on the cluster"
-            )
-        else:
-            result.config = loader(config_path, overrides)
+    result.config = _submittable(kind).load(config_path, overrides)
     if result.config is not None:
         try:
             dumped = result.config.model_dump(mode="json")
@@ -358,8 +301,8 @@ def config_in_package(root: Path, config_path: str | os.PathLike, files: list[st
 
 def entry_arguments(kind: str, options: dict[str, str | None]) -> tuple[list[str], list[str]]:
     """The entry point's own options (``--out`` of data, ``--checkpoint``/``--data`` of eval),
-    checked against ``ENTRY_OPTIONS``; returns (arguments, warnings)."""
-    allowed = ENTRY_OPTIONS.get(kind, {})
+    checked against the kind's ``entry_options``; returns (arguments, warnings)."""
+    allowed = _submittable(kind).entry_options
     args: list[str] = []
     notes: list[str] = []
     for flag, value in options.items():
@@ -379,8 +322,18 @@ def entry_arguments(kind: str, options: dict[str, str | None]) -> tuple[list[str
 
 
 def build_entrypoint(kind: str, config_arc: str, overrides: list[str], extra_args: list[str]) -> str:
-    """``python jobs/<kind>.py --config <config inside the working dir> [extra] [overrides]``."""
-    return shlex.join(["python", ENTRYPOINTS[kind], "--config", config_arc, *extra_args, *overrides])
+    """``python <entry script> --config <config inside the working dir> [extra] [preset] [overrides]``;
+    a training stage's kind (day, dasp, night_baseline) presets ``stage=``."""
+    job_kind = _submittable(kind)
+    preset = [f"{key}={value}" for key, value in job_kind.preset.items()]
+    return shlex.join(["python", job_kind.entry, "--config", config_arc, *extra_args, *preset, *overrides])
+
+
+def _submittable(kind: str):
+    job_kind = kinds.submittable().get(kind)
+    if job_kind is None:
+        raise SubmitError(f"unknown job kind {kind!r}; expected one of {', '.join(kinds.submittable())}")
+    return job_kind
 
 
 # --------------------------------------------------------------------------- the client
@@ -424,10 +377,9 @@ def submit(
     when validation or the credential checks fail)."""
     overrides = list(overrides or [])
     root = Path(root or project_root())
-    if kind not in ENTRYPOINTS:
-        raise SubmitError(f"unknown job kind {kind!r}; expected one of {', '.join(ENTRYPOINTS)}")
-    if not (root / ENTRYPOINTS[kind]).is_file():
-        raise SubmitError(f"{ENTRYPOINTS[kind]} does not exist in {root.name}/: cannot submit {kind}")
+    entry = _submittable(kind).entry
+    if not (root / entry).is_file():
+        raise SubmitError(f"{entry} does not exist in {root.name}/: cannot submit {kind}")
     extra_args, notes = entry_arguments(kind, entry_options or {})
     validation = validate_config(kind, config_path, overrides)
     notes += validation.warnings

@@ -190,7 +190,9 @@ def test_entrypoint_runs_the_matching_job_script():
     ep = sub.build_entrypoint("data", ".dasp_submit/x.yaml", ["height=32", "tag=a b"],
                               ["--out", "s3://b/d"])
     assert ep == "python jobs/data.py --config .dasp_submit/x.yaml --out s3://b/d height=32 'tag=a b'"
-    assert sub.ENTRYPOINTS["eval"] == "jobs/evaluate.py"
+    assert sub.build_entrypoint("day", "c.yaml", ["seed=1"], []) == "python jobs/train.py --config c.yaml stage=day seed=1"
+    with pytest.raises(sub.SubmitError, match="unknown job kind .study."):
+        sub.build_entrypoint("study", "c.yaml", [], [])
 
 
 @pytest.mark.parametrize(
@@ -229,7 +231,7 @@ def test_submit_data_follow_succeeds(ray_head, tiny_config, tmp_path):
     assert res.returncode == 0, res.stdout + res.stderr
     job_id = res.stdout.splitlines()[0].strip()
     assert job_id.startswith("dasp-data-")
-    assert "dataset written" in res.stdout  # the followed logs
+    assert f"samples to {out}" in res.stdout  # the followed logs
     assert f"job {job_id} SUCCEEDED" in res.stderr
 
     manifest = json.loads((out / "manifest.json").read_text())

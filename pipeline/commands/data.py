@@ -1,6 +1,6 @@
 """`dasp data`: make, inspect and verify shard datasets.
 
-    dasp data synth --out URL [--overwrite] [--preview out.png] [key=value ...]
+    dasp data synth [--config X.yaml] --out URL [--overwrite] [--preview out.png] [key=value ...]
     dasp data inspect URL [--sheet out.png] [-n N] [--seed S]
     dasp data verify URL
 
@@ -11,8 +11,6 @@ their own subcommands through ``pipeline.commands.data_real.add_real_dataset_com
 
 from __future__ import annotations
 
-import importlib
-import inspect as _inspect
 import io
 import json
 import random
@@ -28,6 +26,8 @@ def register(sub) -> None:
     dsub = p.add_subparsers(dest="data_command", metavar="DATA_COMMAND")
 
     s = dsub.add_parser("synth", help="Render the synthetic day/night driving dataset into shards.")
+    s.add_argument("--config", help="SyntheticConfig YAML (`dasp config defaults data` lists its keys); "
+                   "defaults apply without one")
     s.add_argument("--out", required=True, help="dataset URL (local path, s3://bucket/prefix, ...)")
     s.add_argument("--overwrite", action="store_true", help="replace an existing dataset at --out")
     s.add_argument("--preview", metavar="PNG", help="also write a contact sheet of day/night frames + depth")
@@ -45,13 +45,9 @@ def register(sub) -> None:
     v.add_argument("url", help="dataset URL")
     v.set_defaults(func=run_verify)
 
-    try:
-        real = importlib.import_module("pipeline.commands.data_real")
-    except ModuleNotFoundError as err:
-        if err.name != "pipeline.commands.data_real":
-            raise
-    else:
-        real.add_real_dataset_commands(dsub)
+    from pipeline.commands.data_real import add_real_dataset_commands
+
+    add_real_dataset_commands(dsub)
 
 
 def _fail(message: str) -> int:
@@ -73,21 +69,15 @@ def _save_png(image: np.ndarray, path: str) -> None:
 
 
 def run_synth(args) -> int:
-    from pydantic import ValidationError
+    from pipeline import kinds
+    from pipeline.overrides import OverrideError
+    from pipeline.sources import synthetic
 
-    from pipeline.overrides import OverrideError, apply_overrides
-
-    synthetic = importlib.import_module("pipeline.sources.synthetic")
     try:
-        values = apply_overrides({}, args.overrides)
-        cfg = synthetic.SyntheticConfig(**values)
+        cfg = kinds.get("data").load(args.config, args.overrides)  # a ConfigError: one line, exit 2
     except OverrideError as err:
         return _fail(str(err))
-    except ValidationError as err:
-        lines = [
-            f"  {'.'.join(str(x) for x in e['loc'])}: {e['msg']}" for e in err.errors()
-        ]
-        return _fail("bad SyntheticConfig override:\n" + "\n".join(lines))
+    print(f"generating synthetic dataset at {args.out}", flush=True)
     try:
         result = synthetic.generate_dataset(cfg, args.out, overwrite=args.overwrite)
     except FileExistsError as err:
@@ -100,18 +90,9 @@ def run_synth(args) -> int:
     else:
         print(f"wrote {args.out}")
     if args.preview:
-        _write_preview(synthetic, cfg, args.preview)
+        synthetic.preview_sheet(cfg, args.preview)
         print(f"preview: {args.preview}")
     return 0
-
-
-def _write_preview(synthetic, cfg, path: str) -> None:
-    """``preview_sheet(cfg, out_png)`` writes the PNG itself; an older form returns it."""
-    fn = synthetic.preview_sheet
-    if len(_inspect.signature(fn).parameters) >= 2:
-        fn(cfg, path)
-    else:
-        _save_png(fn(cfg), path)
 
 
 # ----------------------------------------------------------------------------- inspect
@@ -167,19 +148,11 @@ def pick_samples(dataset_url: str, manifest, n: int, seed: int = 0) -> list[dict
     return out
 
 
-def _viz():
-    try:
-        viz = importlib.import_module("pipeline.viz")
-        return viz.contact_sheet, viz.colorize_depth
-    except (ModuleNotFoundError, AttributeError):
-        return _fallback_sheet, _fallback_colorize
-
-
 def contact_sheet_of(dataset_url: str, manifest, n: int, seed: int = 0) -> np.ndarray:
     """One row per sample: its frames (and colourised depth) or its prior frames."""
     from pipeline.shards import ReaderConfig, decode_prior, decode_window
+    from pipeline.viz import colorize_depth, contact_sheet
 
-    contact_sheet, colorize_depth = _viz()
     cfg = ReaderConfig()
     rows: list[list[np.ndarray]] = []
     labels: list[list[str]] = []
@@ -204,27 +177,6 @@ def contact_sheet_of(dataset_url: str, manifest, n: int, seed: int = 0) -> np.nd
     if not rows:
         raise ValueError("the dataset has no samples")
     return contact_sheet(rows, labels=labels)
-
-
-def _fallback_colorize(depth: np.ndarray, max_depth: float = 80.0) -> np.ndarray:
-    """Grey-to-colour ramp (used only when pipeline.viz is unavailable)."""
-    t = np.clip(np.asarray(depth, np.float32) / max(max_depth, 1e-6), 0, 1)
-    rgb = np.stack([1 - t, 1 - np.abs(2 * t - 1), t], axis=-1)
-    rgb[np.asarray(depth) <= 0] = 0
-    return (rgb * 255).astype(np.uint8)
-
-
-def _fallback_sheet(rows, labels=None, pad: int = 2) -> np.ndarray:
-    h = max(im.shape[0] for r in rows for im in r)
-    w = max(im.shape[1] for r in rows for im in r)
-    ncol = max(len(r) for r in rows)
-    sheet = np.full((len(rows) * (h + pad) + pad, ncol * (w + pad) + pad, 3), 255, np.uint8)
-    for i, r in enumerate(rows):
-        for j, im in enumerate(r):
-            y, x = pad + i * (h + pad), pad + j * (w + pad)
-            im = im if im.ndim == 3 else np.repeat(im[..., None], 3, -1)
-            sheet[y : y + im.shape[0], x : x + im.shape[1]] = im[..., :3]
-    return sheet
 
 
 # ------------------------------------------------------------------------------ verify

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import sys
 
+from pipeline import kinds as job_kinds
 from pipeline import submit as sub_mod
 
 
@@ -53,12 +54,12 @@ def _common_submit_options(p) -> None:
                    help="GPUs reserved for the driver process (default 0).")
 
 
-KIND_HELP = {
-    "train": "Ray Train: a training stage (day | dasp | night_baseline).",
-    "tune": "Ray Tune: a hyperparameter search.",
-    "teacher": "Ray Data: the teacher's prior depth sequences.",
-    "eval": "Evaluate a checkpoint on night test shards.",
-    "data": "Generate a synthetic window dataset (to s3://...).",
+# Help of the entry scripts' own options (the kinds registry says which kind takes which).
+ENTRY_OPTION_HELP = {
+    "--out": "The output dataset URL (s3://...).",
+    "--checkpoint": "The checkpoint URL.",
+    "--data": "The window dataset URL.",
+    "--split": "The split scored (default test).",
 }
 
 
@@ -70,16 +71,11 @@ def register(sub) -> None:
         "python jobs/<kind>.py --config <file> [overrides] on the cluster.",
     )
     kinds = p.add_subparsers(dest="kind", metavar="KIND", required=True)
-    for kind in sub_mod.ENTRYPOINTS:
-        k = kinds.add_parser(kind, help=KIND_HELP[kind],
-                             description=f"{KIND_HELP[kind]} Runs {sub_mod.ENTRYPOINTS[kind]}.")
+    for name, kind in job_kinds.submittable().items():
+        k = kinds.add_parser(name, help=kind.summary, description=f"{kind.summary} Runs {kind.entry}.")
         _common_submit_options(k)
-        if kind == "data":
-            k.add_argument("--out", required=True, help="The output dataset URL (s3://...).")
-        if kind == "eval":
-            k.add_argument("--checkpoint", required=True, help="The checkpoint URL.")
-            k.add_argument("--data", required=True, help="The window dataset URL.")
-            k.add_argument("--split", default=None, help="The split scored (default test).")
+        for flag, required in kind.entry_options.items():
+            k.add_argument(flag, required=required, default=None, help=ENTRY_OPTION_HELP[flag])
         k.set_defaults(func=run_submit)
 
     j = sub.add_parser("jobs", help="List, inspect, read logs of, and stop Ray cluster jobs.")
@@ -138,8 +134,8 @@ def run_submit(args) -> int:
             args.address,
             args.config,
             args.overrides,
-            entry_options={f"--{name}": getattr(args, name, None)
-                           for name in ("out", "checkpoint", "data", "split")},
+            entry_options={flag: getattr(args, flag.lstrip("-"), None)
+                           for flag in job_kinds.get(args.kind).entry_options},
             env=env,
             pip=args.pip,
             image=args.image,
