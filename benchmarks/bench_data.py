@@ -203,7 +203,7 @@ def main() -> int:
 
     # render speed
     try:
-        from pipeline.sources.synthetic import render_speed
+        from pipeline.sources.synthetic_render import render_speed
     except ImportError:
         render_speed = None
     if render_speed is not None:

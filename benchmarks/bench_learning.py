@@ -92,7 +92,8 @@ def method_config(overrides: dict) -> MethodConfig:
 
 def render(seed: int, split: str, domain: str, n_seq: int, frames: int, h: int, w: int, fps: float) -> dict:
     """Windows (frames, K, pose_gt, depth) of n_seq synthetic sequences, cached on disk."""
-    from pipeline.sources.synthetic import SyntheticConfig, render_sequence
+    from pipeline.sources.synthetic_config import SyntheticConfig
+    from pipeline.sources.synthetic_render import render_sequence
 
     CACHE.mkdir(exist_ok=True)
     path = CACHE / f"{seed}_{split}_{domain}_{n_seq}x{frames}_{h}x{w}_{fps:g}fps.npz"

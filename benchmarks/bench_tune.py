@@ -105,7 +105,7 @@ class MemorySampler(threading.Thread):
 
 
 def search_config(root: str, data: str, name: str, trials: int, steps: int, concurrency: int):
-    from pipeline.tune import TuneConfig, check_against_job
+    from pipeline.tune_config import TuneConfig, check_against_job
 
     cfg = TuneConfig.model_validate(dict(
         name=name, storage_path=f"{root}/tune", num_samples=trials, max_concurrent_trials=concurrency,
@@ -125,7 +125,7 @@ def search_config(root: str, data: str, name: str, trials: int, steps: int, conc
 def in_process_seconds(cfg, root: str) -> float:
     """The same training without Ray (train.num_workers=0): the compute alone."""
     from pipeline.train import train
-    from pipeline.tune import base_job
+    from pipeline.tune_config import base_job
 
     job = base_job(cfg).model_copy(deep=True)
     job.name, job.train.num_workers, job.tracking.enabled = "inproc", 0, False

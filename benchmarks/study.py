@@ -1,8 +1,7 @@
-"""The quality study (issue 9), as a script: ``python benchmarks/study.py --config
-benchmarks/studies/small.yaml [--rerun] [--report-only] [key=value ...]``.
-
-A thin wrapper: the harness is ``pipeline/study.py`` (also ``dasp study``), importable as
-``from pipeline.study import StudyConfig, run_study`` (the report: ``pipeline.study_report``).
+"""The quality study, as a script: ``python benchmarks/study.py --config
+benchmarks/studies/small.yaml [--rerun] [--report-only] [key=value ...]`` (the same as
+``dasp study``). The harness is :mod:`pipeline.study` (its config :mod:`pipeline.study_config`,
+its report :mod:`pipeline.study_report`).
 """
 
 from __future__ import annotations
@@ -12,14 +11,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from pipeline.study import (  # noqa: E402,F401
-    RowConfig,
-    StudyConfig,
-    load_study_config,
-    main,
-    run_study,
-)
-from pipeline.study_report import write_report  # noqa: E402,F401
+from pipeline.cli import main  # noqa: E402
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(["study", *sys.argv[1:]]))

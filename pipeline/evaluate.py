@@ -25,7 +25,10 @@ from dasp.metrics import (
     compute_depth_metrics,
     format_metrics_table,
 )
+from pipeline.checkpoint import fetch
 from pipeline.config import EvalConfig
+from pipeline.shards import eval_loader
+from pipeline.viz import colorize_depth, contact_sheet
 
 
 @dataclass
@@ -107,7 +110,6 @@ def evaluate_predictions(
 
 
 def _picture_sheet(pictures, max_depth: float) -> np.ndarray:
-    from pipeline.viz import colorize_depth, contact_sheet
 
     rows = []
     for image, pred, gt in pictures:
@@ -134,7 +136,6 @@ def evaluate_depth_net(
 ) -> EvalResult:
     """Evaluate a depth net on ``split`` (of ``domain``, or all) of a window dataset; each rank scores its share."""
     from dasp.inference import DepthPredictor
-    from pipeline.shards import eval_loader
 
     device = device or next(depth_net.parameters()).device
     was_training = depth_net.training
@@ -158,11 +159,9 @@ def evaluate_checkpoint(checkpoint: str, dataset_url: str, split: str = "test",
     """``dasp eval``: a training checkpoint file/dir or a Monodepth2 folder, on one process,
     on the ``domain`` windows of ``split`` (None: every domain)."""
     from dasp.inference import DepthPredictor
-    from pipeline.checkpoint import fetch
 
     eval_cfg = eval_cfg or EvalConfig()
     predictor = DepthPredictor.load(fetch(checkpoint, tracking_uri=tracking_uri), device=device)
-    from pipeline.shards import eval_loader
 
     loader = eval_loader(dataset_url, split=split, rank=0, world_size=1, batch_size=eval_cfg.batch_size,
                          domain=domain)

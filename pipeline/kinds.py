@@ -48,7 +48,7 @@ _TRAIN = "pipeline.train:train"
 
 KINDS: dict[str, JobKind] = {k.name: k for k in (
     JobKind("data", "Render the synthetic day/night window dataset into shards.",
-            "pipeline.sources.synthetic:SyntheticConfig", "pipeline.sources.synthetic:generate_dataset",
+            "pipeline.sources.synthetic_config:SyntheticConfig", "pipeline.sources.synthetic:generate_dataset",
             entry="jobs/data.py", entry_options={"--out": True}),
     JobKind("train", "Ray Train: a training stage (day | dasp | night_baseline, from the config's stage).",
             _STAGE, _TRAIN, entry="jobs/train.py"),
@@ -65,10 +65,11 @@ KINDS: dict[str, JobKind] = {k.name: k for k in (
             _STAGE, "pipeline.jobs:evaluate_job", entry="jobs/evaluate.py",
             entry_options={"--checkpoint": True, "--data": True, "--split": False}),
     JobKind("tune", "Ray Tune: a search over the lambda weights and the LR schedule.",
-            "pipeline.tune:TuneConfig", "pipeline.tune:run_tune", entry="jobs/tune.py",
-            loader="pipeline.tune:load_tune_config"),
+            "pipeline.tune_config:TuneConfig", "pipeline.tune:run_tune", entry="jobs/tune.py",
+            loader="pipeline.tune_config:load_tune_config"),
     JobKind("study", "The ablation study: rows x seeds, then the report (tables, figures).",
-            "pipeline.study:StudyConfig", "pipeline.study:run_study", loader="pipeline.study:load_study_config"),
+            "pipeline.study_config:StudyConfig", "pipeline.study:run_study",
+            loader="pipeline.study_config:load_study_config"),
 )}
 
 

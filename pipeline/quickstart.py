@@ -18,8 +18,12 @@ from pathlib import Path
 from pydantic import Field
 
 from dasp.config import StrictModel
-from pipeline import tracking
+from pipeline import storage, tracking
 from pipeline.config import JobConfig, derive_job, load_config
+from pipeline.jobs import evaluate_job
+from pipeline.sources.synthetic import SyntheticConfig, generate_dataset
+from pipeline.teacher import TeacherConfig, run_teacher
+from pipeline.train import train
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -60,7 +64,6 @@ TINY = dict(height=64, width=96, frames_per_sequence=10, day_sequences=1, night_
 
 
 def _data_url(qs: QuickstartConfig, root: Path) -> str:
-    from pipeline import storage
 
     return storage.join(qs.data_root or str(root / "data"), "synthetic")
 
@@ -82,17 +85,12 @@ def _job(qs: QuickstartConfig, root: Path, name: str, stage: str, steps: int, wo
 
 
 def run_quickstart(qs: QuickstartConfig, fresh: bool = False) -> dict:
-    from pipeline.jobs import evaluate_job
-    from pipeline.sources.synthetic import SyntheticConfig, generate_dataset
-    from pipeline.teacher import TeacherConfig, run_teacher
-    from pipeline.train import train
 
     root = Path(qs.root).resolve()
     if fresh and root.exists():
         shutil.rmtree(root)
     root.mkdir(parents=True, exist_ok=True)
     timings: dict[str, float] = {}
-    from pipeline import storage
 
     data_url = _data_url(qs, root)
     prior_url = storage.join(qs.data_root or str(root / "data"), "priors")

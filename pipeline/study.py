@@ -28,7 +28,6 @@ from MLflow (the cluster's tracking server) by run name.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import shlex
@@ -36,214 +35,18 @@ import shutil
 import sys
 import time
 from pathlib import Path
-from typing import Any, Literal
 
 import yaml
-from pydantic import Field, model_validator
 
-from dasp.config import StrictModel
-from pipeline import storage
-from pipeline.config import (
-    ConfigError,
-    JobConfig,
-    config_relative,
-    deep_update,
-    derive_job,
-    load_config,
-    load_yaml,
-)
+from pipeline import storage, tracking
+from pipeline import teacher as teacher_mod
+from pipeline.config import ConfigError, JobConfig
+from pipeline.evaluate import evaluate_checkpoint, evaluate_predictions
+from pipeline.shards import eval_loader
+from pipeline.sources.synthetic import SyntheticConfig, generate_dataset
+from pipeline.study_config import RowConfig, Study, StudyConfig
 from pipeline.study_report import METRICS, write_report
-
-# ---------------------------------------------------------------------------------------------
-# Configuration
-# ---------------------------------------------------------------------------------------------
-
-
-class DataPrepConfig(StrictModel):
-    """The benchmark data, the day teacher and its priors."""
-
-    root: str | None = Field(None, description="Folder of data/teacher/priors; None: <output>/prep.")
-    windows_url: str | None = Field(
-        None, description="An existing window dataset (any fsspec URL); None generates the synthetic one.")
-    synthetic: dict[str, Any] = Field(
-        default_factory=dict, description="SyntheticConfig overrides (height/width follow the study's size).")
-    teacher_checkpoint: str | None = Field(
-        None, description="An existing day teacher (checkpoint or Monodepth2 folder); None trains one.")
-    teacher_steps: int = Field(300, ge=1, description="Training budget of the day teacher (steps).")
-    teacher_overrides: dict[str, Any] = Field(
-        default_factory=dict, description="JobConfig overrides of the teacher's day-stage job.")
-    prior_url: str | None = Field(None, description="Existing prior dataset; None runs the teacher job.")
-
-
-class RowConfig(StrictModel):
-    """One row of the study: a name, JobConfig overrides, and where it appears in the tables."""
-
-    name: str = Field(description="Row id: folder names, MLflow tag dasp.study_row.")
-    label: str | None = Field(None, description="Display label (default: the name).")
-    kind: Literal["train", "teacher"] = Field(
-        "train", description="train: train + evaluate; teacher: evaluate the day teacher on night.")
-    overrides: dict[str, Any] = Field(default_factory=dict, description="JobConfig overrides (nested).")
-    table1: str | None = Field(None, description="Method label in Table I (None: not in Table I).")
-    table2: bool = Field(False, description="Row of Table II (its T is method.discriminator.num_frames).")
-    table3: int | None = Field(None, ge=1, le=8, description="Row number # of Table III.")
-
-    @model_validator(mode="after")
-    def _name_ok(self) -> "RowConfig":
-        if not self.name or any(c in self.name for c in "/\\ "):
-            raise ValueError(f"row name must be non-empty without '/', '\\' or spaces, got {self.name!r}")
-        return self
-
-
-class RunnerConfig(StrictModel):
-    """Where the rows run."""
-
-    kind: Literal["local", "submit"] = Field("local", description="local: in-process; submit: `dasp submit`.")
-    parallel: int = Field(1, ge=1, description="local: row x seeds run at once (separate processes).")
-    torch_threads: int = Field(1, ge=1, description="local: torch threads per run.")
-    address: str | None = Field(None, description="submit: Ray Jobs API address (default $RAY_ADDRESS).")
-    submit_args: list[str] = Field(
-        default_factory=list, description="submit: extra `dasp submit` options, e.g. ['--mlflow-uri', URL].")
-    execute: bool = Field(False, description="submit: run the commands (else only write submit.sh).")
-
-
-class GridConfig(StrictModel):
-    num_frames: int = Field(4, ge=1, description="Test frames in the picture grid.")
-    stride: int = Field(7, ge=1, description="Take every stride-th test window (spread over the split).")
-    seed: int | None = Field(None, description="Seed whose checkpoints are shown (default: the first).")
-
-
-class StudyConfig(StrictModel):
-    """A quality study: base config x rows x seeds at one budget."""
-
-    name: str = Field("study", description="Study id: run names and the MLflow experiment default.")
-    description: str = Field("", description="Free text shown in tables.md (protocol, hardware).")
-    base: str | None = Field(None, description="Base JobConfig YAML (relative to the study YAML).")
-    base_overrides: dict[str, Any] = Field(default_factory=dict, description="Inline JobConfig overrides.")
-    height: int = Field(64, description="Training (and synthetic rendering) height.")
-    width: int = Field(192, description="Training (and synthetic rendering) width.")
-    steps: int | None = Field(
-        100, ge=1, description="Training budget of every row (steps); None: method.optim.epochs epochs.")
-    eval_every: int = Field(25, ge=1, description="Validation cadence (the curve's resolution).")
-    seeds: list[int] = Field([0], min_length=1, description="Seeds; every row runs once per seed.")
-    rows: list[RowConfig] = Field(min_length=1)
-    data: DataPrepConfig = Field(default_factory=DataPrepConfig)
-    runner: RunnerConfig = Field(default_factory=RunnerConfig)
-    grid: GridConfig = Field(default_factory=GridConfig)
-    output: str = Field("benchmarks/results/study", description="Output folder (relative to the cwd).")
-    tracking_uri: str | None = Field(None, description="MLflow URI; None: sqlite:///<output>/mlflow.db.")
-    experiment: str | None = Field(None, description="MLflow experiment; None: dasp-study-<name>.")
-
-    @model_validator(mode="after")
-    def _unique_rows(self) -> "StudyConfig":
-        names = [r.name for r in self.rows]
-        dup = {n for n in names if names.count(n) > 1}
-        if dup:
-            raise ValueError(f"duplicate row names: {sorted(dup)}")
-        t3 = [r.table3 for r in self.rows if r.table3 is not None]
-        if len(t3) != len(set(t3)):
-            raise ValueError(f"duplicate Table III row numbers: {t3}")
-        return self
-
-
-def load_study_config(path: str | os.PathLike, overrides: list[str] | None = None) -> tuple[StudyConfig, Path]:
-    """The study (its ``base`` resolved against the study file's folder) and that folder."""
-    cfg = load_config(StudyConfig, path, overrides)
-    folder = Path(path).resolve().parent
-    return cfg.model_copy(update={"base": config_relative(cfg.base, folder)}), folder
-
-
-# ---------------------------------------------------------------------------------------------
-# Paths and job construction
-# ---------------------------------------------------------------------------------------------
-
-
-class Study:
-    """A validated study with its resolved paths."""
-
-    def __init__(self, cfg: StudyConfig, config_dir: str | os.PathLike | None = None):
-        self.cfg = cfg
-        self.config_dir = Path(config_dir or os.getcwd()).resolve()
-        self.out = Path(cfg.output).resolve()
-        self.prep = Path(cfg.data.root).resolve() if cfg.data.root else self.out / "prep"
-        self.tracking_uri = cfg.tracking_uri or f"sqlite:///{self.out / 'mlflow.db'}"
-        self.experiment = cfg.experiment or f"dasp-study-{cfg.name}"
-        self.windows_url = cfg.data.windows_url or str(self.prep / "synthetic")
-        self.prior_url = cfg.data.prior_url or str(self.prep / "priors")
-        self.teacher_ckpt = cfg.data.teacher_checkpoint or str(self.prep / "teacher" / "checkpoint.pt")
-        self._base = None
-
-    # -- config ---------------------------------------------------------------------------------
-    def base_dict(self) -> dict:
-        """The base job file (resolved at load, or against ``config_dir``) plus ``base_overrides``."""
-        if self._base is None:
-            base = load_yaml(config_relative(self.cfg.base, self.config_dir)) if self.cfg.base else {}
-            self._base = deep_update(base, self.cfg.base_overrides)
-        return self._base
-
-    def common(self) -> dict:
-        c = self.cfg
-        local = c.runner.kind == "local"
-        train = {"max_steps": c.steps, "eval_every": c.eval_every, "checkpoint_every": c.steps or 1000,
-                 "log_every": max(1, min(10, c.eval_every))}
-        if local:  # in-process, storage next to the report; a cluster keeps the base's storage_path
-            train.update(num_workers=0, torch_threads=c.runner.torch_threads, storage_path=str(self.out / "runs"))
-        return {
-            "method": {"model": {"height": c.height, "width": c.width}},
-            "data": {"windows_url": self.windows_url, "prior_url": self.prior_url},
-            "train": train,
-            "tracking": {"tracking_uri": self.tracking_uri, "experiment": self.experiment},
-        }
-
-    def row(self, name: str) -> RowConfig:
-        for r in self.cfg.rows:
-            if r.name == name:
-                return r
-        raise KeyError(f"no row {name!r} in study {self.cfg.name}")
-
-    def job(self, row: RowConfig, seed: int) -> JobConfig:
-        return derive_job(self.base_dict(), self.common(), row.overrides,
-                          {"name": f"{self.cfg.name}-{row.name}-s{seed}", "seed": seed},
-                          where=f"study {self.cfg.name} row {row.name}")
-
-    def teacher_job(self) -> JobConfig:
-        c = self.cfg
-        return derive_job(self.base_dict(), self.common(),
-                          {"name": f"{c.name}-day-teacher", "stage": "day", "seed": 0,
-                           "train": {"max_steps": c.data.teacher_steps, "eval_every": max(1, c.data.teacher_steps // 4),
-                                     "checkpoint_every": c.data.teacher_steps}},
-                          c.data.teacher_overrides, where=f"study {c.name} day teacher")
-
-    def eval_job(self) -> JobConfig:
-        """The eval/tracking sections used for the test evaluation of every row."""
-        return derive_job(self.base_dict(), self.common(), {"name": f"{self.cfg.name}-eval", "stage": "night_baseline"},
-                          where=f"study {self.cfg.name} evaluation")
-
-    # -- results ----------------------------------------------------------------------------------
-    def result_path(self, row: str, seed: int) -> Path:
-        return self.out / "rows" / row / f"seed{seed}.json"
-
-    def fingerprint(self, row: RowConfig, seed: int) -> str:
-        if row.kind == "teacher":
-            payload = {"kind": "teacher", "teacher": self.teacher_ckpt, "data": self.windows_url,
-                       "eval": self.eval_job().eval.model_dump(mode="json")}
-        else:
-            payload = self.job(row, seed).model_dump(mode="json")
-            payload.pop("tracking", None)  # where it is logged does not change the result
-        return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
-
-    def load_result(self, row: RowConfig, seed: int) -> dict | None:
-        p = self.result_path(row.name, seed)
-        if not p.exists():
-            return None
-        try:
-            res = json.loads(p.read_text())
-        except ValueError:
-            return None
-        return res if res.get("fingerprint") == self.fingerprint(row, seed) else None
-
-    def seeds_for(self, row: RowConfig) -> list[int]:
-        return self.cfg.seeds[:1] if row.kind == "teacher" else list(self.cfg.seeds)
-
+from pipeline.train import train
 
 # ---------------------------------------------------------------------------------------------
 # Stage 1: data, teacher, priors
@@ -251,14 +54,12 @@ class Study:
 
 
 def prepare(study: Study) -> None:
-    from pipeline import tracking
 
     c = study.cfg
     tracking.setup(study.tracking_uri, study.experiment)  # the driver creates db + experiment first
     needs_priors = any(r.kind == "train" and study.job(r, s).stage == "dasp"
                        for r in c.rows for s in study.seeds_for(r))
     if not c.data.windows_url:
-        from pipeline.sources.synthetic import SyntheticConfig, generate_dataset
 
         syn = SyntheticConfig.model_validate({"height": c.height, "width": c.width, **c.data.synthetic})
         manifest = Path(study.windows_url) / "manifest.json"
@@ -274,7 +75,6 @@ def prepare(study: Study) -> None:
             print(f"[study] generating synthetic data -> {study.windows_url}", flush=True)
             generate_dataset(syn, study.windows_url)
     if not c.data.teacher_checkpoint and not Path(study.teacher_ckpt).exists():
-        from pipeline.train import train
 
         print(f"[study] training the day teacher ({c.data.teacher_steps} steps)", flush=True)
         job = study.teacher_job()
@@ -296,7 +96,6 @@ def write_priors_in_process(windows_url: str, checkpoint: str, out_url: str, tra
                             experiment: str, torch_threads: int = 1) -> dict:
     """The teacher job with ``executor: local``: on a 2-core machine ``ray.init`` alone costs
     4-11 s and 1-2 GB, more than the priors of a small study."""
-    from pipeline import teacher as teacher_mod
 
     cfg = teacher_mod.TeacherConfig(windows_url=windows_url, checkpoint=checkpoint, out_url=out_url,
                                     torch_threads=torch_threads, overwrite=True, executor="local",
@@ -305,7 +104,6 @@ def write_priors_in_process(windows_url: str, checkpoint: str, out_url: str, tra
 
 
 def _tag_run(study: Study, run_id: str | None, row: str, seed: int) -> None:
-    from pipeline import tracking
 
     logger = tracking.RunLogger(study.tracking_uri, run_id, enabled=bool(run_id))
     for k, v in {"dasp.study": study.cfg.name, "dasp.study_row": row, "dasp.seed": str(seed)}.items():
@@ -321,8 +119,6 @@ def run_unit(study: Study, row: RowConfig, seed: int, rerun: bool = False) -> di
     """Train + evaluate one row x seed locally (or evaluate the teacher); write its result JSON."""
     import torch
 
-    from pipeline import tracking
-    from pipeline.evaluate import evaluate_checkpoint
 
     torch.set_num_threads(study.cfg.runner.torch_threads)
     t0 = time.perf_counter()
@@ -357,7 +153,6 @@ def run_unit(study: Study, row: RowConfig, seed: int, rerun: bool = False) -> di
             val, test, test_day = evaluate(checkpoint, logger, steps)
         run_id = logger.run_id
     else:
-        from pipeline.train import train
 
         job = study.job(row, seed)
         run_dir = Path(job.train.storage_path) / job.name
@@ -391,8 +186,6 @@ def run_unit(study: Study, row: RowConfig, seed: int, rerun: bool = False) -> di
 
 def _evaluate_val(checkpoint: str, url: str, ev: JobConfig):
     from dasp.inference import DepthPredictor
-    from pipeline.evaluate import evaluate_predictions
-    from pipeline.shards import eval_loader
 
     predictor = DepthPredictor.load(checkpoint, device="cpu")
     loader = eval_loader(url, split=ev.data.val_split, batch_size=ev.eval.batch_size, domain="night")
@@ -533,28 +326,3 @@ def run_study(cfg: StudyConfig, config_dir: str | os.PathLike | None = None, rer
             else:
                 run_submit(study, todo)
     return write_report(study)
-
-
-def main(argv: list[str] | None = None) -> int:
-    import argparse
-
-    p = argparse.ArgumentParser(prog="study", description=__doc__.split("\n\n")[0])
-    add_arguments(p)
-    return run_from_args(p.parse_args(argv))
-
-
-def add_arguments(p) -> None:
-    p.add_argument("--config", required=True, help="Study YAML (benchmarks/studies/*.yaml).")
-    p.add_argument("--rerun", action="store_true", help="Redo every row x seed, even finished ones.")
-    p.add_argument("--report-only", action="store_true", help="Only rebuild tables, plot and grid.")
-    p.add_argument("overrides", nargs="*", metavar="key=value", help="StudyConfig overrides, e.g. steps=50.")
-
-
-def run_from_args(args) -> int:
-    try:
-        cfg, config_dir = load_study_config(args.config, args.overrides)
-        run_study(cfg, config_dir, rerun=args.rerun, report_only=args.report_only)
-    except ConfigError as err:
-        print(err, file=sys.stderr)
-        return 2
-    return 0

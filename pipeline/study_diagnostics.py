@@ -19,6 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.shards import eval_loader, prior_train_loader
+
 GAP_METRIC = "abs_rel_60"
 DOMAIN_PREFIXES = {"night": "test", "day": "test_day"}
 ADVERSARIAL_METRICS = ("train/d_real", "train/d_fake", "train/grad_ratio", "train/loss_d")
@@ -258,7 +260,6 @@ def collect_normalisation_samples(prior_url: str, windows_url: str, split: str, 
     import torch
 
     from dasp.inference import DepthPredictor
-    from pipeline.shards import eval_loader, prior_train_loader
 
     samples: dict[str, np.ndarray] = {}
     loader = prior_train_loader(prior_url, batch_size=max_maps, steps_per_epoch=1, num_frames=1, seed=seed,

@@ -11,16 +11,16 @@ import json
 import sys
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from pipeline import storage
 from pipeline import study_diagnostics as diag
+from pipeline.evaluate import evaluate_predictions
+from pipeline.shards import eval_loader
+from pipeline.study_config import Study
 from pipeline.study_diagnostics import format_mean_std, mean_std
-
-if TYPE_CHECKING:
-    from pipeline.study import Study
+from pipeline.viz import colorize_depth, contact_sheet, save_png
 
 METRICS = ["abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3"]
 METRIC_HEAD = {"abs_rel": "Abs Rel", "sq_rel": "Sq Rel", "rmse": "RMSE", "rmse_log": "RMSE log",
@@ -186,8 +186,6 @@ def picture_grid(study: Study, results: dict[str, list[dict]], path: Path) -> bo
     import torch.nn.functional as F
 
     from dasp.inference import DepthPredictor
-    from pipeline.shards import eval_loader
-    from pipeline.viz import colorize_depth, contact_sheet, save_png
 
     g = study.cfg.grid
     ev = study.eval_job()
@@ -252,8 +250,6 @@ def sanity_checks(study: Study, results: dict[str, list[dict]]) -> dict:
     import torch
 
     from dasp.inference import DepthPredictor
-    from pipeline.evaluate import evaluate_predictions
-    from pipeline.shards import eval_loader
 
     ev = study.eval_job()
     torch.set_num_threads(study.cfg.runner.torch_threads)

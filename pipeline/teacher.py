@@ -27,6 +27,7 @@ from pydantic import Field
 from dasp.config import StrictModel
 from dasp.torch_file import CheckpointError
 from pipeline import runtime, storage, tracking
+from pipeline.checkpoint import fetch
 from pipeline.config import TrackingConfig, absolute_url, load_config
 from pipeline.shards.decode import decode_window, iter_tar_samples
 from pipeline.shards.manifest import manifest_sha256, manifest_url, read_manifest
@@ -34,6 +35,7 @@ from pipeline.shards.reader_config import ReaderConfig
 from pipeline.shards.samples import prior_sample
 from pipeline.shards.schema import ShardInfo
 from pipeline.shards.writer import DatasetCommit, write_shard
+from pipeline.viz import colorize_depth, contact_sheet
 
 SIDECAR = ".info.json"
 
@@ -125,7 +127,6 @@ class PriorShardActor:
         torch.set_num_threads(self.cfg.torch_threads)
         storage.register_s3_gopen()
         device = "cuda" if self.cfg.num_gpus_per_actor > 0 and torch.cuda.is_available() else "cpu"
-        from pipeline.checkpoint import fetch
 
         self.predictor = load_teacher(fetch(self.cfg.checkpoint, tracking_uri=self.cfg.tracking.tracking_uri), device=device)
 
@@ -206,7 +207,6 @@ def run_teacher(cfg: TeacherConfig, ray_address: str | None = None, executor=Non
     cfg = cfg.resolved()
     storage.register_s3_gopen()
     # Everything that can be wrong is checked before any work starts.
-    from pipeline.checkpoint import fetch
 
     local_checkpoint = fetch(cfg.checkpoint, tracking_uri=cfg.tracking.tracking_uri)
     load_teacher(local_checkpoint, device="cpu")  # a bad file is named here, in one line
@@ -285,7 +285,6 @@ def run_actors(cfg: TeacherConfig, todo: list[ShardInfo], teacher_hash: str, ray
 
 def run_in_process(cfg: TeacherConfig, todo: list[ShardInfo], teacher_hash: str, _address=None) -> list[dict]:
     """The rows :func:`run_actors` returns, from a loop in this process (``executor: local``)."""
-    from pipeline.checkpoint import fetch
 
     torch.set_num_threads(cfg.torch_threads)
     predictor = load_teacher(fetch(cfg.checkpoint, tracking_uri=cfg.tracking.tracking_uri), device="cpu")
@@ -314,7 +313,6 @@ def contact_sheet_of_priors(cfg: TeacherConfig, n: int):
     """Day frames next to their colourised priors, for the first ``n`` windows."""
     if n <= 0:
         return None
-    from pipeline.viz import colorize_depth, contact_sheet
 
     manifest = read_manifest(cfg.out_url)
     first = manifest.shards[0]

@@ -31,7 +31,10 @@ from dasp.step import build_models, build_optimizers, training_step, unwrap
 from pipeline import checkpoint as ckpt_io
 from pipeline import runtime, storage, tracking
 from pipeline.config import JobConfig, dump_yaml, flatten
+from pipeline.evaluate import evaluate_depth_net
 from pipeline.session import LocalSession, RaySession, Session
+from pipeline.shards import manifest_sha256, prior_train_loader, read_manifest, train_loader
+from pipeline.storage import register_s3_gopen
 
 VAL_METRIC = "val_abs_rel_60"
 
@@ -73,7 +76,6 @@ def per_worker_batch(job: JobConfig, world_size: int) -> int:
 def steps_per_epoch(job: JobConfig, world_size: int) -> int:
     if job.train.steps_per_epoch:
         return job.train.steps_per_epoch
-    from pipeline.shards import read_manifest
 
     domain, _ = stage_settings(job)
     manifest = read_manifest(job.data.windows_url)
@@ -153,8 +155,6 @@ def train_loop_per_worker(loop_config: dict) -> None:
     run_id = loop_config.get("run_id")
     torch.set_num_threads(job.train.torch_threads)
     os.environ.setdefault("MLFLOW_HTTP_REQUEST_MAX_RETRIES", str(job.tracking.request_retries))
-    from pipeline.shards import prior_train_loader, train_loader
-    from pipeline.storage import register_s3_gopen
 
     register_s3_gopen()
     rank, world, device = session.rank, session.world_size, session.device
@@ -273,7 +273,6 @@ def train_loop_per_worker(loop_config: dict) -> None:
 
 def _validate(job: JobConfig, depth_net, method: MethodConfig, session: Session, logger, step: int) -> dict:
     """Night validation on every rank (each sample once), gathered; pictures from rank 0."""
-    from pipeline.evaluate import evaluate_depth_net
 
     result = evaluate_depth_net(
         depth_net, job.data.windows_url, job.data.val_split, method, job.eval,
@@ -315,7 +314,6 @@ class TrainResult:
 
 
 def _manifest_hashes(job: JobConfig) -> dict[str, str]:
-    from pipeline.shards import manifest_sha256
 
     tags = {"windows_manifest_sha256": manifest_sha256(job.data.windows_url)}
     if job.stage == "dasp" and job.data.prior_url:

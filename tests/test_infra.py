@@ -165,14 +165,9 @@ def test_ray_cluster_spec_has_cpu_head_and_autoscaling_gpu_workers(where, spec):
             assert c["image"] == image_tag(), f"{where}: {c['image']}"
 
 
-LOADERS = {"train": ("pipeline.config", "load_job_config"),
-           "teacher": ("pipeline.teacher", "load_teacher_config"),
-           "tune": ("pipeline.tune", "load_tune_config")}
-
-
 @pytest.mark.parametrize("job", ["train", "tune", "teacher"])
 def test_rayjob_shuts_down_and_runs_a_valid_job(job):
-    import importlib
+    from pipeline import kinds
 
     (d,) = docs(KUBERAY / f"rayjob-{job}.yaml")
     assert d["apiVersion"] == "ray.io/v1"
@@ -180,16 +175,15 @@ def test_rayjob_shuts_down_and_runs_a_valid_job(job):
     assert spec["shutdownAfterJobFinishes"] is True
     assert spec["ttlSecondsAfterFinished"] >= 0
     argv = shlex.split(spec["entrypoint"])
-    assert argv[:2] == ["python", f"jobs/{job}.py"] and argv[2] == "--config"
+    assert argv[:2] == ["python", kinds.get(job).entry] and argv[2] == "--config"
     assert (REPO / argv[1]).is_file(), argv[1]
     for c in spec["submitterPodTemplate"]["spec"]["containers"]:
         assert c["image"] == image_tag()
     config, overrides = REPO / argv[3], argv[4:]
-    module, name = LOADERS[job]
-    load = getattr(importlib.import_module(module), name)
     # The entrypoint's config (baked into the image from jobs/configs/) and its overrides
-    # validate; a config file not written yet leaves the overrides checked on the defaults.
-    cfg = load(config if config.exists() else None, overrides)
+    # validate with the kind's loader; a config file not written yet leaves the overrides
+    # checked on the defaults.
+    cfg = kinds.get(job).load(config if config.exists() else None, overrides)
     remote = {"train": [cfg.data.windows_url, cfg.train.storage_path] if job == "train" else [],
               "teacher": [cfg.windows_url, cfg.out_url] if job == "teacher" else [],
               "tune": [cfg.storage_path] if job == "tune" else []}[job]

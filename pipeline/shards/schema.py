@@ -14,6 +14,8 @@ from typing import Any, Literal, Optional
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from dasp.config import StrictModel
+
 SCHEMA_VERSION = 1
 MANIFEST_NAME = "manifest.json"  # written last: a dataset without it is incomplete
 SUPPORTED_SCHEMA_VERSIONS = (1,)
@@ -52,6 +54,8 @@ class ShardError(RuntimeError):
 
 
 class _Model(BaseModel):
+    # Sample json, not config: the contract lets a source add keys of its own (``poses`` began
+    # as one), so unknown keys are kept rather than refused.
     model_config = ConfigDict(extra="allow")
 
 
@@ -109,9 +113,7 @@ class PriorMeta(_Model):
     frame_ids: list[int] = Field(min_length=1)
 
 
-class ShardInfo(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-
+class ShardInfo(StrictModel):
     name: str  # relative to the dataset folder
     split: str
     domain: str
@@ -120,10 +122,8 @@ class ShardInfo(BaseModel):
     bytes: int = Field(ge=0)
 
 
-class Manifest(BaseModel):
+class Manifest(StrictModel):
     """``manifest.json``: the dataset's commit, written last."""
-
-    model_config = ConfigDict(extra="forbid")
 
     schema_version: int = SCHEMA_VERSION
     kind: Literal["windows", "priors"]

@@ -27,10 +27,40 @@ from typing import Any, Literal
 
 import cv2
 import numpy as np
+from pydantic import Field, model_validator
 
+from dasp.config import StrictModel
 from pipeline import runtime
 
 VerticalCrop = Literal["center", "top", "bottom"]
+
+
+Parallel = Literal["ray", "local"]
+
+
+class ConverterConfig(StrictModel):
+    """What every converter of a real dataset takes (``RobotCarConfig``, ``NuScenesConfig``
+    add their layouts, crops and defaults): the windows, the LiDAR range and the Ray tasks."""
+
+    frame_ids: list[int] = Field(default_factory=lambda: [-1, 0, 1], description="Window frames.")
+    test_frame_ids: list[int] | None = Field(
+        None, description="Frames of test windows (neighbours from the full frame list); None: frame_ids. "
+        "Test frames whose neighbours are missing are dropped.")
+    gt_max_depth: float = Field(200.0, gt=0, description="Projected LiDAR points farther are ignored (m).")
+    parallel: Parallel = Field("ray", description="'ray': Ray tasks; 'local': in-process loop.")
+    num_cpus: int | None = Field(None, description="CPUs of a Ray started here (None: all).")
+    windows_per_task: int = Field(
+        256, gt=0, description="Windows converted by one task; each task writes one shard."
+    )
+    max_in_flight: int = Field(8, gt=0, description="Ray tasks outstanding at once.")
+
+    @model_validator(mode="after")
+    def _frame_ids_hold_the_target(self):
+        for name in ("frame_ids", "test_frame_ids"):
+            ids = getattr(self, name)
+            if ids is not None and 0 not in ids:
+                raise ValueError(f"{name} must contain 0")
+        return self
 
 
 class SourceError(ValueError):
@@ -255,7 +285,6 @@ def zbuffer_uv(uv: np.ndarray, depth: np.ndarray, height: int, width: int) -> np
 # ----------------------------------------------------------------------------- running
 
 
-Parallel = Literal["ray", "local"]
 
 
 def run_units(

@@ -40,12 +40,11 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
-from pydantic import Field, model_validator
+from pydantic import Field
 
-from dasp.config import StrictModel
 from pipeline.sources.common import (
+    ConverterConfig,
     CropResize,
-    Parallel,
     SourceError,
     VerticalCrop,
     build_windows,
@@ -60,7 +59,7 @@ from pipeline.sources.common import (
 DATASET = "nuscenes"
 
 
-class NuScenesConfig(StrictModel):
+class NuScenesConfig(ConverterConfig):
     """Configuration of ``convert_nuscenes`` (and of ``dasp data nuscenes``)."""
 
     dataroot: str = Field(description="nuScenes dataroot (holds samples/, sweeps/, <version>/).")
@@ -74,10 +73,6 @@ class NuScenesConfig(StrictModel):
     )
     width: int = Field(768, gt=0, description="Stored (training) width.")
     height: int = Field(384, gt=0, description="Stored (training) height.")
-    frame_ids: list[int] = Field(default_factory=lambda: [-1, 0, 1], description="Window frames.")
-    test_frame_ids: list[int] | None = Field(
-        None, description="Frames of test windows; None: frame_ids."
-    )
     keyframes_only: bool = Field(
         False, description="Windows of 2 Hz keyframes instead of the 12 Hz camera sweeps."
     )
@@ -95,24 +90,9 @@ class NuScenesConfig(StrictModel):
         default_factory=lambda: ["night"], description="Domains whose test scenes are converted."
     )
     gt_min_depth: float = Field(1.0, ge=0, description="Points nearer are dropped (devkit min_dist).")
-    gt_max_depth: float = Field(200.0, gt=0, description="Points farther are dropped (m).")
     gt_resolution: Literal["crop", "output"] = Field(
         "output", description="GT at the training size (768x384 evaluation) or the crop size."
     )
-    parallel: Parallel = Field("ray", description="'ray': Ray tasks; 'local': in-process loop.")
-    num_cpus: int | None = Field(None, description="CPUs of a Ray started here (None: all).")
-    windows_per_task: int = Field(
-        256, gt=0, description="Windows converted by one task; each task writes one shard."
-    )
-    max_in_flight: int = Field(8, gt=0, description="Ray tasks outstanding at once.")
-
-    @model_validator(mode="after")
-    def _check(self) -> NuScenesConfig:
-        for name in ("frame_ids", "test_frame_ids"):
-            ids = getattr(self, name)
-            if ids is not None and 0 not in ids:
-                raise ValueError(f"{name} must contain 0")
-        return self
 
 
 def _pose(rotation, translation) -> np.ndarray:

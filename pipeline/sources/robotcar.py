@@ -62,10 +62,9 @@ import cv2
 import numpy as np
 from pydantic import Field, model_validator
 
-from dasp.config import StrictModel
 from pipeline.sources.common import (
+    ConverterConfig,
     CropResize,
-    Parallel,
     SourceError,
     build_windows,
     convert_to_shards,
@@ -82,7 +81,7 @@ DATASET = "robotcar"
 RAW_SIZE = (1280, 960)  # width, height of the Bumblebee XB3 images
 
 
-class RobotCarConfig(StrictModel):
+class RobotCarConfig(ConverterConfig):
     """Configuration of ``convert_robotcar`` (and of ``dasp data robotcar``)."""
 
     root: str = Field(description="Folder holding one folder per sequence.")
@@ -113,12 +112,6 @@ class RobotCarConfig(StrictModel):
     )
     width: int = Field(576, gt=0, description="Stored (training) width.")
     height: int = Field(320, gt=0, description="Stored (training) height.")
-    frame_ids: list[int] = Field(default_factory=lambda: [-1, 0, 1], description="Window frames.")
-    test_frame_ids: list[int] | None = Field(
-        None,
-        description="Frames of test windows (neighbours from the full frame list); None: "
-        "frame_ids. Test frames whose neighbours are missing are dropped.",
-    )
     min_speed: float = Field(
         0.5, ge=0, description="Frames with INS ground speed below this (m/s) are stationary."
     )
@@ -136,23 +129,11 @@ class RobotCarConfig(StrictModel):
         10.0, ge=0, description="... up to this long after the image (SDK: 10 s)."
     )
     gt_min_depth: float = Field(0.1, ge=0, description="Projected points nearer are ignored (m).")
-    gt_max_depth: float = Field(200.0, gt=0, description="Projected points farther are ignored (m).")
     gt_resolution: Literal["crop", "output"] = Field(
         "crop", description="GT at the crop size (RNW/STEPS) or at the training size."
     )
-    parallel: Parallel = Field("ray", description="'ray': Ray tasks; 'local': in-process loop.")
-    num_cpus: int | None = Field(None, description="CPUs of a Ray started here (None: all).")
-    windows_per_task: int = Field(
-        256, gt=0, description="Windows converted by one task; each task writes one shard."
-    )
-    max_in_flight: int = Field(8, gt=0, description="Ray tasks outstanding at once.")
-
     @model_validator(mode="after")
     def _check(self) -> RobotCarConfig:
-        for name in ("frame_ids", "test_frame_ids"):
-            ids = getattr(self, name)
-            if ids is not None and 0 not in ids:
-                raise ValueError(f"{name} must contain 0")
         if self.test_fraction + self.val_fraction >= 1:
             raise ValueError("test_fraction + val_fraction must be below 1")
         return self

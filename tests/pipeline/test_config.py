@@ -18,6 +18,16 @@ def test_loading_a_job_config_imports_no_torch():
     assert proc.stdout.strip() == "[]"
 
 
+def test_dasp_help_imports_no_torch_ray_or_mlflow():
+    """`dasp --help` and every command's parser stay quick: the heavy stack loads when a command runs."""
+    code = ("import sys; from pipeline.cli import build_parser; build_parser(); "
+            "print(sorted(m for m in ('torch', 'ray', 'mlflow', 'webdataset') if m in sys.modules))")
+    proc = subprocess.run([sys.executable, "-c", code], cwd=REPO_ROOT, capture_output=True, text=True,
+                          timeout=120, stdin=subprocess.DEVNULL)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.strip() == "[]"
+
+
 def test_shards_package_names_resolve_lazily():
     import pipeline.shards as shards
 
@@ -55,8 +65,8 @@ def test_a_relative_base_is_read_against_the_folder_of_the_file_naming_it(tmp_pa
 
 def test_study_and_search_resolve_base_the_same_way(tmp_path):
     """The shipped study and search name their base relative to themselves."""
-    from pipeline.study import load_study_config
-    from pipeline.tune import load_tune_config
+    from pipeline.study_config import load_study_config
+    from pipeline.tune_config import load_tune_config
 
     root = Path(REPO_ROOT)
     study, _ = load_study_config(root / "benchmarks/studies/small.yaml")

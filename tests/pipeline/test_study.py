@@ -8,7 +8,7 @@ pytestmark = pytest.mark.timeout(240)
 
 
 def _study(tmp_path, data_url, teacher):
-    from pipeline.study import StudyConfig
+    from pipeline.study_config import StudyConfig
 
     return StudyConfig.model_validate({
         "name": "t",
@@ -40,10 +40,11 @@ def _runs(study):
 def test_study_runs_reports_and_reuses(tmp_path, tiny_local_dataset, random_teacher, monkeypatch):
     from pipeline import study as study_mod
     from pipeline import study_report
+    from pipeline.study_config import Study
 
     cfg = _study(tmp_path, tiny_local_dataset, random_teacher)
     out = study_mod.run_study(cfg)
-    st = study_mod.Study(cfg)
+    st = Study(cfg)
 
     # Tables: Table I has both methods at 40 and 60 m; Tables II and III the full row.
     t1 = out["table1"]
@@ -105,7 +106,7 @@ def test_study_runs_reports_and_reuses(tmp_path, tiny_local_dataset, random_teac
 
 def test_study_config_errors_name_the_field(tmp_path):
     from pipeline.config import ConfigError
-    from pipeline.study import Study, StudyConfig, load_study_config
+    from pipeline.study_config import Study, StudyConfig, load_study_config
 
     bad = tmp_path / "s.yaml"
     bad.write_text("name: x\nrows: [{name: a, overides: {}}]\n")
@@ -119,7 +120,8 @@ def test_study_config_errors_name_the_field(tmp_path):
 def test_shipped_study_yamls_validate():
     from pathlib import Path
 
-    from pipeline.study import Study, load_study_config, submit_commands
+    from pipeline.study import submit_commands
+    from pipeline.study_config import Study, load_study_config
 
     root = Path(__file__).resolve().parents[2] / "benchmarks" / "studies"
     for name in ("small", "table2", "table3", "paper"):

@@ -11,13 +11,9 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from pipeline.sources.synthetic import (
-    SyntheticConfig,
-    intrinsics,
-    iter_window_samples,
-    render_sequence,
-    render_speed,
-)
+from pipeline.sources.synthetic import iter_window_samples
+from pipeline.sources.synthetic_config import SyntheticConfig
+from pipeline.sources.synthetic_render import intrinsics, render_sequence, render_speed
 from pipeline.viz import colorize_depth, contact_sheet, save_png
 
 SMALL = {"height": 48, "width": 160, "frames_per_sequence": 6}
