@@ -110,7 +110,6 @@ def evaluate_predictions(
 
 
 def _picture_sheet(pictures, max_depth: float) -> np.ndarray:
-
     rows = []
     for image, pred, gt in pictures:
         rgb = (image.permute(1, 2, 0).clamp(0, 1).numpy() * 255).astype(np.uint8)

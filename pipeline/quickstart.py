@@ -64,7 +64,6 @@ TINY = dict(height=64, width=96, frames_per_sequence=10, day_sequences=1, night_
 
 
 def _data_url(qs: QuickstartConfig, root: Path) -> str:
-
     return storage.join(qs.data_root or str(root / "data"), "synthetic")
 
 
@@ -85,7 +84,6 @@ def _job(qs: QuickstartConfig, root: Path, name: str, stage: str, steps: int, wo
 
 
 def run_quickstart(qs: QuickstartConfig, fresh: bool = False) -> dict:
-
     root = Path(qs.root).resolve()
     if fresh and root.exists():
         shutil.rmtree(root)

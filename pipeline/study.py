@@ -54,7 +54,6 @@ from pipeline.train import train
 
 
 def prepare(study: Study) -> None:
-
     c = study.cfg
     tracking.setup(study.tracking_uri, study.experiment)  # the driver creates db + experiment first
     needs_priors = any(r.kind == "train" and study.job(r, s).stage == "dasp"
@@ -104,7 +103,6 @@ def write_priors_in_process(windows_url: str, checkpoint: str, out_url: str, tra
 
 
 def _tag_run(study: Study, run_id: str | None, row: str, seed: int) -> None:
-
     logger = tracking.RunLogger(study.tracking_uri, run_id, enabled=bool(run_id))
     for k, v in {"dasp.study": study.cfg.name, "dasp.study_row": row, "dasp.seed": str(seed)}.items():
         logger.tag(k, v)

@@ -314,7 +314,6 @@ class TrainResult:
 
 
 def _manifest_hashes(job: JobConfig) -> dict[str, str]:
-
     tags = {"windows_manifest_sha256": manifest_sha256(job.data.windows_url)}
     if job.stage == "dasp" and job.data.prior_url:
         tags["prior_manifest_sha256"] = manifest_sha256(job.data.prior_url)
@@ -345,11 +344,13 @@ def describe(job: JobConfig, steps: int, metrics: dict | None = None) -> str:
 
 
 def train(job: JobConfig, ray_address: str | None = None, parent_run_id: str | None = None,
-          callbacks: list | None = None) -> TrainResult:
+          callbacks: list | None = None, session: Session | None = None) -> TrainResult:
     """Run one training job on Ray Train (or in-process when ``train.num_workers == 0``).
 
     ``callbacks`` go into the trainer's ``RunConfig`` (Tune passes ``TuneReportCallback``);
-    ``parent_run_id`` makes the MLflow run a child (one per Tune trial).
+    ``parent_run_id`` makes the MLflow run a child (one per Tune trial). ``session`` replaces
+    the in-process session of ``num_workers == 0`` (a single-worker Tune trial passes a
+    :class:`pipeline.session.TuneSession`).
     """
     job = job.resolved()
     stage_settings(job)  # fail before any start-up cost
@@ -382,7 +383,7 @@ def train(job: JobConfig, ray_address: str | None = None, parent_run_id: str | N
         with tracking.system_metrics(job.tracking.tracking_uri, run_id, job.tracking.system_metrics,
                                      job.tracking.system_metrics_interval_s):
             if job.train.num_workers == 0:
-                final_dir, metrics = _run_in_process(job, loop_config, run_dir)
+                final_dir, metrics = _run_in_process(job, loop_config, run_dir, session)
             else:
                 final_dir, metrics = _run_on_ray(job, loop_config, ray_address, callbacks)
         logger.note(describe(job, steps, metrics))
@@ -397,8 +398,8 @@ def _fault_marker(job: JobConfig, run_dir: str) -> str | None:
     return str(Path(run_dir) / ".fault_injected")
 
 
-def _run_in_process(job: JobConfig, loop_config: dict, run_dir: str):
-    session = LocalSession(run_dir, keep=job.train.num_checkpoints_kept)
+def _run_in_process(job: JobConfig, loop_config: dict, run_dir: str, session: Session | None = None):
+    session = session or LocalSession(run_dir, keep=job.train.num_checkpoints_kept)
     train_loop_per_worker({**loop_config, "_session": session})
     return session.latest_checkpoint(), session.last_metrics
 

@@ -16,6 +16,7 @@ from pathlib import Path
 
 from pipeline import runtime, tracking
 from pipeline.config import ConfigError, JobConfig, dump_yaml
+from pipeline.session import TuneSession
 from pipeline.train import steps_per_epoch, total_steps, train
 from pipeline.tune_config import VAL_METRIC, TuneConfig, check_against_job, trial_job
 from pipeline.tune_report import TuneOutcome, summarise
@@ -30,12 +31,12 @@ class _TrainDriver:
     """
 
     def run(self, job: dict, parent_run_id: str | None, callbacks: list) -> str | None:
-
         return train(JobConfig.model_validate(job), parent_run_id=parent_run_id, callbacks=callbacks).run_id
 
 
 def _trial(config: dict, spec: dict) -> None:
-    """The Tune function trainable: one distributed training, reported through TuneReportCallback."""
+    """The Tune function trainable: one training, in this process (a single worker, see
+    ``trial_in_process``) or on Ray Train (reported through TuneReportCallback)."""
     import ray
     import ray.tune
     from ray.tune.integration.ray_train import TuneReportCallback
@@ -43,6 +44,9 @@ def _trial(config: dict, spec: dict) -> None:
     cfg = TuneConfig.model_validate(spec["tune"])
     trial_id = ray.tune.get_context().get_trial_id()
     job = trial_job(cfg, spec["base"], config, trial_id, spec["trials_storage"])
+    if cfg.trains_in_trial:
+        train(job, parent_run_id=spec["parent_run_id"], session=TuneSession())
+        return
     env = {"RAY_ADDRESS": ray.get_runtime_context().gcs_address}
     driver = ray.remote(num_cpus=0, runtime_env={"env_vars": env})(_TrainDriver).remote()
     # The actor is owned by this trial: when ASHA stops the trial, it and its TorchTrainer go too.
@@ -68,10 +72,7 @@ def _concurrency(cfg: TuneConfig) -> int:
     if not cfg.cap_to_cluster:
         return n
     res = ray.cluster_resources()
-    per_trial = {"CPU": cfg.driver_cpus + cfg.workers_per_trial * cfg.cpus_per_worker,
-                 **{k: v for k, v in cfg.driver_resources.items()}}
-    if cfg.use_gpu:
-        per_trial["GPU"] = cfg.workers_per_trial
+    per_trial = cfg.trial_resources()
     fits = min(int(res.get(k, 0) // v) for k, v in per_trial.items() if v > 0)
     if fits < 1:
         raise RuntimeError(f"one trial needs {per_trial}, the cluster has {res}")
@@ -84,8 +85,9 @@ def _concurrency(cfg: TuneConfig) -> int:
 def _trainable(cfg: TuneConfig, spec: dict):
     from ray import tune
 
+    held = cfg.trial_resources() if cfg.trains_in_trial else {"CPU": cfg.driver_cpus, **cfg.driver_resources}
     return tune.with_resources(tune.with_parameters(_trial, spec=spec),
-                               {"cpu": cfg.driver_cpus, **cfg.driver_resources})
+                               {{"CPU": "cpu", "GPU": "gpu"}.get(k, k): v for k, v in held.items()})
 
 
 def run_tune(cfg: TuneConfig, resume: bool = False, ray_address: str | None = None,

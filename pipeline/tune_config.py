@@ -150,6 +150,10 @@ class TuneConfig(StrictModel):
         True, description="Lower max_concurrent_trials to what the cluster holds now (false when autoscaling)."
     )
     workers_per_trial: int = Field(2, ge=1, description="Ray Train workers (DDP ranks) of every trial.")
+    trial_in_process: bool = Field(
+        True, description="With workers_per_trial=1, train in the trial's own process: the same loop, "
+        "checkpoints (persisted by Tune) and MLflow run, without starting a TorchTrainer worker group "
+        "(benchmarks/bench_tune.py measures the start-up saved). false: Ray Train for every trial.")
     cpus_per_worker: float = Field(1, gt=0, description="Logical CPUs per Train worker.")
     use_gpu: bool = Field(False, description="One GPU per worker: a trial takes workers_per_trial GPUs.")
     driver_cpus: float = Field(
@@ -178,6 +182,18 @@ class TuneConfig(StrictModel):
             for key in space:
                 check_key_path(str(key))
         return space
+
+    @property
+    def trains_in_trial(self) -> bool:
+        """Whether a trial trains in its own process (see ``trial_in_process``)."""
+        return self.trial_in_process and self.workers_per_trial == 1
+
+    def trial_resources(self) -> dict[str, float]:
+        """What one trial holds: its function's CPUs, plus its workers' (in the trial, or Ray Train's)."""
+        if self.trains_in_trial:
+            return {"CPU": self.cpus_per_worker, **({"GPU": 1.0} if self.use_gpu else {}), **self.driver_resources}
+        return {"CPU": self.driver_cpus + self.workers_per_trial * self.cpus_per_worker,
+                **({"GPU": float(self.workers_per_trial)} if self.use_gpu else {}), **self.driver_resources}
 
     def spec_params(self) -> dict[str, str]:
         """The search spec as flat MLflow params."""
@@ -343,13 +359,16 @@ def trial_job(cfg: TuneConfig, base: dict, sample: dict, trial_id: str, trials_s
     # tear-down, during which Tune may already be reclaiming the trial.
     return derive_job(apply_sample(base, sample), {
         "name": f"{cfg.name}-{trial_id}",
-        "train": {"storage_path": trials_storage, "num_workers": cfg.workers_per_trial, "use_gpu": cfg.use_gpu,
+        "train": {"storage_path": trials_storage, "num_workers": 0 if cfg.trains_in_trial else cfg.workers_per_trial,
+                  "use_gpu": cfg.use_gpu,
                   "cpus_per_worker": cfg.cpus_per_worker, "resume": True},
         "tracking": {"log_model": False, "log_checkpoints": False}}, where=f"trial {trial_id} of {cfg.name}")
 
 
 def best_job(cfg: TuneConfig, base: dict, sample: dict) -> JobConfig:
-    """The winner as a fresh training: the trial's config under its own name, in the base storage."""
+    """The winner as a fresh training: the trial's config under its own name, in the base storage,
+    on ``workers_per_trial`` Ray Train workers (a trial trained in its own process ran with 0)."""
     return derive_job(trial_job(cfg, base, sample, "x", "x").model_dump(mode="json"),
-                      {"name": f"{cfg.name}-best", "train": {"storage_path": base["train"]["storage_path"]}},
+                      {"name": f"{cfg.name}-best", "train": {"storage_path": base["train"]["storage_path"],
+                                                             "num_workers": cfg.workers_per_trial}},
                       where=f"best job of {cfg.name}")

@@ -48,7 +48,6 @@ class TuneOutcome:
 
 
 def trial_rows(cfg, grid, base, trials_storage, steps, job) -> list[TrialRow]:
-
     rows = []
     for result in grid:
         metrics = result.metrics or {}
@@ -153,7 +152,6 @@ def plot_trials(rows: list[TrialRow], cfg: TuneConfig, path: str) -> None:
 
 
 def summarise(cfg, grid, base, trials_storage, steps, folder, parent_run_id, job) -> TuneOutcome:
-
     rows = trial_rows(cfg, grid, base, trials_storage, steps, job)
     uri = job.tracking.tracking_uri
     if job.tracking.enabled:

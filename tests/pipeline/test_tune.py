@@ -150,10 +150,14 @@ def test_search_stops_bad_trials_logs_parent_and_children_and_writes_best_yaml(
     assert best.params["eval.min_depth"] == 20.0 and best.status == "completed"
     assert out.best_trial == best.trial_id and best.best == min(r.best for r in out.rows)
     assert "best first" in printed and all(r.trial_id in printed for r in out.rows)
-    # ASHA's killed trials gave their CPUs back (Ray Train's PlacementGroupCleaner found the cluster).
+    # ASHA's killed trials gave their CPUs back.
     assert _wait_cpus(free_before) >= free_before
+    # Single-worker trials trained in the trial's process (trial_in_process): no Ray Train run
+    # folder; the checkpoints are Tune's, in the trial folders.
+    assert not list((tmp_path / "searches" / "asha" / "trials").glob("*/checkpoint_*"))
+    assert list((tmp_path / "searches" / "asha").glob("_trial_*/checkpoint_*"))
 
-    # best.yaml: a complete training config; the best trial's own config but for name and storage.
+    # best.yaml: a complete training config; the best trial's own config but for name, storage and workers.
     best_yaml = Path(out.best_yaml)
     assert best_yaml.parent == tmp_path / "searches" / "asha" and str(best_yaml) in printed
     job = load_job_config(best_yaml)
@@ -163,9 +167,11 @@ def test_search_stops_bad_trials_logs_parent_and_children_and_writes_best_yaml(
     trial_cfg = yaml.safe_load(Path(client.download_artifacts(best.run_id, "config.yaml", str(tmp_path))).read_text())
     mine = job.model_dump(mode="json")
     assert trial_cfg["name"] == f"asha-{best.trial_id}"
+    assert (trial_cfg["train"]["num_workers"], job.train.num_workers) == (0, 1)  # in the trial; best: Ray Train
     for d in (mine, trial_cfg):
         d.pop("name")
         d["train"].pop("storage_path")
+        d["train"].pop("num_workers")
     assert mine == trial_cfg
 
     # MLflow: one parent with the space, the best config and the plot; a child per trial.
@@ -190,7 +196,7 @@ def test_search_stops_bad_trials_logs_parent_and_children_and_writes_best_yaml(
         assert child.info.run_id == r.run_id and child.data.tags["dasp.tune_status"] == r.status
         assert child.info.status == ("KILLED" if r.status == "stopped early" else "FINISHED")
         assert child.data.params["eval.min_depth"] == str(r.params["eval.min_depth"])
-        assert child.data.params["train.num_workers"] == "1"
+        assert child.data.params["train.num_workers"] == "0"  # trained in the trial's own process
 
 
 def _finished_trials(folder: Path) -> set[str]:
@@ -211,7 +217,8 @@ def test_killed_search_resumes_with_every_trial_once(ray_local, mlflow_store, ti
     import ray
 
     n = 3
-    path = _write_search(tmp_path, tiny_night, mlflow_store, "resume", n)
+    # On Ray Train (TorchTrainer worker groups), the path of workers_per_trial >= 2.
+    path = _write_search(tmp_path, tiny_night, mlflow_store, "resume", n, trial_in_process=False)
     folder = tmp_path / "searches" / "resume"
     address = ray.get_runtime_context().gcs_address
     log = open(tmp_path / "first.log", "w")
@@ -254,6 +261,8 @@ def test_killed_search_resumes_with_every_trial_once(ray_local, mlflow_store, ti
     assert [p.info.run_id for p in parents] == [out.parent_run_id] and parents[0].info.status == "FINISHED"
     assert len(runs) == n + 1
     assert load_job_config(out.best_yaml).name == "resume-best"
+    # The trials ran on Ray Train (PlacementGroupCleaner found the cluster): its run folders exist.
+    assert list((folder / "trials").glob("*/checkpoint_*"))
 
 
 def _result_lines(folder: Path, trial_id: str) -> int:

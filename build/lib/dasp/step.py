@@ -1,0 +1,254 @@
+"""One DASP training iteration: the G step, then the D step (Sec. III-C, Eqs. 8, 22-24).
+
+The generator is the depth net plus the pose net. Depth is predicted for every frame of the
+window in one batched forward pass, and pose for every source in one batched pass, so that a
+DDP-wrapped net runs exactly one forward per step.
+"""
+
+from __future__ import annotations
+
+import contextlib
+
+import torch
+from torch import nn
+
+from dasp import geometry
+from dasp.config import MethodConfig
+from dasp.losses import SelfSupervisedLoss, VelocityLoss, ViewInputs, lsgan_d_loss, lsgan_g_loss
+from dasp.nets.discriminator import normalize_depth_sequence
+from dasp.schedule import linear_ramp
+
+
+def unwrap(module: nn.Module | None) -> nn.Module | None:
+    """The module inside a DDP (or similar) wrapper."""
+    return getattr(module, "module", module)
+
+
+def temporal_indices(frame_ids: list[int], num_frames: int) -> list[int]:
+    """Indices into ``frame_ids`` of the ``num_frames`` frames nearest the target, in time order.
+
+    Ties prefer the past, so T=2 on [-1, 0, 1] takes [-1, 0]. The prior reader uses the same rule.
+    """
+    if num_frames > len(frame_ids):
+        raise ValueError(
+            f"discriminator.num_frames={num_frames} needs at least that many frame_ids, got {frame_ids}"
+        )
+    order = sorted(range(len(frame_ids)), key=lambda i: (abs(frame_ids[i]), frame_ids[i]))
+    return sorted(order[:num_frames])
+
+
+def build_models(cfg: MethodConfig, with_discriminator: bool | None = None):
+    """(depth_net, pose_net, discriminator or None) for the method config."""
+    from dasp.nets.depth_net import DepthNet, PoseNet
+    from dasp.nets.discriminator import build_discriminator
+
+    depth_net = DepthNet.create(cfg.model.num_layers, weights_path=cfg.model.imagenet_weights)
+    if cfg.model.init_depth is not None:
+        depth_net.decoder.init_depth(cfg.model.init_depth, cfg.model.min_depth, cfg.model.max_depth)
+    pose_net = PoseNet.from_config(cfg.model)
+    use_d = cfg.discriminator.enabled if with_discriminator is None else with_discriminator
+    discriminator = build_discriminator(cfg.discriminator) if use_d else None
+    return depth_net, pose_net, discriminator
+
+
+def build_optimizers(depth_net, pose_net, discriminator, cfg: MethodConfig):
+    """Two Adam optimisers, G (depth + pose) and D, as docs/DESIGN.md describes."""
+    betas = (cfg.optim.beta1, cfg.optim.beta2)
+    params_g = [p for p in list(depth_net.parameters()) + list(pose_net.parameters()) if p.requires_grad]
+    opt_g = torch.optim.Adam(params_g, lr=cfg.optim.lr_peak, betas=betas)
+    opt_d = None
+    if discriminator is not None:
+        opt_d = torch.optim.Adam(discriminator.parameters(), lr=cfg.optim.lr_d, betas=betas)
+    return opt_g, opt_d
+
+
+def source_indices(cfg: MethodConfig) -> list[int]:
+    """Indices into ``frame_ids`` of the frames L_self warps from (``loss.source_frame_ids``)."""
+    return [cfg.model.frame_ids.index(i) for i in cfg.source_frame_ids()]
+
+
+def depth_frame_indices(cfg: MethodConfig, adversarial: bool) -> list[int]:
+    """Indices into ``frame_ids`` whose depth some loss needs: the target always; L_self's
+    sources for L_geom / L_proj; the discriminator's T frames for L_G. Monodepth2's loss needs
+    only the target's, which makes its step about 1.5x faster on a 3-frame window."""
+    frame_ids = cfg.model.frame_ids
+    needed = {frame_ids.index(0)}
+    if cfg.loss.use_geom or cfg.loss.use_proj:
+        needed.update(source_indices(cfg))
+    if adversarial:
+        needed.update(temporal_indices(frame_ids, cfg.discriminator.num_frames))
+    return sorted(needed)
+
+
+def predict_window(depth_net, pose_net, frames: torch.Tensor, K3: torch.Tensor, frame_ids: list[int],
+                   depth_frames: list[int] | None = None, sources: list[int] | None = None):
+    """Disparities for the ``depth_frames`` (default: all) and T_t->s for the ``sources``
+    (indices into ``frame_ids``; default: every frame but the target), batched.
+
+    frames: B x F x 3 x H x W. Returns (disps[frame][scale], poses[source], sources);
+    ``disps[i]`` is None for a frame outside ``depth_frames``.
+    """
+    b, f = frames.shape[:2]
+    target = frame_ids.index(0)
+    chosen = list(range(f)) if depth_frames is None else list(depth_frames)
+    flat = frames[:, chosen].flatten(0, 1)
+    disps_flat = depth_net(flat)
+    disps: list = [None] * f
+    for j, i in enumerate(chosen):
+        disps[i] = [d.unflatten(0, (b, len(chosen)))[:, j] for d in disps_flat]
+    if sources is None:
+        sources = [i for i in range(f) if i != target]
+    # Monodepth2 order: the pose net always sees the temporally earlier frame first.
+    first = torch.cat([frames[:, min(i, target)] for i in sources])
+    second = torch.cat([frames[:, max(i, target)] for i in sources])
+    axisangle, translation = pose_net(first, second)
+    poses = []
+    for k, i in enumerate(sources):
+        sl = slice(k * b, (k + 1) * b)
+        poses.append(
+            geometry.pose_vec_to_mat(axisangle[sl], translation[sl], invert=frame_ids[i] < 0)
+        )
+    return disps, poses, sources
+
+
+def self_supervised_losses(disps, poses, sources, frames, K3, frame_ids, loss_fn, step=None):
+    target = frame_ids.index(0)
+    K = geometry.K_to_4x4(K3)
+    views = ViewInputs(
+        target=frames[:, target],
+        sources=[frames[:, i] for i in sources],
+        target_disps=disps[target],
+        source_disps=[disps[i] for i in sources] if all(disps[i] is not None for i in sources) else None,
+        poses=poses,
+        K=K,
+        inv_K=torch.linalg.inv(K),
+    )
+    return loss_fn(views, step=step)
+
+
+def adversarial_weight(cfg: MethodConfig, step: int | None) -> float:
+    """weight_g at ``step``, ramped linearly over ``loss.adversarial_warmup_steps``."""
+    return cfg.loss.weight_g * linear_ramp(step, cfg.loss.adversarial_warmup_steps)
+
+
+def depth_sequence(disps, indices, cfg: MethodConfig) -> torch.Tensor:
+    """B x T x 1 x H x W full-resolution depth for the discriminator's frames."""
+    seq = [
+        geometry.disp_to_depth(disps[i][0], cfg.model.min_depth, cfg.model.max_depth)[1]
+        for i in indices
+    ]
+    return torch.stack(seq, 1)
+
+
+def gradient_sizes(loss_self: torch.Tensor, loss_g: torch.Tensor, output: torch.Tensor) -> dict:
+    """||dL_self/d output||, ||dL_G/d output|| and their ratio g/self, keeping the graph."""
+    sizes = {}
+    for name, loss in (("grad_self", loss_self), ("grad_g", loss_g)):
+        (grad,) = torch.autograd.grad(loss, output, retain_graph=True, allow_unused=True)
+        sizes[name] = torch.zeros(()) if grad is None else grad.detach().norm()
+    sizes["grad_ratio"] = sizes["grad_g"] / sizes["grad_self"].clamp_min(1e-12)
+    return sizes
+
+
+def _optimise(loss: torch.Tensor, optimizer, max_norm: float | None, scaler=None) -> None:
+    """Backward, optional gradient clipping (on unscaled gradients under fp16), step."""
+    optimizer.zero_grad(set_to_none=True)
+    params = [p for group in optimizer.param_groups for p in group["params"]]
+    if scaler is not None:
+        scaler.scale(loss).backward()
+        scaler.unscale_(optimizer)
+    else:
+        loss.backward()
+    if max_norm is not None:
+        torch.nn.utils.clip_grad_norm_(params, max_norm)
+    if scaler is not None:
+        scaler.step(optimizer)
+    else:
+        optimizer.step()
+
+
+def training_step(
+    depth_net: nn.Module,
+    pose_net: nn.Module,
+    discriminator: nn.Module | None,
+    opt_g: torch.optim.Optimizer,
+    opt_d: torch.optim.Optimizer | None,
+    batch: dict,
+    prior: torch.Tensor | None,
+    cfg: MethodConfig,
+    loss_fn: SelfSupervisedLoss | None = None,
+    autocast: contextlib.AbstractContextManager | None = None,
+    scaler: torch.amp.GradScaler | None = None,
+    step: int | None = None,
+    measure_gradients: bool = False,
+) -> dict[str, float]:
+    """G step (L_self + weight_g * L_G), then D step (weight_d * L_D) on detached fakes.
+
+    batch: {"frames": B x F x 3 x H x W in [0, 1], "K": B x 3 x 3, optional "frames_aug" (the
+    jittered net input of dasp.augment), and with
+    loss.lambda_velocity "pose_gt": B x F x 4 x 4 GT T_t->s per frame}; prior: B x T x 1 x H x W
+    teacher depth, or None when there is no adversarial branch (stages day, night_baseline).
+    ``measure_gradients`` adds ``grad_self``, ``grad_g`` and ``grad_ratio``: the norms of
+    L_self's and weight_g x L_G's gradients at the target's full-resolution disparity (the
+    depth net's output), and their ratio (two extra backward passes through the losses only).
+    During the G step D's parameters do not require grad and D is called unwrapped, so D
+    receives no gradient and DDP sees no D forward without a backward.
+    """
+    loss_fn = loss_fn or SelfSupervisedLoss(cfg.loss, cfg.model.min_depth, cfg.model.max_depth)
+    autocast = autocast or contextlib.nullcontext()
+    frames, K3 = batch["frames"], batch["K"]
+    frame_ids = cfg.model.frame_ids
+    adversarial = discriminator is not None and prior is not None
+    d_inner = unwrap(discriminator)
+
+    with autocast:
+        # The nets see the colour-jittered frames where there are some; the losses the plain ones.
+        disps, poses, sources = predict_window(
+            depth_net, pose_net, batch.get("frames_aug", frames), K3, frame_ids,
+            depth_frame_indices(cfg, adversarial), source_indices(cfg),
+        )
+    # Geometry (matrix inverse, warping) in float32 regardless of AMP.
+    disps32 = [None if per_frame is None else [d.float() for d in per_frame] for per_frame in disps]
+    poses32 = [p.float() for p in poses]
+    losses = self_supervised_losses(disps32, poses32, sources, frames, K3, frame_ids, loss_fn, step)
+    total_g = losses["loss_self"]
+    if cfg.loss.lambda_velocity > 0:
+        if "pose_gt" not in batch:
+            raise ValueError(
+                "loss.lambda_velocity > 0 needs GT ego-motion: windows whose json carries 'poses' "
+                "(batch key 'pose_gt'); set loss.lambda_velocity: 0 for data without it"
+            )
+        gt = batch["pose_gt"].float()
+        losses["loss_velocity"] = VelocityLoss(cfg.loss.velocity_target)(poses32, [gt[:, i] for i in sources])
+        total_g = total_g + cfg.loss.lambda_velocity * losses["loss_velocity"]
+    fake = None
+    if adversarial:
+        indices = temporal_indices(frame_ids, cfg.discriminator.num_frames)
+        fake = normalize_depth_sequence(depth_sequence(disps32, indices, cfg))
+        d_inner.requires_grad_(False)
+        with autocast:
+            loss_g = lsgan_g_loss(d_inner(fake).float())
+        d_inner.requires_grad_(True)
+        losses["loss_g"] = loss_g
+        weighted_g = adversarial_weight(cfg, step) * loss_g
+        total_g = total_g + weighted_g
+        if measure_gradients:
+            losses.update(gradient_sizes(losses["loss_self"], weighted_g, disps32[frame_ids.index(0)][0]))
+    losses["loss_total_g"] = total_g
+
+    _optimise(total_g, opt_g, cfg.optim.grad_clip, scaler)
+
+    if adversarial and opt_d is not None:
+        real = normalize_depth_sequence(prior.float())
+        # One forward over real and fake together: one DDP forward per backward.
+        with autocast:
+            logits = discriminator(torch.cat([real, fake.detach()])).float()
+        real_logits, fake_logits = logits.split([real.shape[0], fake.shape[0]])
+        loss_d = cfg.loss.weight_d * lsgan_d_loss(real_logits, fake_logits)
+        _optimise(loss_d, opt_d, cfg.optim.grad_clip, scaler)
+        losses["loss_d"] = loss_d
+        losses["d_real"] = real_logits.mean()
+        losses["d_fake"] = fake_logits.mean()
+    if scaler is not None:
+        scaler.update()
+    return {k: float(v.detach()) for k, v in losses.items()}

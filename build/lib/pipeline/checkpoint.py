@@ -1,0 +1,185 @@
+"""Training checkpoints: everything needed to continue a run exactly where it stopped.
+
+One file, ``checkpoint.pt``, in a Ray checkpoint directory. It holds the nets, both
+optimisers, the scheduler, the step, the configs and rank 0's RNG states. It loads with
+``torch.load(weights_only=True)``, so it holds only tensors and plain containers.
+"""
+
+from __future__ import annotations
+
+import random
+from collections.abc import Iterable
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dasp.inference import CHECKPOINT_FORMAT as FORMAT
+from dasp.step import unwrap
+from dasp.torch_file import CheckpointError, load_torch_file
+
+FILENAME = "checkpoint.pt"
+
+
+def rng_state() -> dict:
+    np_state = np.random.get_state()
+    state = {
+        "torch": torch.get_rng_state(),
+        "numpy": {"keys": torch.from_numpy(np_state[1].astype(np.int64)), "pos": int(np_state[2]),
+                  "has_gauss": int(np_state[3]), "cached": float(np_state[4])},
+        "python": list(random.getstate()[1]),
+        "python_version": random.getstate()[0],
+    }
+    if torch.cuda.is_available():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def set_rng_state(state: dict) -> None:
+    torch.set_rng_state(state["torch"])
+    n = state["numpy"]
+    np.random.set_state(("MT19937", n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["cached"]))
+    random.setstate((state["python_version"], tuple(state["python"]), None))
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def save(
+    directory: str | Path,
+    *,
+    step: int,
+    job_config: dict,
+    depth_net,
+    pose_net,
+    discriminator=None,
+    opt_g=None,
+    opt_d=None,
+    scheduler=None,
+    scheduler_d=None,
+    extra: dict | None = None,
+) -> Path:
+    """Write ``checkpoint.pt`` into ``directory`` (written to a temp name, then renamed)."""
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    state = {
+        "format": FORMAT,
+        "step": step,
+        "stage": job_config.get("stage"),
+        "method_config": job_config["method"],
+        "job_config": job_config,
+        "depth_net": unwrap(depth_net).state_dict(),
+        "pose_net": unwrap(pose_net).state_dict(),
+        "discriminator": unwrap(discriminator).state_dict() if discriminator is not None else None,
+        "opt_g": opt_g.state_dict() if opt_g is not None else None,
+        "opt_d": opt_d.state_dict() if opt_d is not None else None,
+        "scheduler": scheduler.state_dict() if scheduler is not None else None,
+        "scheduler_d": scheduler_d.state_dict() if scheduler_d is not None else None,
+        "rng": rng_state(),
+        "extra": extra or {},
+    }
+    tmp = directory / (FILENAME + ".partial")
+    torch.save(state, tmp)
+    tmp.replace(directory / FILENAME)
+    return directory / FILENAME
+
+
+def load(path: str | Path, map_location="cpu") -> dict:
+    """Load a checkpoint file, or the ``checkpoint.pt`` inside a directory."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / FILENAME
+    state = load_torch_file(path, f"a {FORMAT} file written by dasp train", map_location=map_location)
+    if not isinstance(state, dict) or state.get("format") != FORMAT:
+        found = state.get("format") if isinstance(state, dict) else type(state).__name__
+        raise CheckpointError(f"{path} is not a {FORMAT} checkpoint (format: {found!r})")
+    return state
+
+
+def load_latest(candidates: Iterable[str]) -> tuple[dict, str] | tuple[None, None]:
+    """The newest checkpoint of ``candidates`` (newest first) that loads, and its path. One
+    that does not (truncated by a crash while writing, say) is reported and skipped; when
+    there were checkpoints but none loads, the run stops rather than start again from zero."""
+    skipped = []
+    try:
+        for path in candidates:
+            try:
+                return load(path), path
+            except CheckpointError as err:
+                skipped.append(str(err))
+                print(f"WARNING: checkpoint unusable, falling back to the previous one: {err}", flush=True)
+    finally:
+        if hasattr(candidates, "close"):  # a generator's downloaded copy goes now
+            candidates.close()
+    if skipped:
+        raise CheckpointError(f"none of the run's {len(skipped)} checkpoints loads: {skipped[-1]}")
+    return None, None
+
+
+def restore(state: dict, depth_net, pose_net, discriminator=None, opt_g=None, opt_d=None,
+            scheduler=None, rng: bool = True, scheduler_d=None) -> int:
+    """Load ``state`` into the (unwrapped) objects; returns the step to continue from."""
+    unwrap(depth_net).load_state_dict(state["depth_net"])
+    unwrap(pose_net).load_state_dict(state["pose_net"])
+    if discriminator is not None and state.get("discriminator") is not None:
+        unwrap(discriminator).load_state_dict(state["discriminator"])
+    if opt_g is not None and state.get("opt_g") is not None:
+        opt_g.load_state_dict(state["opt_g"])
+    if opt_d is not None and state.get("opt_d") is not None:
+        opt_d.load_state_dict(state["opt_d"])
+    if scheduler is not None and state.get("scheduler") is not None:
+        scheduler.load_state_dict(state["scheduler"])
+    if scheduler_d is not None and state.get("scheduler_d") is not None:
+        scheduler_d.load_state_dict(state["scheduler_d"])
+    if rng:
+        set_rng_state(state["rng"])
+    return int(state["step"])
+
+
+def fetch(uri: str, cache_dir: str | Path | None = None, tracking_uri: str | None = None) -> str:
+    """A local path for a checkpoint URI: a local path, an s3://... file or folder, or a
+    registered model (``models:/NAME/VERSION``, ``models:/NAME@ALIAS``) of ``tracking_uri``
+    (default: MLflow's, e.g. $MLFLOW_TRACKING_URI).
+
+    Remote files are copied once into ``cache_dir`` (default: a temp folder): a training
+    checkpoint (``checkpoint.pt``, or a folder holding it) or Monodepth2 release files.
+    """
+    if "://" not in uri and not uri.startswith("models:/"):
+        return uri
+    import tempfile
+
+    from pipeline import storage
+
+    target = Path(cache_dir or tempfile.mkdtemp(prefix="dasp-ckpt-"))
+    target.mkdir(parents=True, exist_ok=True)
+    if uri.startswith("models:/"):
+        import mlflow
+        from mlflow.exceptions import MlflowException
+
+        try:
+            local = Path(mlflow.artifacts.download_artifacts(artifact_uri=uri, dst_path=str(target),
+                                                             tracking_uri=tracking_uri))
+        except MlflowException as err:
+            reason = (str(err.message).strip().splitlines() or ["unknown"])[0][:200]
+            raise CheckpointError(f"{uri}: cannot resolve the registered model ({reason}); expected "
+                                  f"models:/NAME/VERSION or models:/NAME@ALIAS of {tracking_uri or 'MLflow'}") from None
+        found = sorted(local.rglob(FILENAME))
+        if not found:
+            raise CheckpointError(f"{uri} holds no {FILENAME}: a model registered by dasp train carries one")
+        return str(found[0])
+    names = [FILENAME, "encoder.pth", "depth.pth", "pose_encoder.pth", "pose.pth"]
+    if uri.endswith((".pt", ".pth")):
+        local = target / uri.rstrip("/").rsplit("/", 1)[-1]
+        try:
+            local.write_bytes(storage.read_bytes(uri))
+        except FileNotFoundError:
+            raise CheckpointError(f"{uri}: no such checkpoint file") from None
+        return str(local)
+    found = False
+    for name in names:
+        remote = storage.join(uri, name)
+        if storage.exists(remote):
+            (target / name).write_bytes(storage.read_bytes(remote))
+            found = True
+    if not found:
+        raise CheckpointError(f"{uri}: no {FILENAME} or Monodepth2 files there")
+    return str(target)

@@ -1,0 +1,23 @@
+"""`dasp study --config benchmarks/studies/X.yaml [--rerun] [--report-only] [key=value ...]`:
+the quality study (rows x seeds of training + evaluation, then Tables I-III, the validation
+curve and the picture grid). See pipeline/study.py."""
+
+from __future__ import annotations
+
+
+def register(sub) -> None:
+    p = sub.add_parser("study", help="Quality study: rows x seeds, then the paper's Tables I-III, curve, grid.")
+    p.add_argument("--config", required=True, help="Study YAML (benchmarks/studies/*.yaml).")
+    p.add_argument("--rerun", action="store_true", help="Redo every row x seed, even finished ones.")
+    p.add_argument("--report-only", action="store_true", help="Only rebuild tables, plot and grid.")
+    p.add_argument("overrides", nargs="*", metavar="key=value", help="StudyConfig overrides, e.g. steps=50.")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from pipeline.study import run_study
+    from pipeline.study_config import load_study_config
+
+    cfg, config_dir = load_study_config(args.config, args.overrides)  # a ConfigError: cli.main, exit 2
+    run_study(cfg, config_dir, rerun=args.rerun, report_only=args.report_only)
+    return 0

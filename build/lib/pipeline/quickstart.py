@@ -1,0 +1,182 @@
+"""`dasp quickstart` (and `make demo`): the whole chain on one machine, on the embedded
+synthetic default, with nothing to start by hand.
+
+1. synthetic day/night windows  2. day teacher (stage day)  3. teacher job -> priors
+4. DASP on 2 Ray workers  5. night-only baseline, same budget  6. evaluate the three rows.
+
+A second run reuses every stage that is already complete (its manifest or final checkpoint
+exists) unless ``--fresh`` is given.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from pathlib import Path
+
+from pydantic import Field
+
+from dasp.config import StrictModel
+from pipeline import storage, tracking
+from pipeline.config import JobConfig, derive_job, load_config
+from pipeline.jobs import evaluate_job
+from pipeline.sources.synthetic import SyntheticConfig, generate_dataset
+from pipeline.teacher import TeacherConfig, run_teacher
+from pipeline.train import train
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+class QuickstartConfig(StrictModel):
+    """Sizes chosen for a 2-core laptop: 14.7 minutes measured here on 2026-12-15 (``--tiny``: 2-4 minutes, mostly Ray start-up)."""
+
+    root: str = Field("demo_runs", description="Local folder for runs, checkpoints and the MLflow store.")
+    base: str = Field(
+        "jobs/configs/demo.yaml",
+        description="Job config (relative to the repository) whose method tree every stage trains: "
+        "the small-protocol recipe that learns from random weights (docs/learning.md).",
+    )
+    seed: int = Field(0, description="Seed of every stage (weights, data order, augmentation).")
+    data_root: str | None = Field(
+        None, description="Where the shards go: a local folder or s3://bucket/prefix; None: <root>/data."
+    )
+    height: int = Field(64, description="Training and rendering height.")
+    width: int = Field(160, description="Training and rendering width.")
+    frames_per_sequence: int = Field(60, description="Frames per synthetic sequence.")
+    day_sequences: int = Field(4, description="Synthetic day training sequences.")
+    night_sequences: int = Field(4, description="Synthetic night training sequences.")
+    test_sequences: int = Field(2, description="Synthetic night test sequences.")
+    teacher_steps: int = Field(150, description="Steps of the day teacher (0.44x a constant predictor on "
+                               "day validation at step 150 of a 200-step demo run, 2026-12-15).")
+    steps: int = Field(160, description="Steps of DASP and of the baseline (equal budget).")
+    batch_size: int = Field(8, description="Global batch, split over the workers (4 each on 2).")
+    num_workers: int = Field(2, description="Ray Train workers for DASP and the baseline.")
+    teacher_workers: int = Field(2, description="Ray Train workers for the day teacher (0: in-process).")
+    warmup_steps: int = Field(20, description="Learning-rate warm-up (the paper's 500 is for 50 epochs).")
+    eval_every: int = Field(40, description="Validation cadence.")
+    experiment: str = Field("dasp-quickstart", description="MLflow experiment.")
+
+
+TINY = dict(height=64, width=96, frames_per_sequence=10, day_sequences=1, night_sequences=1,
+            test_sequences=1, teacher_steps=4, steps=4, batch_size=2, warmup_steps=2, eval_every=2,
+            teacher_workers=0)
+
+
+def _data_url(qs: QuickstartConfig, root: Path) -> str:
+    return storage.join(qs.data_root or str(root / "data"), "synthetic")
+
+
+def _job(qs: QuickstartConfig, root: Path, name: str, stage: str, steps: int, workers: int, prior=None) -> JobConfig:
+    """A stage's job: ``qs.base``'s method (the small-protocol recipe) at the quickstart's sizes."""
+    return derive_job(REPO / qs.base, {
+        "name": name, "stage": stage, "seed": qs.seed,
+        "method": {"model": {"height": qs.height, "width": qs.width},
+                   "optim": {"batch_size": qs.batch_size, "warmup_steps": qs.warmup_steps, "decay_epochs": []}},
+        "data": {"windows_url": _data_url(qs, root), "prior_url": prior,
+                 "reader": {"num_workers": 0}},
+        "train": {"num_workers": workers, "max_steps": steps, "eval_every": qs.eval_every,
+                  "checkpoint_every": qs.eval_every, "log_every": max(1, qs.eval_every // 5),
+                  "storage_path": str(root / "ray")},
+        "eval": {"max_val_samples": 32, "num_pictures": 3},
+        "tracking": {"tracking_uri": f"sqlite:///{root / 'mlflow.db'}", "experiment": qs.experiment},
+    }, where=f"quickstart stage {name} ({qs.base})")
+
+
+def run_quickstart(qs: QuickstartConfig, fresh: bool = False) -> dict:
+    root = Path(qs.root).resolve()
+    if fresh and root.exists():
+        shutil.rmtree(root)
+    root.mkdir(parents=True, exist_ok=True)
+    timings: dict[str, float] = {}
+
+    data_url = _data_url(qs, root)
+    prior_url = storage.join(qs.data_root or str(root / "data"), "priors")
+
+    def stage(name):
+        print(f"\n=== {name} ===", flush=True)
+        return time.perf_counter()
+
+    t = stage("1/6 synthetic day/night data")
+    if storage.exists(storage.join(data_url, "manifest.json")):
+        print(f"reusing {data_url}")
+    else:
+        syn = SyntheticConfig(height=qs.height, width=qs.width, frames_per_sequence=qs.frames_per_sequence,
+                              num_train_day_sequences=qs.day_sequences, num_train_night_sequences=qs.night_sequences,
+                              num_val_sequences=1, num_test_sequences=qs.test_sequences,
+                              num_val_day_sequences=1, num_test_day_sequences=qs.test_sequences)
+        generate_dataset(syn, str(data_url))
+    timings["data"] = time.perf_counter() - t
+
+    teacher_ckpt = root / "teacher" / "checkpoint.pt"
+    t = stage("2/6 day teacher (stage day)")
+    if teacher_ckpt.exists():
+        print(f"reusing {teacher_ckpt}")
+    else:
+        result = train(_job(qs, root, "teacher-day", "day", qs.teacher_steps, qs.teacher_workers))
+        teacher_ckpt.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy(result.checkpoint_path, teacher_ckpt.with_suffix(".partial"))
+        teacher_ckpt.with_suffix(".partial").replace(teacher_ckpt)
+    timings["teacher_training"] = time.perf_counter() - t
+
+    t = stage("3/6 teacher job (Ray Data) -> prior shards")
+    run_teacher(TeacherConfig(windows_url=str(data_url), checkpoint=str(teacher_ckpt), out_url=str(prior_url),
+                              concurrency=2, tracking={"tracking_uri": f"sqlite:///{root / 'mlflow.db'}",
+                                                       "experiment": qs.experiment}))
+    timings["priors"] = time.perf_counter() - t
+
+    checkpoints = {"teacher (day test)": (str(teacher_ckpt), "day"), "teacher (night test)": (str(teacher_ckpt), "night")}
+    for label, name, stage_name, prior in [("DASP", "dasp", "dasp", str(prior_url)),
+                                           ("night-only Monodepth2", "night-baseline", "night_baseline", None)]:
+        t = stage(f"{4 if stage_name == 'dasp' else 5}/6 {label} ({stage_name}) on {qs.num_workers} workers")
+        final = root / name / "checkpoint.pt"
+        if final.exists():
+            print(f"reusing {final}")
+        else:
+            result = train(_job(qs, root, name, stage_name, qs.steps, qs.num_workers, prior))
+            final.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy(result.checkpoint_path, final)
+        checkpoints[label] = (str(final), "night")
+        timings[name] = time.perf_counter() - t
+
+    t = stage("6/6 evaluation on the test split (the teacher on day and night)")
+    eval_job = _job(qs, root, "eval", "night_baseline", 1, 0)
+    rows = {}
+    for label, (ckpt, domain) in checkpoints.items():
+        res = evaluate_job(eval_job, ckpt, str(data_url), "test", name=f"eval-{label}", title=label, domain=domain)
+        rows[label] = {f"{cap:g}": m | {"const_abs_rel": res.health[f"const_abs_rel_{cap:g}"]}
+                       for cap, m in res.metrics.items()}
+        rows[label]["domain"] = domain
+        rows[label]["health"] = res.health
+    timings["evaluation"] = time.perf_counter() - t
+
+    print("\n" + summary_table(rows))
+    (root / "quickstart_results.json").write_text(json.dumps({"rows": rows, "timings_s": timings}, indent=2))
+    print("\nstage times: " + ", ".join(f"{k} {v:.0f}s" for k, v in timings.items()))
+    print(f"results: {root / 'quickstart_results.json'}")
+    print("browse the runs, metrics, depth pictures and checkpoints:\n  "
+          + tracking.mlflow_ui_hint(f"sqlite:///{root / 'mlflow.db'}"))
+    return {"rows": rows, "timings": timings}
+
+
+def summary_table(rows: dict) -> str:
+    """The paper's columns, plus each row's ratio to a constant-depth predictor on the same frames
+    (below 1: the net learned depth) and its log-depth correlation with GT."""
+    from dasp.metrics import METRIC_NAMES
+
+    head = ("| Method | Cap | Abs Rel | Sq Rel | RMSE | RMSE log | δ<1.25 | δ<1.25² | δ<1.25³ "
+            "| Abs Rel of a constant | ratio | log-corr |")
+    lines = [head, "|" + "---|" * 12]
+    for cap in ("40", "60"):
+        for label, per_cap in rows.items():
+            if cap in per_cap:
+                m = per_cap[cap]
+                const = m.get("const_abs_rel", float("nan"))
+                corr = per_cap.get("health", {}).get("log_corr", float("nan"))
+                lines.append(f"| {label} | {cap} m | " + " | ".join(f"{m[k]:.3f}" for k in METRIC_NAMES)
+                             + f" | {const:.3f} | {m['abs_rel'] / max(const, 1e-9):.2f}x | {corr:.2f} |")
+    return "\n".join(lines)
+
+
+def load_quickstart_config(path=None, overrides=None, tiny=False) -> QuickstartConfig:
+    return load_config(QuickstartConfig, path, overrides, extra=TINY if tiny else None)

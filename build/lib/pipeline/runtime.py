@@ -1,0 +1,56 @@
+"""Ray start-up, one home: every job that starts Ray (train, tune, teacher, converters) calls
+:func:`start_ray`, and hands Ray's storage layer a filesystem with :func:`ray_storage`."""
+
+from __future__ import annotations
+
+import os
+
+WORKER_ENV_KEYS = ("MLFLOW_TRACKING_URI", "MLFLOW_S3_ENDPOINT_URL", "AWS_ENDPOINT_URL", "AWS_ENDPOINT_URL_S3",
+                   "AWS_DEFAULT_REGION", "AWS_REGION")
+
+
+def worker_env() -> dict[str, str]:
+    """The non-secret environment workers need to reach the same stores. Credentials are left
+    to each node's own AWS chain, so they never travel in a runtime_env."""
+    return {k: os.environ[k] for k in WORKER_ENV_KEYS if k in os.environ}
+
+
+def start_ray(address: str | None = None, *, num_cpus: int | None = None, dashboard: bool = True,
+              quiet: bool = False) -> bool:
+    """Connect to the cluster at ``address``, or start a local Ray; a no-op when Ray is up.
+
+    A local Ray gets its dashboard on loopback (``dashboard=True``): Ray's State API lives
+    there, and without it Train's placement-group cleaner cannot query the controller, so
+    trials stopped by ASHA keep their CPUs. ``quiet`` keeps workers' logs off the driver.
+    Returns whether this call started Ray, so a caller that did can shut it down.
+    """
+    import ray
+
+    if ray.is_initialized():
+        return False
+    kwargs: dict = {"runtime_env": {"env_vars": worker_env()}}
+    if not address:
+        kwargs["include_dashboard"] = dashboard
+        if dashboard:
+            kwargs["dashboard_host"] = "127.0.0.1"
+        if num_cpus is not None:
+            kwargs["num_cpus"] = num_cpus
+    if quiet:
+        kwargs["log_to_driver"] = False
+    ray.init(address=address, **kwargs)
+    return True
+
+
+def ray_storage(url: str):
+    """``(path, filesystem)`` for Ray's ``RunConfig``: pyarrow ignores AWS_ENDPOINT_URL, so
+    s3:// storage gets an explicit ``pyarrow.fs.S3FileSystem``; anything else passes through."""
+    if not url.startswith("s3://"):
+        return url, None
+    import pyarrow.fs as pafs
+
+    endpoint = os.environ.get("AWS_ENDPOINT_URL_S3") or os.environ.get("AWS_ENDPOINT_URL")
+    kwargs = {"region": os.environ.get("AWS_DEFAULT_REGION", os.environ.get("AWS_REGION", "us-east-1"))}
+    if endpoint:
+        scheme, _, host = endpoint.partition("://")
+        kwargs.update(endpoint_override=host, scheme=scheme)
+    return url[len("s3://"):], pafs.S3FileSystem(**kwargs)

@@ -1,0 +1,1 @@
+"""Dataset sources: each turns some raw material into window samples (INTERFACES.md)."""

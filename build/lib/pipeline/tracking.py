@@ -1,0 +1,388 @@
+"""MLflow tracking: run creation in the driver, logging from rank 0, redacted params.
+
+Default store: ``sqlite:///`` in the working folder, artifacts next to it (MLflow 3.18 refuses
+the file store). Remote servers and S3 artifact stores work through the usual MLflow env vars.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import re
+import subprocess
+import sys
+import time
+import warnings
+from pathlib import Path
+from typing import Any
+
+SECRET_PATTERN = re.compile(r"(secret|password|token|credential|access_key|api_key|auth)", re.I)
+REDACTED = "***"
+
+
+URL_CREDENTIALS = re.compile(r"://[^/@:\s]+:[^/@\s]+@")
+
+
+def redact_text(text: str) -> str:
+    """``text`` without credentials: ``user:password@`` in URLs, and the value of every
+    environment variable whose name looks like a credential (AWS_SECRET_ACCESS_KEY,
+    MLFLOW_TRACKING_PASSWORD, ...) wherever it appears. Everything that leaves for MLflow
+    (params, tags, the note, dataset sources, texts) or a log line passes through here."""
+    text = URL_CREDENTIALS.sub("://" + REDACTED + "@", str(text))
+    for name, value in os.environ.items():
+        if SECRET_PATTERN.search(name) and len(value) >= 6 and value in text:
+            text = text.replace(value, REDACTED)
+    return text
+
+
+def quiet_credential_urls(tracking_uri: str) -> None:
+    """MLflow prints "View run at: <tracking URI>/..." when a run ends, credentials and all:
+    for a URI with ``user:password@`` in it, that printing is turned off (the ``dasp``
+    commands print the run's link themselves, redacted). Better still, pass MLflow's
+    credentials as MLFLOW_TRACKING_USERNAME / MLFLOW_TRACKING_PASSWORD."""
+    if URL_CREDENTIALS.search(tracking_uri or ""):
+        os.environ["MLFLOW_SUPPRESS_PRINTING_URL_TO_STDOUT"] = "true"
+
+
+def redact_tree(value: Any) -> Any:
+    """:func:`redact` through nested dicts and lists (a job config saved in a checkpoint)."""
+    if isinstance(value, dict):
+        return {k: REDACTED if SECRET_PATTERN.search(str(k)) and isinstance(v, str) else redact_tree(v)
+                for k, v in value.items()}
+    if isinstance(value, list):
+        return [redact_tree(v) for v in value]
+    return redact_text(value) if isinstance(value, str) else value
+
+
+def redact(params: dict[str, Any]) -> dict[str, Any]:
+    """Replace the value of every key that looks like a credential, and credentials in values."""
+    return {k: REDACTED if SECRET_PATTERN.search(k) else redact_text(v) if isinstance(v, str) else v
+            for k, v in params.items()}
+
+
+def git_commit() -> str:
+    try:
+        root = Path(__file__).resolve().parents[1]
+        return subprocess.check_output(
+            ["git", "rev-parse", "HEAD"], cwd=root, stderr=subprocess.DEVNULL, text=True
+        ).strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def source_tags() -> dict[str, str]:
+    """MLflow's standard source tags, so that the UI's Source column and commit link work:
+    the entry point (a ``jobs/*.py`` script on a cluster is a JOB, the ``dasp`` CLI LOCAL)."""
+    entry = Path(sys.argv[0]) if sys.argv and sys.argv[0] else Path("python")
+    root = Path(__file__).resolve().parents[1]
+    try:
+        name = str(entry.resolve().relative_to(root))
+    except ValueError:
+        name = entry.name
+    tags = {"mlflow.source.name": name, "mlflow.source.type": "JOB" if name.startswith("jobs/") else "LOCAL"}
+    commit = git_commit()
+    if commit != "unknown":
+        tags["mlflow.source.git.commit"] = commit
+    return tags
+
+
+def log_datasets(tracking_uri: str, run_id: str, inputs: list[tuple[str, str]]) -> None:
+    """Log shard datasets as the run's MLflow inputs: ``inputs`` is [(dataset URL, context)],
+    e.g. ("s3://b/night", "training"). Each carries its URL as source, its manifest's sha256
+    as digest and the samples per split/domain as profile, so the UI's Datasets panel shows
+    which windows and which priors a run used."""
+    import mlflow
+    from mlflow.data.dataset_source_registry import resolve_dataset_source
+    from mlflow.data.meta_dataset import MetaDataset
+    from mlflow.entities import Dataset, DatasetInput, InputTag
+
+    from pipeline.shards import manifest_sha256, read_manifest
+
+    entries = []
+    for url, context in inputs:
+        manifest = read_manifest(url)
+        counts: dict[str, int] = {}
+        for shard in manifest.shards:
+            key = f"{shard.split}/{shard.domain}"
+            counts[key] = counts.get(key, 0) + shard.num_samples
+        with warnings.catch_warnings():  # a local path matches two equivalent local sources
+            warnings.filterwarnings("ignore", message="The specified dataset source can be interpreted")
+            source = resolve_dataset_source(url)
+        meta = MetaDataset(source, name=f"{manifest.kind}:{url.rstrip('/').rsplit('/', 1)[-1]}",
+                           digest=manifest_sha256(url)[:16]).to_dict()
+        profile = json.dumps({"kind": manifest.kind, "num_samples": sum(counts.values()), "samples": counts})
+        dataset = Dataset(name=redact_text(meta["name"]), digest=meta["digest"], source_type=meta["source_type"],
+                          source=redact_text(meta["source"]), profile=redact_text(profile))
+        entries.append(DatasetInput(dataset, tags=[InputTag("mlflow.data.context", context)]))
+    if entries:
+        mlflow.MlflowClient(tracking_uri).log_inputs(run_id, datasets=entries)
+
+
+@contextlib.contextmanager
+def system_metrics(tracking_uri: str, run_id: str | None, enabled: bool = True, interval_s: float = 10.0):
+    """MLflow's system metrics (CPU, memory, disk, network; GPU where pynvml finds one) for the
+    run while the block runs, sampled every ``interval_s`` seconds in a background thread."""
+    monitor = None
+    if enabled and run_id:
+        from mlflow.system_metrics.system_metrics_monitor import SystemMetricsMonitor
+
+        monitor = SystemMetricsMonitor(run_id, sampling_interval=interval_s, samples_before_logging=1,
+                                       resume_logging=True, tracking_uri=tracking_uri)
+        monitor.start()
+    try:
+        yield monitor
+    finally:
+        if monitor is not None:
+            monitor.finish()
+
+
+def _artifact_root_for(tracking_uri: str) -> str | None:
+    """Artifacts next to a local sqlite db, so one folder holds a whole demo."""
+    if tracking_uri.startswith("sqlite:///"):
+        db = Path(tracking_uri[len("sqlite:///") :])
+        return (db.parent / "mlartifacts").resolve().as_uri()
+    return None
+
+
+def setup(tracking_uri: str, experiment: str, artifact_location: str | None = None) -> str:
+    """Create the store and the experiment (driver side). Returns the experiment id."""
+    import mlflow
+
+    quiet_credential_urls(tracking_uri)
+    if tracking_uri.startswith("sqlite:///"):
+        Path(tracking_uri[len("sqlite:///") :]).parent.mkdir(parents=True, exist_ok=True)
+    mlflow.set_tracking_uri(tracking_uri)
+    client = mlflow.MlflowClient(tracking_uri)
+    exp = client.get_experiment_by_name(experiment)
+    if exp is not None:
+        return exp.experiment_id
+    location = artifact_location or _artifact_root_for(tracking_uri)
+    return client.create_experiment(experiment, artifact_location=location)
+
+
+def find_run(tracking_uri: str, experiment_id: str, run_key: str) -> str | None:
+    """The run that an earlier attempt of the same job created (tag ``dasp.run_key``)."""
+    import mlflow
+
+    client = mlflow.MlflowClient(tracking_uri)
+    runs = client.search_runs(
+        [experiment_id], filter_string=f"tags.`dasp.run_key` = '{run_key}'", max_results=1
+    )
+    return runs[0].info.run_id if runs else None
+
+
+def start_run(
+    tracking_uri: str,
+    experiment_id: str,
+    run_name: str,
+    run_key: str,
+    params: dict[str, Any],
+    tags: dict[str, str],
+    resume: bool = True,
+    parent_run_id: str | None = None,
+    datasets: list[tuple[str, str]] | None = None,
+    description: str | None = None,
+) -> str:
+    """Create (or, on resume, reuse) the run in the driver and return its id. The run gets
+    MLflow's standard source tags (:func:`source_tags`), ``description`` as its note
+    (``mlflow.note.content``) and ``datasets`` [(URL, context)] as its inputs."""
+    import mlflow
+
+    client = mlflow.MlflowClient(tracking_uri)
+    if resume:
+        existing = find_run(tracking_uri, experiment_id, run_key)
+        if existing:
+            client.set_terminated(existing, status="RUNNING")
+            return existing
+    all_tags = {"dasp.run_key": run_key, "git_commit": git_commit(), **source_tags(), **tags}
+    if description:
+        all_tags["mlflow.note.content"] = description
+    if parent_run_id:
+        all_tags["mlflow.parentRunId"] = parent_run_id
+    all_tags = {k: redact_text(v) for k, v in all_tags.items()}
+    run = client.create_run(experiment_id, run_name=redact_text(run_name), tags=all_tags)
+    log_params(tracking_uri, run.info.run_id, params)
+    if datasets:
+        log_datasets(tracking_uri, run.info.run_id, datasets)
+    return run.info.run_id
+
+
+@contextlib.contextmanager
+def run(
+    tracking_uri: str,
+    experiment: str,
+    run_name: str,
+    run_key: str,
+    params: dict[str, Any] | None = None,
+    tags: dict[str, str] | None = None,
+    resume: bool = True,
+    parent_run_id: str | None = None,
+    datasets: list[tuple[str, str]] | None = None,
+    description: str | None = None,
+    artifact_location: str | None = None,
+    enabled: bool = True,
+):
+    """The one MLflow run lifecycle: create (or resume) the run with the standard tags
+    (:func:`start_run`), yield its :class:`RunLogger`, and end it FINISHED when the block
+    completes, KILLED on Ctrl-C or SystemExit (stopped from outside, e.g. Tune reclaiming a
+    trial), FAILED otherwise, with the error as tag ``dasp.error``. Disabled, it yields a
+    logger that logs nothing (``run_id`` None)."""
+    if not enabled:
+        yield RunLogger(tracking_uri, None, enabled=False)
+        return
+    experiment_id = setup(tracking_uri, experiment, artifact_location)
+    run_id = start_run(tracking_uri, experiment_id, run_name, run_key, params or {}, tags or {}, resume=resume,
+                       parent_run_id=parent_run_id, datasets=datasets, description=description)
+    logger = RunLogger(tracking_uri, run_id)
+    status = "FAILED"
+    try:
+        yield logger
+        status = "FINISHED"
+    except (KeyboardInterrupt, SystemExit):
+        status = "KILLED"
+        raise
+    except BaseException as err:
+        logger.tag("dasp.error", f"{type(err).__name__}: {err}"[:4000])  # where the user looks first
+        raise
+    finally:
+        logger.finish(status)
+
+
+def log_params(tracking_uri: str, run_id: str, params: dict[str, Any]) -> None:
+    import mlflow
+    from mlflow.entities import Param
+
+    client = mlflow.MlflowClient(tracking_uri)
+    items = [Param(k, str(v)[:6000]) for k, v in redact(params).items()]
+    for i in range(0, len(items), 100):
+        client.log_batch(run_id, params=items[i : i + 100])
+
+
+class RunLogger:
+    """Rank-0 logger bound to one run. Metric points are buffered and flushed at checkpoints,
+    so that after a restart from a checkpoint no step is logged twice.
+
+    An MLflow server that is down does not stop training: a failed flush keeps its points,
+    a failed tag, text, image or artifact is kept as well, a warning says so once per outage,
+    and everything is sent, in order, at the next flush that reaches the server."""
+
+    def __init__(self, tracking_uri: str, run_id: str, enabled: bool = True):
+        self.tracking_uri = tracking_uri
+        self.run_id = run_id
+        self.enabled = enabled
+        self._pending: list = []
+        self._deferred: list = []  # calls that failed while the server was unreachable
+        self._logged_through = -1  # steps up to here reached MLflow before a restart (-1: none)
+        self.outage = False
+        if enabled:
+            import mlflow
+
+            quiet_credential_urls(tracking_uri)
+            self.client = mlflow.MlflowClient(tracking_uri)
+
+    def _call(self, fn, *args) -> None:
+        """``fn(*args)`` now if nothing is waiting and the server answers, else kept for later."""
+        self._deferred.append((fn, args))
+        self._send_deferred()
+
+    def _send_deferred(self) -> bool:
+        while self._deferred:
+            fn, args = self._deferred[0]
+            try:
+                fn(*args)
+            except Exception as err:  # noqa: BLE001 - connection refused, 5xx, timeouts
+                if not self.outage:
+                    warnings.warn(f"MLflow at {self.tracking_uri} is unreachable ({type(err).__name__}: "
+                                  f"{str(err)[:200]}); training goes on and the points are kept until it is back",
+                                  stacklevel=3)
+                self.outage = True
+                return False
+            self._deferred.pop(0)
+        if self.outage:
+            print(f"MLflow at {self.tracking_uri} is back; the kept points were sent", flush=True)
+        self.outage = False
+        return True
+
+    def skip_logged_steps(self, key: str) -> int:
+        """After a restart: points of steps that already reached MLflow for ``key`` (before the
+        checkpoint the run resumed from was committed, say) are not logged again. Returns that step."""
+        if self.enabled:
+            try:
+                self._logged_through = max((m.step for m in self.client.get_metric_history(self.run_id, key)),
+                                           default=-1)
+            except Exception as err:  # noqa: BLE001 - MLflow down: the checkpoint's guarantee still holds
+                warnings.warn(f"MLflow at {self.tracking_uri}: cannot read {key}'s last step ({err})", stacklevel=2)
+        return self._logged_through
+
+    def metrics(self, values: dict[str, float], step: int) -> None:
+        if not self.enabled or step <= self._logged_through:
+            return
+        from mlflow.entities import Metric
+
+        now = int(time.time() * 1000)
+        self._pending.extend(Metric(k, float(v), now, step) for k, v in values.items())
+
+    def flush(self) -> None:
+        if not self.enabled:
+            return
+        for i in range(0, len(self._pending), 500):
+            self._deferred.append((self._log_metrics, (self._pending[i : i + 500],)))
+        self._pending = []
+        self._send_deferred()
+
+    def _log_metrics(self, batch: list) -> None:
+        self.client.log_batch(self.run_id, metrics=batch)
+
+    def discard(self) -> None:
+        self._pending = []
+
+    def image(self, image, artifact_file: str) -> None:
+        if self.enabled:
+            self._call(lambda: self.client.log_image(self.run_id, image, artifact_file=artifact_file))
+
+    def text(self, text: str, artifact_file: str) -> None:
+        if self.enabled:
+            self._call(self.client.log_text, self.run_id, redact_text(text), artifact_file)
+
+    def artifact(self, local_path: str, artifact_path: str | None = None) -> None:
+        """Sent now, not kept: the file may be temporary (the best checkpoint is also in the
+        run's storage, and is logged again at its next improvement)."""
+        if not self.enabled:
+            return
+        try:
+            self.client.log_artifact(self.run_id, local_path, artifact_path)
+        except Exception as err:  # noqa: BLE001
+            warnings.warn(f"MLflow at {self.tracking_uri}: {local_path} not logged as "
+                          f"{artifact_path or 'an artifact'} ({type(err).__name__}: {str(err)[:200]})", stacklevel=2)
+
+    def tag(self, key: str, value: str) -> None:
+        if self.enabled:
+            self._call(self.client.set_tag, self.run_id, key, redact_text(value))
+
+    def note(self, text: str) -> None:
+        """The run's description in the MLflow UI (the standard tag ``mlflow.note.content``)."""
+        self.tag("mlflow.note.content", text)
+
+    def finish(self, status: str = "FINISHED", wait_s: float = 120.0) -> None:
+        """Send what is kept and end the run; an unreachable server is waited for up to
+        ``wait_s`` seconds (with backoff), then a warning says what was not sent."""
+        if not self.enabled:
+            return
+        self.flush()
+        self._call(lambda: self.client.set_terminated(self.run_id, status=status))
+        deadline, delay = time.monotonic() + wait_s, 1.0
+        while self._deferred and time.monotonic() < deadline:
+            time.sleep(min(delay, max(deadline - time.monotonic(), 0.0)))
+            delay = min(2 * delay, 15.0)
+            self._send_deferred()
+        if self._deferred:
+            warnings.warn(f"MLflow at {self.tracking_uri} stayed unreachable for {wait_s:g} s: "
+                          f"{len(self._deferred)} calls of run {self.run_id} (points, tags, its end) were not sent",
+                          stacklevel=2)
+
+
+def mlflow_ui_hint(tracking_uri: str) -> str:
+    if tracking_uri.startswith("sqlite:///"):
+        return f"mlflow ui --backend-store-uri {tracking_uri}   # then open http://127.0.0.1:5000"
+    return f"open {redact_text(tracking_uri)} in a browser"

@@ -1,0 +1,501 @@
+"""Distributed training on Ray Train: the three stages share one trainer.
+
+- ``day``: Monodepth2-style L_self on day windows; its final checkpoint is the teacher.
+- ``dasp``: L_self on night windows + the adversarial branch against the day priors.
+- ``night_baseline``: L_self on night windows only (the paper's "Monodepth2" row).
+
+Read top to bottom: ``train`` (driver) builds a ``TorchTrainer`` that runs
+``train_loop_per_worker`` on every rank; the loop builds the nets, restores the latest
+checkpoint if any, streams shards, steps, logs, evaluates and checkpoints.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dasp.augment import augment_windows, flip_priors
+from dasp.config import MethodConfig, monodepth2_loss
+from dasp.losses import SelfSupervisedLoss
+from dasp.schedule import make_discriminator_scheduler, make_scheduler
+from dasp.step import build_models, build_optimizers, training_step, unwrap
+from pipeline import checkpoint as ckpt_io
+from pipeline import runtime, storage, tracking
+from pipeline.config import JobConfig, dump_yaml, flatten
+from pipeline.evaluate import evaluate_depth_net
+from pipeline.session import LocalSession, RaySession, Session
+from pipeline.shards import manifest_sha256, prior_train_loader, read_manifest, train_loader
+from pipeline.storage import register_s3_gopen
+
+VAL_METRIC = "val_abs_rel_60"
+
+
+def stage_settings(job: JobConfig) -> tuple[str, bool]:
+    """(training domain, adversarial branch on) for the job's stage."""
+    if job.stage == "day":
+        return "day", False
+    if job.stage == "night_baseline":
+        return "night", False
+    if not job.data.prior_url:
+        raise ValueError("stage dasp needs data.prior_url (run the teacher job first)")
+    return "night", True
+
+
+def method_for_stage(job: JobConfig) -> MethodConfig:
+    """The method a stage trains: the discriminator on for ``dasp`` only; the stages without it
+    (the day teacher, "another Monodepth2", and the "Monodepth2" night row) get Monodepth2's own
+    L_self unless ``method.loss.baseline_loss`` is ``dasp``."""
+    _, adversarial = stage_settings(job)
+    method = job.method.model_copy(deep=True)
+    method.discriminator.enabled = adversarial
+    if not adversarial and method.loss.baseline_loss == "monodepth2":
+        method.loss = monodepth2_loss(method.loss)
+    return method
+
+
+def per_worker_batch(job: JobConfig, world_size: int) -> int:
+    """``optim.batch_size`` is the global batch; each of ``world_size`` workers takes its share."""
+    bs, world = job.method.optim.batch_size, max(1, world_size)
+    if bs % world:
+        raise ValueError(
+            f"method.optim.batch_size={bs} (the global batch) must be divisible by "
+            f"train.num_workers={world}"
+        )
+    return bs // world
+
+
+def steps_per_epoch(job: JobConfig, world_size: int) -> int:
+    if job.train.steps_per_epoch:
+        return job.train.steps_per_epoch
+
+    domain, _ = stage_settings(job)
+    manifest = read_manifest(job.data.windows_url)
+    count = sum(
+        s.num_samples for s in manifest.shards if s.split == job.data.train_split and s.domain == domain
+    )
+    if count == 0:
+        raise ValueError(
+            f"{job.data.windows_url} has no {job.data.train_split}/{domain} windows for stage {job.stage}"
+        )
+    per_worker_batch(job, world_size)
+    return max(1, count // job.method.optim.batch_size)
+
+
+def total_steps(job: JobConfig, per_epoch: int) -> int:
+    return job.train.max_steps or job.method.optim.epochs * per_epoch
+
+
+# ---------------------------------------------------------------------------------------------
+# The loop that runs on every rank.
+# ---------------------------------------------------------------------------------------------
+
+
+def _autocast(job: JobConfig, device: torch.device):
+    if job.train.amp == "off" or device.type != "cuda":
+        return contextlib.nullcontext(), None
+    dtype = torch.bfloat16 if job.train.amp == "bf16" else torch.float16
+    scaler = torch.amp.GradScaler("cuda") if dtype == torch.float16 else None
+    return torch.autocast(device_type=device.type, dtype=dtype), scaler
+
+
+def _infinite(make_loader):
+    """Re-create the (epoch-sized) loader forever, so the step counter alone ends training."""
+    epoch = 0
+    while True:
+        yield from make_loader(epoch)
+        epoch += 1
+
+
+def _to_device(batch: dict, device) -> dict:
+    return {k: v.to(device, non_blocking=True) if torch.is_tensor(v) else v for k, v in batch.items()}
+
+
+@dataclass
+class Progress:
+    """Rank 0's progress line: step, losses, lr, samples/s, data-wait share, ETA."""
+
+    total: int
+    batch_size: int
+    world: int
+    start_step: int
+    t_start: float = 0.0
+    data_time: float = 0.0
+    step_time: float = 0.0
+
+    def samples_per_s(self, step: int) -> float:
+        done = step + 1 - self.start_step
+        return done * self.batch_size * self.world / max(time.perf_counter() - self.t_start, 1e-9)
+
+    def data_wait_frac(self) -> float:
+        return self.data_time / max(self.step_time, 1e-9)
+
+    def line(self, stage: str, step: int, losses: dict, lr: float) -> str:
+        elapsed = time.perf_counter() - self.t_start
+        rate = self.samples_per_s(step)
+        eta = (self.total - step - 1) * elapsed / max(step + 1 - self.start_step, 1)
+        wait = 100 * self.data_wait_frac()
+        terms = " ".join(f"{k.removeprefix('loss_')}={v:.4f}" for k, v in losses.items() if k.startswith("loss_"))
+        return (f"[{stage}] step {step + 1}/{self.total} | {terms} | lr {lr:.2e} | "
+                f"{rate:.1f} samples/s | data wait {wait:.0f}% | ETA {eta:.0f}s")
+
+
+def train_loop_per_worker(loop_config: dict) -> None:
+    """Entry point of every Ray Train worker (and of the in-process run)."""
+    session: Session = loop_config.get("_session") or RaySession()
+    job = JobConfig.model_validate(loop_config["job"])
+    run_id = loop_config.get("run_id")
+    torch.set_num_threads(job.train.torch_threads)
+    os.environ.setdefault("MLFLOW_HTTP_REQUEST_MAX_RETRIES", str(job.tracking.request_retries))
+
+    register_s3_gopen()
+    rank, world, device = session.rank, session.world_size, session.device
+    domain, adversarial = stage_settings(job)
+    method = method_for_stage(job)
+    if method.model.imagenet_weights and "://" in method.model.imagenet_weights:
+        method.model.imagenet_weights = ckpt_io.fetch(method.model.imagenet_weights)  # s3:// ImageNet file
+    per_epoch = loop_config["steps_per_epoch"]
+    steps = loop_config["total_steps"]
+
+    torch.manual_seed(job.seed)  # identical initial weights on every rank
+    depth_net, pose_net, discriminator = build_models(method)
+    opt_g, opt_d = build_optimizers(depth_net, pose_net, discriminator, method)
+    scheduler = make_scheduler(opt_g, per_epoch, method.optim)
+    scheduler_d = make_discriminator_scheduler(opt_d, per_epoch, method.optim)
+    start_step = 0
+    best = float("inf")
+    state, restored = ckpt_io.load_latest(session.checkpoints())
+    if state is not None:
+        best = float(state["extra"].get("best", best))
+        start_step = ckpt_io.restore(state, depth_net, pose_net, discriminator, opt_g, opt_d, scheduler,
+                                     scheduler_d=scheduler_d)
+        if rank == 0:
+            print(f"[{job.stage}] resumed from step {start_step} on {world} worker(s) ({restored})", flush=True)
+    # Each rank draws its own data and noise; the checkpoint restores rank 0's RNG exactly.
+    torch.manual_seed(job.seed * 1000 + rank + 7919 * start_step)
+    np.random.seed((job.seed * 1000 + rank + 7919 * start_step) % 2**32)
+
+    depth_net = session.prepare(depth_net)
+    pose_net = session.prepare(pose_net)
+    if discriminator is not None:
+        discriminator = session.prepare(discriminator)
+    autocast, scaler = _autocast(job, device)
+    loss_fn = SelfSupervisedLoss(method.loss, method.model.min_depth, method.model.max_depth)
+    logger = tracking.RunLogger(job.tracking.tracking_uri, run_id, enabled=(rank == 0 and bool(run_id)))
+    logger.skip_logged_steps("train/loss_self")  # after a restart, never log a step twice
+
+    bs = per_worker_batch(job, world)
+    shuffle_seed = job.seed + 7919 * start_step
+    windows = _infinite(lambda epoch: train_loader(
+        job.data.windows_url, split=job.data.train_split, domain=domain, batch_size=bs,
+        steps_per_epoch=per_epoch, reader_cfg=job.data.reader, seed=shuffle_seed + epoch,
+        num_workers=job.data.loader_workers, rank=rank, world_size=world))
+    priors = None
+    if adversarial:
+        priors = _infinite(lambda epoch: prior_train_loader(
+            job.data.prior_url, batch_size=bs, steps_per_epoch=per_epoch,
+            num_frames=method.discriminator.num_frames, reader_cfg=job.data.reader, seed=shuffle_seed + epoch + 1,
+            num_workers=job.data.loader_workers, rank=rank, world_size=world))
+
+    progress = Progress(steps, bs, world, start_step, t_start=time.perf_counter())
+    last_val: dict = {}
+    best_unsaved = False
+    fault_marker = loop_config.get("fault_marker")
+    for step in range(start_step, steps):
+        t0 = time.perf_counter()
+        batch = augment_windows(_to_device(next(windows), device), method.augment)
+        prior = flip_priors(next(priors).to(device), method.augment) if priors is not None else None
+        t_data = time.perf_counter() - t0
+
+        depth_net.train()
+        pose_net.train()
+        log_now = (step + 1) % job.train.log_every == 0 or step + 1 == steps
+        losses = training_step(depth_net, pose_net, discriminator, opt_g, opt_d, batch, prior,
+                               method, loss_fn=loss_fn, autocast=autocast, scaler=scaler, step=step,
+                               measure_gradients=log_now)
+        lr = opt_g.param_groups[0]["lr"]
+        lr_d = opt_d.param_groups[0]["lr"] if opt_d is not None else None
+        scheduler.step()
+        if scheduler_d is not None:
+            scheduler_d.step()
+        progress.data_time += t_data
+        progress.step_time += time.perf_counter() - t0
+
+        if job.train.fail_at_step is not None and step == job.train.fail_at_step and fault_marker:
+            if rank == min(1, world - 1) and not os.path.exists(fault_marker):
+                Path(fault_marker).write_text(f"injected at step {step} ({job.train.fail_mode})\n")
+                if job.train.fail_mode == "sigkill":
+                    os.kill(os.getpid(), signal.SIGKILL)
+                raise RuntimeError(f"fault injected at step {step} (train.fail_at_step)")
+
+        if log_now:
+            if rank == 0:
+                print(progress.line(job.stage, step, losses, lr), flush=True)
+            logger.metrics({f"train/{k}": v for k, v in losses.items()} | ({} if lr_d is None else {"train/lr_d": lr_d}) | {
+                "train/lr": lr,
+                "train/samples_per_s": progress.samples_per_s(step),
+                "train/data_wait_frac": progress.data_wait_frac(),
+            }, step=step + 1)
+
+        is_last = step + 1 == steps
+        metrics = {"step": step + 1, "loss_self": losses["loss_self"]}
+        if (step + 1) % job.train.eval_every == 0 or is_last:
+            last_val = _validate(job, unwrap(depth_net), method, session, logger, step + 1)
+            current = last_val.get(VAL_METRIC, float("inf"))
+            best_unsaved = best_unsaved or current < best
+            best = min(best, current)
+        metrics.update(last_val)
+        metrics["best_" + VAL_METRIC] = best
+        if (step + 1) % job.train.checkpoint_every == 0 or is_last:
+            with tempfile.TemporaryDirectory() as tmp:
+                if rank == 0:
+                    ckpt_io.save(tmp, step=step + 1, job_config=tracking.redact_tree(job.model_dump(mode="json")),
+                                 depth_net=depth_net, pose_net=pose_net, discriminator=discriminator,
+                                 opt_g=opt_g, opt_d=opt_d, scheduler=scheduler, scheduler_d=scheduler_d,
+                                 extra={"mlflow_run_id": run_id or "", "best": best, "steps_per_epoch": per_epoch})
+                if rank == 0 and best_unsaved and job.tracking.log_checkpoints:
+                    # The best checkpoint so far (by validation abs_rel@60), replaced as it improves.
+                    logger.artifact(str(Path(tmp) / ckpt_io.FILENAME), "checkpoints/best")
+                    best_unsaved = False
+                session.report(metrics, tmp if rank == 0 else None)
+            logger.flush()  # only what a checkpoint covers reaches MLflow: no step twice
+        elif (step + 1) % job.train.eval_every == 0:
+            session.report(metrics, None)
+
+
+def _validate(job: JobConfig, depth_net, method: MethodConfig, session: Session, logger, step: int) -> dict:
+    """Night validation on every rank (each sample once), gathered; pictures from rank 0."""
+
+    result = evaluate_depth_net(
+        depth_net, job.data.windows_url, job.data.val_split, method, job.eval,
+        rank=session.rank, world_size=session.world_size, device=session.device,
+        max_samples=job.eval.max_val_samples, num_pictures=job.eval.num_pictures if session.rank == 0 else 0,
+        all_reduce=session.all_reduce, domain=job.data.val_domain or stage_settings(job)[0],
+    )
+    flat = result.flat_metrics(prefix="val_")
+    if session.rank == 0:
+        logger.metrics({k.replace("val_", "val/", 1): v for k, v in flat.items()}, step=step)
+        if result.picture is not None:
+            logger.image(result.picture, f"depth/val_step_{step:06d}.png")
+        nan = float("nan")
+        const = flat.get("val_const_abs_rel_60", nan)
+        print(f"[{job.stage}] validation at step {step}: abs_rel@60 {flat.get(VAL_METRIC, nan):.4f} "
+              f"(constant depth {const:.4f}, ratio {flat.get(VAL_METRIC, nan) / max(const, 1e-9):.2f}) "
+              f"a1@60 {flat.get('val_a1_60', nan):.3f} | log-corr {flat.get('val_log_corr', nan):.2f} "
+              f"spread {flat.get('val_spread', nan):.3f} saturated {flat.get('val_saturated', nan):.2f} "
+              f"over {result.count} images", flush=True)
+        collapse = result.collapse()
+        if collapse and step > method.optim.warmup_steps:
+            print(f"[{job.stage}] WARNING: the predicted depth has collapsed ({collapse}) at step {step}: "
+                  f"see docs/learning.md", flush=True)
+            logger.tag("dasp.collapse", f"{collapse} at step {step}")
+    return flat
+
+
+# ---------------------------------------------------------------------------------------------
+# The driver.
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class TrainResult:
+    checkpoint_path: str | None  # local path of the final checkpoint.pt
+    run_id: str | None
+    metrics: dict
+    run_dir: str
+
+
+def _manifest_hashes(job: JobConfig) -> dict[str, str]:
+    tags = {"windows_manifest_sha256": manifest_sha256(job.data.windows_url)}
+    if job.stage == "dasp" and job.data.prior_url:
+        tags["prior_manifest_sha256"] = manifest_sha256(job.data.prior_url)
+    return tags
+
+
+def _datasets(job: JobConfig) -> list[tuple[str, str]]:
+    """The run's MLflow inputs: the windows it trains and validates on, and the priors."""
+    inputs = [(job.data.windows_url, "training")]
+    if job.stage == "dasp" and job.data.prior_url:
+        inputs.append((job.data.prior_url, "priors"))
+    return inputs
+
+
+def describe(job: JobConfig, steps: int, metrics: dict | None = None) -> str:
+    """The run's one-paragraph description (MLflow's note): stage, data, budget, result."""
+    domain = stage_settings(job)[0]
+    text = (f"Stage {job.stage}: {domain} windows of {job.data.windows_url}"
+            + (f", day priors of {job.data.prior_url}" if job.stage == "dasp" else "")
+            + f"; {steps} steps at {job.method.model.height}x{job.method.model.width}, "
+            f"global batch {job.method.optim.batch_size}, seed {job.seed}.")
+    if metrics and VAL_METRIC in metrics:
+        const = metrics.get("val_const_abs_rel_60")
+        text += f" Final validation abs_rel@60 {metrics[VAL_METRIC]:.4f}" + (
+            f" (a constant-depth predictor: {const:.4f}, ratio {metrics[VAL_METRIC] / max(const, 1e-9):.2f})."
+            if const else ".")
+    return text
+
+
+def train(job: JobConfig, ray_address: str | None = None, parent_run_id: str | None = None,
+          callbacks: list | None = None, session: Session | None = None) -> TrainResult:
+    """Run one training job on Ray Train (or in-process when ``train.num_workers == 0``).
+
+    ``callbacks`` go into the trainer's ``RunConfig`` (Tune passes ``TuneReportCallback``);
+    ``parent_run_id`` makes the MLflow run a child (one per Tune trial). ``session`` replaces
+    the in-process session of ``num_workers == 0`` (a single-worker Tune trial passes a
+    :class:`pipeline.session.TuneSession`).
+    """
+    job = job.resolved()
+    stage_settings(job)  # fail before any start-up cost
+    world = max(1, job.train.num_workers)
+    if job.train.min_workers:
+        if job.train.min_workers > world:
+            raise ValueError(f"train.min_workers={job.train.min_workers} exceeds train.num_workers={world}")
+        for size in range(job.train.min_workers, world):  # every world size it may shrink to
+            per_worker_batch(job, size)
+    per_epoch = steps_per_epoch(job, world)
+    steps = total_steps(job, per_epoch)
+    run_dir = f"{job.train.storage_path.rstrip('/')}/{job.name}"
+    storage.check_writable(run_dir)  # checkpoints go there: a refusing destination fails now
+    described = {}
+    if job.tracking.enabled:  # reading the manifests only when there is a run to describe
+        described = {"params": flatten(job.model_dump(mode="json")) | {"batch_per_worker": per_worker_batch(job, world)},
+                     "tags": {"stage": job.stage, **_manifest_hashes(job)}, "datasets": _datasets(job),
+                     "description": describe(job, steps)}
+    with tracking.run(job.tracking.tracking_uri, job.tracking.experiment, job.name,
+                      run_key=f"{job.tracking.experiment}/{run_dir}", resume=job.train.resume,
+                      parent_run_id=parent_run_id, artifact_location=job.tracking.artifact_location,
+                      enabled=job.tracking.enabled, **described) as logger:
+        run_id = logger.run_id
+        logger.text(dump_yaml(job), "config.yaml")
+        print(f"[{job.stage}] {job.name}: {steps} steps ({per_epoch}/epoch) on {world} worker(s), batch "
+              f"{job.method.optim.batch_size} ({per_worker_batch(job, world)} per worker); "
+              f"storage {tracking.redact_text(run_dir)}" + (f"; MLflow run {run_id}" if run_id else ""), flush=True)
+        loop_config = {"job": job.model_dump(mode="json"), "run_id": run_id, "steps_per_epoch": per_epoch,
+                       "total_steps": steps, "fault_marker": _fault_marker(job, run_dir)}
+        with tracking.system_metrics(job.tracking.tracking_uri, run_id, job.tracking.system_metrics,
+                                     job.tracking.system_metrics_interval_s):
+            if job.train.num_workers == 0:
+                final_dir, metrics = _run_in_process(job, loop_config, run_dir, session)
+            else:
+                final_dir, metrics = _run_on_ray(job, loop_config, ray_address, callbacks)
+        logger.note(describe(job, steps, metrics))
+    local_ckpt = _finalise(job, run_id, final_dir)
+    return TrainResult(local_ckpt, run_id, metrics, run_dir)
+
+
+def _fault_marker(job: JobConfig, run_dir: str) -> str | None:
+    if job.train.fail_at_step is None or "://" in run_dir:
+        return None
+    Path(run_dir).mkdir(parents=True, exist_ok=True)
+    return str(Path(run_dir) / ".fault_injected")
+
+
+def _run_in_process(job: JobConfig, loop_config: dict, run_dir: str, session: Session | None = None):
+    session = session or LocalSession(run_dir, keep=job.train.num_checkpoints_kept)
+    train_loop_per_worker({**loop_config, "_session": session})
+    return session.latest_checkpoint(), session.last_metrics
+
+
+def _run_on_ray(job: JobConfig, loop_config: dict, ray_address: str | None, callbacks=None):
+    from ray.train import CheckpointConfig, FailureConfig, RunConfig, ScalingConfig
+    from ray.train.torch import TorchConfig, TorchTrainer
+
+    runtime.start_ray(ray_address)
+    storage_path, storage_fs = runtime.ray_storage(job.train.storage_path)
+    trainer = TorchTrainer(
+        train_loop_per_worker,
+        train_loop_config=loop_config,
+        scaling_config=ScalingConfig(
+            num_workers=(job.train.min_workers, job.train.num_workers) if job.train.min_workers
+            else job.train.num_workers, use_gpu=job.train.use_gpu,
+            resources_per_worker={"CPU": job.train.cpus_per_worker},
+        ),
+        torch_config=TorchConfig(backend="nccl" if job.train.use_gpu else "gloo"),
+        run_config=RunConfig(
+            name=job.name, storage_path=storage_path, storage_filesystem=storage_fs,
+            # A controller failure ends the run instead of retrying forever (docs/DESIGN.md).
+            failure_config=FailureConfig(max_failures=job.train.max_failures, controller_failure_limit=1),
+            checkpoint_config=CheckpointConfig(num_to_keep=job.train.num_checkpoints_kept),
+            callbacks=callbacks or None,
+        ),
+    )
+    result = trainer.fit()
+    if result.error:
+        raise result.error
+    final = result.checkpoint
+    return (final.path if final else None, final.filesystem if final else None), dict(result.metrics or {})
+
+
+def _finalise(job: JobConfig, run_id: str | None, final) -> str | None:
+    """Copy the final checkpoint next to the run, and log it (and the MLflow model)."""
+    if final is None:
+        return None
+    local_dir = Path(tempfile.mkdtemp(prefix="dasp-final-"))
+    if isinstance(final, tuple):
+        path, fs = final
+        import pyarrow.fs as pafs
+
+        if fs is None or isinstance(fs, pafs.LocalFileSystem):
+            local_file = Path(path) / ckpt_io.FILENAME
+        else:
+            pafs.copy_files(f"{path}/{ckpt_io.FILENAME}", str(local_dir / ckpt_io.FILENAME),
+                            source_filesystem=fs, destination_filesystem=pafs.LocalFileSystem())
+            local_file = local_dir / ckpt_io.FILENAME
+    else:
+        local_file = Path(final) / ckpt_io.FILENAME
+    if run_id and job.tracking.enabled:
+        logger = tracking.RunLogger(job.tracking.tracking_uri, run_id)
+        if job.tracking.log_checkpoints:
+            logger.artifact(str(local_file), "checkpoints/final")
+        state = ckpt_io.load(local_file)
+        summary = {"step": state["step"], "best_" + VAL_METRIC: state["extra"].get("best")}
+        logger.text(json.dumps(summary, indent=2), "checkpoints/final/summary.json")
+        if job.tracking.log_model:
+            _log_mlflow_model(job, run_id, state)
+    return str(local_file)
+
+
+# What MLflow 3.18's requirement inference finds for the logged depth model (a pt2 graph),
+# listed so that logging skips that inference: it loads the model in a subprocess, 9.4-10.5 s
+# per model against 1.2-1.3 s with the list (64x96, this 2-core CPU, 2026-12-15).
+MODEL_REQUIREMENTS = ("mlflow", "cloudpickle", "numpy", "pandas", "torch", "tqdm")
+
+
+def model_requirements() -> list[str]:
+    """MODEL_REQUIREMENTS pinned to the versions installed here (local labels such as +cu dropped)."""
+    from importlib.metadata import version
+
+    return [f"{name}=={version(name).split('+')[0]}" for name in MODEL_REQUIREMENTS]
+
+
+def _log_mlflow_model(job: JobConfig, run_id: str, state: dict) -> None:
+    import mlflow
+    import torch
+    from mlflow.models import infer_signature
+
+    from dasp.inference import DepthPredictor
+
+    method = MethodConfig.model_validate(state["method_config"])
+    predictor = DepthPredictor.from_state(state, device="cpu")
+    example = np.random.default_rng(0).random(
+        (1, 3, method.model.height, method.model.width), dtype=np.float32)
+    with torch.no_grad():
+        output = predictor.as_module()(torch.from_numpy(example)).numpy()
+    # The depth net alone (no optimiser, pose net or D), for DepthPredictor.load: what a
+    # models:/ URI resolves to wherever a checkpoint is accepted (pipeline.checkpoint.fetch).
+    mlflow.set_tracking_uri(job.tracking.tracking_uri)
+    with tempfile.TemporaryDirectory(prefix="dasp-model-") as tmp, mlflow.start_run(run_id=run_id):
+        slim = Path(tmp) / ckpt_io.FILENAME
+        torch.save({k: state[k] for k in ("format", "step", "stage", "method_config", "depth_net")}, slim)
+        mlflow.pytorch.log_model(predictor.as_module(), name="model", input_example=example,
+                                 signature=infer_signature(example, output), extra_files=[str(slim)],
+                                 registered_model_name=job.tracking.registered_model,
+                                 pip_requirements=model_requirements())
