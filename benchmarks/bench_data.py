@@ -180,6 +180,67 @@ def measure_rss(url: str, env) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+def paper_size_per_core(tmp: str, frames: int, repeats: int, batch_size: int) -> dict:
+    """Loader capacity at the paper's size: 3-frame windows at 320x576 from rendered synthetic
+    frames, stored as PNG and as JPEG (q95), read by one process with one torch thread (one
+    core), median of ``repeats`` passes; plus the decode time of one frame by each library."""
+    import cv2
+    import torchvision.io as tvio
+
+    from pipeline.shards import ShardWriter, eval_loader
+    from pipeline.shards.samples import window_sample
+    from pipeline.sources.synthetic_config import SyntheticConfig
+    from pipeline.sources.synthetic_render import render_sequence
+
+    h, w = 320, 576
+    seq = render_sequence(SyntheticConfig(height=h, width=w, frames_per_sequence=frames), 0, "night", split="test")
+    encoders = {"png": lambda bgr: cv2.imencode(".png", bgr)[1].tobytes(),
+                "jpeg": lambda bgr: cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, 95])[1].tobytes()}
+    out: dict = {"height": h, "width": w, "frames_per_sample": 3, "reader": "eval_loader, 1 process, 1 torch thread"}
+    for fmt, encode in encoders.items():
+        enc = [encode(cv2.cvtColor(f, cv2.COLOR_RGB2BGR)) for f in seq.frames]
+        url = os.path.join(tmp, f"paper-{fmt}")
+        with ShardWriter(url, "windows", {}, max_samples_per_shard=16) as writer:
+            for i in range(1, frames - 1):
+                writer.write(window_sample(
+                    dataset="synthetic", sequence="s", split="test", domain="night", frame_ids=FRAME_IDS,
+                    timestamps=[i - 1, i, i + 1], K=seq.K, image_size=(h, w), frames=enc[i - 1 : i + 2],
+                    frame_ext="png" if fmt == "png" else "jpg", depth=seq.depths[i]), "test", "night")
+        n = frames - 2
+        make = lambda u=url: eval_loader(u, "test", 0, 1, batch_size=batch_size)  # noqa: E731
+        time_pass(make, n)
+        rates = [time_pass(make, n) for _ in range(repeats)]
+        data = enc[frames // 2]
+
+        def per_frame_ms(fn, data=data):
+            ts = []
+            for _ in range(20):
+                t0 = time.perf_counter()
+                fn(data)
+                ts.append(time.perf_counter() - t0)
+            return round(1000 * statistics.median(ts), 2)
+
+        out[fmt] = {
+            "samples_per_s_per_core": round(statistics.median(rates), 1), "runs": [round(r, 1) for r in rates],
+            "mib_per_frame": round(sum(len(e) for e in enc) / len(enc) / 2**20, 3),
+            "decode_ms_per_frame": {
+                "PIL (the reader)": per_frame_ms(lambda d: np.asarray(Image.open(io.BytesIO(d)).convert("RGB"))),
+                "cv2": per_frame_ms(lambda d: cv2.imdecode(np.frombuffer(d, np.uint8), cv2.IMREAD_COLOR)),
+                "torchvision.io": per_frame_ms(lambda d: tvio.decode_image(torch.frombuffer(bytearray(d), dtype=torch.uint8))),
+            },
+        }
+    gpu = os.path.join(ROOT, "benchmarks", "results", "bench_gpu.json")
+    gpu_rate = None
+    if os.path.exists(gpu):
+        g = json.load(open(gpu))
+        if g.get("device_name"):  # measured on a GPU, not the CPU test size
+            gpu_rate = next((s["samples_per_s"] for s in g["training"]["steps"] if s["stage"] == "dasp"), None)
+    out["gpu_dasp_samples_per_s"] = gpu_rate
+    out["cores_per_gpu"] = ({fmt: round(gpu_rate / out[fmt]["samples_per_s_per_core"], 1) for fmt in encoders}
+                            if gpu_rate else "needs benchmarks/results/bench_gpu.json from a GPU")
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--samples", type=int, default=64)
@@ -188,6 +249,8 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--batch-size", type=int, default=8)
     ap.add_argument("--out", default=os.path.join(ROOT, "benchmarks", "results", "bench_data.json"))
+    ap.add_argument("--paper-frames", type=int, default=34, help="rendered 320x576 frames (windows + 2)")
+    ap.add_argument("--only-paper-size", action="store_true", help="measure only the 320x576 section")
     ap.add_argument("--rss-child")
     args = ap.parse_args()
     if args.rss_child:
@@ -212,6 +275,16 @@ def main() -> int:
                                 "median": round(statistics.median(fps), 2), "runs": [round(x, 2) for x in fps]}
 
     tmp = tempfile.mkdtemp(prefix="bench_data_")
+    result["paper_size"] = paper_size_per_core(tmp, args.paper_frames, args.repeats, args.batch_size)
+    print(json.dumps(result["paper_size"], indent=2), flush=True)
+    if args.only_paper_size:
+        previous = json.load(open(args.out)) if os.path.exists(args.out) else {}
+        result = {**previous, "machine": result["machine"], "paper_size": result["paper_size"],
+                  "paper_size_created": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+        with open(args.out, "w") as fh:
+            json.dump(result, fh, indent=2)
+        shutil.rmtree(tmp, ignore_errors=True)
+        return 0
     server = start_moto_server()
     env = dict(os.environ, AWS_ENDPOINT_URL=server.endpoint_url, AWS_ACCESS_KEY_ID="testing",
                AWS_SECRET_ACCESS_KEY="testing", AWS_DEFAULT_REGION="us-east-1")

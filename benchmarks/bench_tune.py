@@ -3,10 +3,13 @@
 - per trial: Ray worker-group start-up (first report minus one steady iteration), training
   (steady iterations), and tear-down (last report to trial end: final checkpoint, MLflow);
 - the search wall time for the same trials at max_concurrent_trials 1 and 2;
+- both trial executors side by side in one run: ``ray_train`` (a TorchTrainer worker group per
+  trial) and ``in_process`` (``trial_in_process``: the trial trains in its own process);
 - the memory of one running trial (Tune trial actor, train driver, TrainController, Train
   worker, summed RSS) and so how many trials fit at once here.
 
 Usage: .venv/bin/python benchmarks/bench_tune.py [--trials 4] [--steps 8] [--concurrency 1 2]
+       [--executors ray_train in_process]
 """
 
 from __future__ import annotations
@@ -104,12 +107,14 @@ class MemorySampler(threading.Thread):
                 self.samples.append((trials, total / 2**20))
 
 
-def search_config(root: str, data: str, name: str, trials: int, steps: int, concurrency: int):
+def search_config(root: str, data: str, name: str, trials: int, steps: int, concurrency: int,
+                  in_process: bool = True):
     from pipeline.tune_config import TuneConfig, check_against_job
 
     cfg = TuneConfig.model_validate(dict(
         name=name, storage_path=f"{root}/tune", num_samples=trials, max_concurrent_trials=concurrency,
-        workers_per_trial=1, seed=0, search="random", asha={"grace_period": steps, "max_t": steps},
+        workers_per_trial=1, trial_in_process=in_process, seed=0, search="random",
+        asha={"grace_period": steps, "max_t": steps},
         job={"stage": "night_baseline", "data": {"windows_url": data, "loader_workers": 0, "reader": {"num_workers": 0}},
              "method": {"model": {"height": 64, "width": 96}, "optim": {"batch_size": 2, "warmup_steps": 0}},
              "train": {"max_steps": steps, "eval_every": 2, "checkpoint_every": steps, "log_every": steps,
@@ -140,6 +145,7 @@ def main() -> int:
     ap.add_argument("--trials", type=int, default=4)
     ap.add_argument("--steps", type=int, default=8)
     ap.add_argument("--concurrency", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--executors", nargs="+", default=["ray_train", "in_process"], choices=["ray_train", "in_process"])
     args = ap.parse_args()
 
     import ray
@@ -163,20 +169,22 @@ def main() -> int:
     per_trial = []
     mem = MemorySampler()
     mem.start()
-    for conc in args.concurrency:
-        cfg = search_config(root, data, f"c{conc}", args.trials, args.steps, conc)
+    for executor, conc in [(e, c) for e in args.executors for c in args.concurrency]:
+        key = f"{executor}/{conc}"
+        cfg = search_config(root, data, f"{executor}-c{conc}", args.trials, args.steps, conc,
+                            in_process=executor == "in_process")
         timing = Timing()
         t = time.perf_counter()
         run_tune(cfg, callbacks=[timing])
         wall = time.perf_counter() - t
-        runs[str(conc)] = {"search_wall_s": round(wall, 1), "per_trial_s": round(wall / args.trials, 1)}
+        runs[key] = {"search_wall_s": round(wall, 1), "per_trial_s": round(wall / args.trials, 1)}
         for tid, res in timing.results.items():
             first_at, _ = res[0]
             steady = statistics.median(x for _, x in res[1:]) if len(res) > 1 else 0.0
             total = timing.end[tid] - timing.start[tid]
             startup = (first_at - timing.start[tid]) - steady
             teardown = timing.end[tid] - res[-1][0]
-            per_trial.append({"concurrency": conc, "total_s": total, "startup_s": startup,
+            per_trial.append({"run": key, "total_s": total, "startup_s": startup,
                               "training_s": total - startup - teardown, "teardown_s": teardown,
                               "iteration_s": steady})
     mem.stop.set()
@@ -185,12 +193,16 @@ def main() -> int:
     def med(key, rows):
         return round(statistics.median(r[key] for r in rows), 2)
 
-    for conc in args.concurrency:
-        rows = [r for r in per_trial if r["concurrency"] == conc]
-        runs[str(conc)].update({k: med(k, rows) for k in ("total_s", "startup_s", "training_s", "teardown_s", "iteration_s")})
-        runs[str(conc)]["overhead_fraction"] = round(
-            (runs[str(conc)]["startup_s"] + runs[str(conc)]["teardown_s"]) / runs[str(conc)]["total_s"], 2)
-    out["by_max_concurrent_trials"] = runs
+    for key in runs:
+        rows = [r for r in per_trial if r["run"] == key]
+        runs[key].update({k: med(k, rows) for k in ("total_s", "startup_s", "training_s", "teardown_s", "iteration_s")})
+        runs[key]["overhead_fraction"] = round((runs[key]["startup_s"] + runs[key]["teardown_s"]) / runs[key]["total_s"], 2)
+    out["by_executor_and_max_concurrent_trials"] = runs
+    if {"ray_train", "in_process"} <= set(args.executors):
+        out["in_process_vs_ray_train"] = {
+            str(c): {"search_wall_ratio": round(runs[f"in_process/{c}"]["search_wall_s"] / runs[f"ray_train/{c}"]["search_wall_s"], 2),
+                     "startup_s": [runs[f"ray_train/{c}"]["startup_s"], runs[f"in_process/{c}"]["startup_s"]]}
+            for c in args.concurrency}
     print(json.dumps(runs, indent=2), flush=True)
     one = [gib for n, gib in mem.samples if n == 1]
     per_trial_gib = max(one) if one else max((g / n for n, g in mem.samples), default=float("nan"))

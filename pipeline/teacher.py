@@ -252,8 +252,9 @@ def run_teacher(cfg: TeacherConfig, ray_address: str | None = None, executor=Non
             frames += int(row["frames"])
             busy += float(row["seconds"])
     seconds = time.perf_counter() - t0
-    # Throughput once the actors hold the model: frames over the busy time per actor.
-    steady = frames / (busy / min(cfg.concurrency, max(len(todo), 1))) if busy else 0.0
+    # Throughput once the model is loaded: frames over the busy time per actor (one, in-process).
+    parallel = min(cfg.concurrency, max(len(todo), 1)) if executor is run_actors else 1
+    steady = frames / (busy / parallel) if busy else 0.0
     commit.commit([done[s.name] for s in shards], manifest_config)
     summary = {"frames": frames, "seconds": seconds, "frames_per_s": frames / seconds if seconds else 0.0,
                "frames_per_s_steady": steady,
