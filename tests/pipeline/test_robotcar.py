@@ -12,12 +12,8 @@ import pytest
 
 from pipeline.shards import iter_samples, read_manifest, verify_dataset
 from pipeline.sources.common import CropResize, SourceError, decode_npy, decode_png
-from pipeline.sources.robotcar import (
-    RobotCarConfig,
-    convert_robotcar,
-    demosaic_gbrg,
-    load_raw_image,
-)
+from pipeline.sources.robotcar import RobotCarConfig, convert_robotcar
+from pipeline.sources.robotcar_sdk import demosaic_gbrg, load_raw_image
 from tests.pipeline import fixtures_real as fx
 
 SEQ = "2014-12-16-18-44-24"
