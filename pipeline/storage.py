@@ -369,7 +369,7 @@ class PrefetchReader(io.RawIOBase):
         self._offset = 0
         self._f: IO[bytes] | None = None
         self._q: queue.Queue = queue.Queue(maxsize=depth)
-        self._buf = b""
+        self._buf = memoryview(b"")  # the current block; a view, so handing it out copies nothing twice
         self._eof = False
         self._stop = threading.Event()
         self._retrying(lambda: None)  # open now: a missing or unreachable file fails at open
@@ -439,7 +439,7 @@ class PrefetchReader(io.RawIOBase):
                 raise StorageError(f"cannot read {self.url}: {type(item).__name__}: {item}") from item
             if not item:
                 self._eof = True
-            self._buf = item
+            self._buf = memoryview(item)
         n = min(len(b), len(self._buf))
         b[:n] = self._buf[:n]
         self._buf = self._buf[n:]
