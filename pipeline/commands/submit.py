@@ -68,7 +68,7 @@ def register(sub) -> None:
         "submit",
         help="Validate a job config locally, then submit the job to a Ray cluster.",
         description="Validate the config, upload the project as the job's working dir, and run "
-        "python jobs/<kind>.py --config <file> [overrides] on the cluster.",
+        "the kind's entry script (jobs/*.py) with --config <file> [overrides] on the cluster.",
     )
     kinds = p.add_subparsers(dest="kind", metavar="KIND", required=True)
     for name, kind in job_kinds.submittable().items():
