@@ -42,11 +42,16 @@ def test_short_outage_mid_stream_loses_no_sample(s3_windows, s3_server, monkeypa
     manifest = read_manifest(s3_windows)
     assert len(expected) == sum(s.num_samples for s in manifest.shards if s.split == "val") >= 8
     # Drop every connection once half of the val shards' bytes have gone through (so in the
-    # middle of a shard's body), and refuse connections for 8 s: longer than botocore's and
-    # s3fs's own retries (about 3 s here), so the reader's stream retry is what rides it out.
+    # middle of a shard's body), and refuse connections for 8 s. botocore gets one attempt
+    # with a 1 s connect timeout, so that the inner retries (s3fs's own, about 2 s) end well
+    # inside the outage and the reader's stream retry is what rides it out. With the defaults
+    # (3 attempts, 5 s connect timeout) a loaded machine once let s3fs outlast the outage
+    # silently: no sample lost, but no warning either (CI, 2026-12-15).
     proxy = FlakyProxy(s3_server.port, fail_after_bytes=_shard_bytes(s3_server, s3_windows) // 2, outage_s=8.0)
     try:
         monkeypatch.setenv("AWS_ENDPOINT_URL", proxy.endpoint_url)
+        monkeypatch.setenv("DASP_S3_MAX_ATTEMPTS", "1")
+        monkeypatch.setenv("DASP_S3_CONNECT_TIMEOUT", "1")
         monkeypatch.setenv("DASP_S3_STREAM_RETRY_S", "30")
         t0 = time.monotonic()
         with pytest.warns(UserWarning, match=r"read failed at byte \d+ .*retrying"):
