@@ -1,1 +1,0 @@
-"""Dataset sources: each turns some raw material into window samples (INTERFACES.md)."""
