@@ -19,6 +19,7 @@ import torch.nn.functional as F
 
 from dasp import health
 from dasp.config import MethodConfig
+from dasp.inference import DepthPredictor
 from dasp.metrics import (
     METRIC_NAMES,
     MetricAccumulator,
@@ -134,8 +135,6 @@ def evaluate_depth_net(
     num_pictures: int = 0, all_reduce=None, reader_cfg=None, domain: str | None = None,
 ) -> EvalResult:
     """Evaluate a depth net on ``split`` (of ``domain``, or all) of a window dataset; each rank scores its share."""
-    from dasp.inference import DepthPredictor
-
     device = device or next(depth_net.parameters()).device
     was_training = depth_net.training
     # The one prediction path (validation, `dasp eval`, the study, serving): DepthPredictor.
@@ -157,11 +156,8 @@ def evaluate_checkpoint(checkpoint: str, dataset_url: str, split: str = "test",
                         domain: str | None = "night", tracking_uri: str | None = None) -> EvalResult:
     """``dasp eval``: a training checkpoint file/dir or a Monodepth2 folder, on one process,
     on the ``domain`` windows of ``split`` (None: every domain)."""
-    from dasp.inference import DepthPredictor
-
     eval_cfg = eval_cfg or EvalConfig()
     predictor = DepthPredictor.load(fetch(checkpoint, tracking_uri=tracking_uri), device=device)
-
     loader = eval_loader(dataset_url, split=split, rank=0, world_size=1, batch_size=eval_cfg.batch_size,
                          domain=domain)
     return evaluate_predictions(lambda x: predictor(x)[0], loader, eval_cfg,

@@ -89,7 +89,6 @@ def run_quickstart(qs: QuickstartConfig, fresh: bool = False) -> dict:
         shutil.rmtree(root)
     root.mkdir(parents=True, exist_ok=True)
     timings: dict[str, float] = {}
-
     data_url = _data_url(qs, root)
     prior_url = storage.join(qs.data_root or str(root / "data"), "priors")
 

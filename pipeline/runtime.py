@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import os
 
+from pipeline import storage
+
 WORKER_ENV_KEYS = ("MLFLOW_TRACKING_URI", "MLFLOW_S3_ENDPOINT_URL", "AWS_ENDPOINT_URL", "AWS_ENDPOINT_URL_S3",
                    "AWS_DEFAULT_REGION", "AWS_REGION")
 
@@ -43,13 +45,14 @@ def start_ray(address: str | None = None, *, num_cpus: int | None = None, dashbo
 
 def ray_storage(url: str):
     """``(path, filesystem)`` for Ray's ``RunConfig``: pyarrow ignores AWS_ENDPOINT_URL, so
-    s3:// storage gets an explicit ``pyarrow.fs.S3FileSystem``; anything else passes through."""
+    s3:// storage gets an explicit ``pyarrow.fs.S3FileSystem`` with the endpoint and region the
+    shard readers use (:mod:`pipeline.storage`); anything else passes through."""
     if not url.startswith("s3://"):
         return url, None
     import pyarrow.fs as pafs
 
-    endpoint = os.environ.get("AWS_ENDPOINT_URL_S3") or os.environ.get("AWS_ENDPOINT_URL")
-    kwargs = {"region": os.environ.get("AWS_DEFAULT_REGION", os.environ.get("AWS_REGION", "us-east-1"))}
+    endpoint = storage.s3_endpoint()
+    kwargs = {"region": storage.s3_region() or "us-east-1"}
     if endpoint:
         scheme, _, host = endpoint.partition("://")
         kwargs.update(endpoint_override=host, scheme=scheme)

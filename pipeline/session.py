@@ -15,6 +15,8 @@ from pathlib import Path
 import torch
 import torch.distributed as dist
 
+from dasp.inference import default_device
+
 
 class Session:
     rank: int = 0
@@ -97,7 +99,7 @@ class LocalSession(Session):
             raise ValueError("train.num_workers=0 (in-process) needs a local storage_path")
         self.run_dir = Path(run_dir)
         self.keep = keep
-        self.device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+        self.device = torch.device(device) if device else default_device()
         self.last_metrics: dict = {}
         for partial in self.run_dir.glob("checkpoint_*.partial"):  # a copy a crash cut short
             shutil.rmtree(partial, ignore_errors=True)
@@ -136,7 +138,7 @@ class TuneSession(Session):
     def __init__(self, device: str | None = None):
         import ray.tune
 
-        self.device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+        self.device = torch.device(device) if device else default_device()
         self.last_metrics: dict = {}
         self._checkpoint = ray.tune.get_checkpoint()
 

@@ -69,15 +69,25 @@ def _env_float(name: str, default: float) -> float:
         raise ValueError(f"environment variable {name}={value!r} is not a number") from err
 
 
+def s3_endpoint() -> str | None:
+    """The S3 endpoint override: ``AWS_ENDPOINT_URL_S3``, else ``AWS_ENDPOINT_URL`` (None: AWS)."""
+    return os.environ.get("AWS_ENDPOINT_URL_S3") or os.environ.get("AWS_ENDPOINT_URL")
+
+
+def s3_region() -> str | None:
+    """The S3 region: ``AWS_REGION``, else ``AWS_DEFAULT_REGION`` (None: the client's default)."""
+    return os.environ.get("AWS_REGION") or os.environ.get("AWS_DEFAULT_REGION")
+
+
 def s3_storage_options() -> dict[str, Any]:
     """s3fs options from the environment (see the module docstring). No credentials are put
     here: botocore's own chain finds them, so they never pass through our code or logs."""
     options: dict[str, Any] = {}
     client_kwargs: dict[str, Any] = {}
-    endpoint = os.environ.get("AWS_ENDPOINT_URL_S3") or os.environ.get("AWS_ENDPOINT_URL")
+    endpoint = s3_endpoint()
     if endpoint:
         client_kwargs["endpoint_url"] = endpoint
-    region = os.environ.get("AWS_REGION") or os.environ.get("AWS_DEFAULT_REGION")
+    region = s3_region()
     if region:
         client_kwargs["region_name"] = region
     if client_kwargs:

@@ -95,7 +95,6 @@ def write_priors_in_process(windows_url: str, checkpoint: str, out_url: str, tra
                             experiment: str, torch_threads: int = 1) -> dict:
     """The teacher job with ``executor: local``: on a 2-core machine ``ray.init`` alone costs
     4-11 s and 1-2 GB, more than the priors of a small study."""
-
     cfg = teacher_mod.TeacherConfig(windows_url=windows_url, checkpoint=checkpoint, out_url=out_url,
                                     torch_threads=torch_threads, overwrite=True, executor="local",
                                     tracking={"tracking_uri": tracking_uri, "experiment": experiment})

@@ -127,7 +127,6 @@ class PriorShardActor:
         torch.set_num_threads(self.cfg.torch_threads)
         storage.register_s3_gopen()
         device = "cuda" if self.cfg.num_gpus_per_actor > 0 and torch.cuda.is_available() else "cpu"
-
         self.predictor = load_teacher(fetch(self.cfg.checkpoint, tracking_uri=self.cfg.tracking.tracking_uri), device=device)
 
     def __call__(self, batch: dict) -> dict:
@@ -207,7 +206,6 @@ def run_teacher(cfg: TeacherConfig, ray_address: str | None = None, executor=Non
     cfg = cfg.resolved()
     storage.register_s3_gopen()
     # Everything that can be wrong is checked before any work starts.
-
     local_checkpoint = fetch(cfg.checkpoint, tracking_uri=cfg.tracking.tracking_uri)
     load_teacher(local_checkpoint, device="cpu")  # a bad file is named here, in one line
     teacher_hash = teacher_sha256(local_checkpoint)
@@ -286,7 +284,6 @@ def run_actors(cfg: TeacherConfig, todo: list[ShardInfo], teacher_hash: str, ray
 
 def run_in_process(cfg: TeacherConfig, todo: list[ShardInfo], teacher_hash: str, _address=None) -> list[dict]:
     """The rows :func:`run_actors` returns, from a loop in this process (``executor: local``)."""
-
     torch.set_num_threads(cfg.torch_threads)
     predictor = load_teacher(fetch(cfg.checkpoint, tracking_uri=cfg.tracking.tracking_uri), device="cpu")
     return [shard_row(cfg, predictor, s.name, s.num_samples, s.sha256, teacher_hash) for s in todo]

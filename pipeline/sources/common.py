@@ -33,8 +33,6 @@ from dasp.config import StrictModel
 from pipeline import runtime
 
 VerticalCrop = Literal["center", "top", "bottom"]
-
-
 Parallel = Literal["ray", "local"]
 
 
@@ -283,8 +281,6 @@ def zbuffer_uv(uv: np.ndarray, depth: np.ndarray, height: int, width: int) -> np
 
 
 # ----------------------------------------------------------------------------- running
-
-
 
 
 def run_units(

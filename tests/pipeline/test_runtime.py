@@ -39,3 +39,12 @@ def test_ray_storage_reaches_the_endpoint_pyarrow_would_ignore(s3_bucket):
     with fs.open_output_stream(f"{path}/probe.txt") as out:
         out.write(b"written by pyarrow")
     assert storage.read_bytes(f"{s3_bucket}/ray/probe.txt") == b"written by pyarrow"
+
+
+def test_ray_storage_uses_the_region_and_endpoint_the_readers_use(monkeypatch):
+    monkeypatch.setenv("AWS_REGION", "eu-west-2")
+    monkeypatch.setenv("AWS_DEFAULT_REGION", "us-west-1")
+    monkeypatch.setenv("AWS_ENDPOINT_URL", "http://127.0.0.1:9")
+    _, fs = runtime.ray_storage("s3://bucket/ray")
+    assert fs.region == storage.s3_storage_options()["client_kwargs"]["region_name"] == "eu-west-2"
+    assert storage.s3_storage_options()["client_kwargs"]["endpoint_url"] == "http://127.0.0.1:9"
