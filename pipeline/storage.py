@@ -45,8 +45,8 @@ import fsspec
 # Object stores where a single PUT (or a completed multipart upload) is atomic.
 _OBJECT_STORES = {"s3", "s3a", "gs", "gcs", "az", "abfs", "abfss", "adl"}
 
-# Read-ahead block for streaming shards from object storage: tarfile reads in 512-byte
-# pieces, so a large read-ahead block turns them into few ranged GETs.
+# Read-ahead block for streaming shards from object storage: the tar reader reads 512-byte
+# headers, so a large read-ahead block turns them into few ranged GETs.
 STREAM_BLOCK_SIZE = 8 * 2**20
 
 

@@ -40,6 +40,7 @@ Batches are in the format of :mod:`pipeline.shards.decode`.
 
 from __future__ import annotations
 
+import concurrent.futures
 import functools
 import logging
 import math
@@ -57,6 +58,7 @@ from pipeline.shards.decode import (
     decode_prior,
     decode_window,
     iter_tar_samples,
+    open_shard,
 )
 from pipeline.shards.manifest import DatasetError, read_manifest, require_samples, select_shards
 from pipeline.shards.reader_config import ReaderConfig
@@ -145,15 +147,41 @@ def _worker_id() -> int:
 
 
 def _expand_stage(src: Iterable[dict[str, Any]], state: _State) -> Iterator[dict[str, Any]]:
-    """Pipeline stage: dict(url=..., [start, end, expected]) -> raw samples."""
-    for item in src:
-        url = item["url"]
+    """Pipeline stage: dict(url=..., [start, end, expected]) -> raw samples. An object-store
+    shard is opened while the one before it is read (its first blocks fetched too), so that
+    a shard boundary does not stall decoding for a request's latency."""
+    items = iter(src)
+    with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="dasp-next-shard") as pool:
+        item = next(items, None)
+        ahead = _open_ahead(pool, item)  # the opening of the next shard not yet read
         try:
-            yield from iter_tar_samples(
-                url, item.get("start", 0), item.get("end"), item.get("expected")
-            )
-        except ShardError as err:
-            state.handle(err)  # raises under "fail"; counts and goes to the next shard
+            while item is not None:
+                current = ahead
+                following = next(items, None)
+                ahead = _open_ahead(pool, following)
+                try:
+                    yield from iter_tar_samples(
+                        item["url"], item.get("start", 0), item.get("end"), item.get("expected"),
+                        stream=current.result() if current is not None else None,
+                    )
+                except ShardError as err:
+                    state.handle(err)  # raises under "fail"; counts and goes to the next shard
+                item = following
+        finally:
+            if ahead is not None:  # opened for a shard that is never read: close it once open
+                ahead.add_done_callback(_close_opened)
+
+
+def _open_ahead(pool, item: Optional[dict[str, Any]]):
+    """A future of the item's opened stream (object stores), or None: local files open at once."""
+    if item is None or storage.is_local(item["url"]):
+        return None
+    return pool.submit(open_shard, item["url"])
+
+
+def _close_opened(future) -> None:
+    if future.exception() is None:
+        future.result().close()
 
 
 def _decode_stage(src, state: _State, decode: Callable[[dict], dict]):

@@ -112,7 +112,9 @@ class _OpenShard:
         self._cm = storage.atomic_writer(url)
         self._file = self._cm.__enter__()
         self._hash = _HashingWriter(self._file, url)
-        self._tar = wds.TarWriter(self._hash, encoder=False, mtime=0.0)
+        # An int mtime: tarfile writes a pax header before every entry whose mtime is a
+        # float, which doubles the headers a reader parses (bench_data measured it).
+        self._tar = wds.TarWriter(self._hash, encoder=False, mtime=0)
         self.num_samples = 0
 
     @property

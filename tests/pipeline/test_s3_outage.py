@@ -71,11 +71,12 @@ def test_stream_resumes_at_the_byte_it_reached(s3_windows, s3_server, monkeypatc
     shard = read_manifest(s3_windows).shards[0]
     url = f"{s3_windows}/{shard.name}"
     expected = read_bytes(url)
+    assert len(expected) > 8 * 2**12  # the drop, at half the bytes, comes after several 4 KiB blocks
     proxy = FlakyProxy(s3_server.port, fail_after_bytes=len(expected) // 2, outage_s=5.0)
     try:
         monkeypatch.setenv("AWS_ENDPOINT_URL", proxy.endpoint_url)
         monkeypatch.setenv("DASP_S3_MAX_ATTEMPTS", "1")
-        reader = PrefetchReader(lambda: open_url(url, "rb", block_size=2**15), url, block_size=2**15, retry_s=30)
+        reader = PrefetchReader(lambda: open_url(url, "rb", block_size=2**12), url, block_size=2**12, retry_s=30)
         with pytest.warns(UserWarning, match=r"read failed at byte [1-9]\d+"):
             got = b"".join(iter(lambda: reader.read(10_000), b""))
         reader.close()

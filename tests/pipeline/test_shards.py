@@ -373,6 +373,24 @@ def test_wrong_image_size_names_shard_and_key(s3_bucket):
         _eval_all(url2, ReaderConfig(expected_size=(32, 48)))
 
 
+def test_unreadable_frame_names_the_entry_and_a_16_bit_one_reads_scaled(tmp_path):
+    url = str(tmp_path / "frames")
+    broken, _ = make_window(3)
+    broken["frame1.png"] = broken["frame1.png"][: len(broken["frame1.png"]) // 2]
+    shard = _single_shard_dataset(url, [broken])
+    with pytest.raises(ShardError, match=rf"{shard}, sample '{broken['__key__']}': entry 'frame1.png' is not a "
+                                         r"readable image"):
+        _eval_all(url)
+    deep, _ = make_window(4)
+    buf = io.BytesIO()
+    Image.fromarray(np.full((H, W), 40000, np.uint16)).save(buf, format="PNG")
+    deep["frame-1.png"] = buf.getvalue()
+    url = str(tmp_path / "deep")
+    _single_shard_dataset(url, [deep])
+    frames = next(iter(eval_loader(url, "train", 0, 1, 1)))["frames"][0]
+    assert torch.allclose(frames[0], torch.full_like(frames[0], 156 / 255))  # 40000 / 257, rounded
+
+
 def test_unknown_schema_version_names_shard_and_key(s3_bucket):
     url = s3_bucket + "/schema"
     bad, _ = make_window(5)
@@ -564,3 +582,43 @@ def test_sample_builders_satisfy_the_contract_and_round_trip(tmp_path):
                              frame_ids=FRAME_IDS, prior=prior), "train", "night")
     (got,) = list(iter_samples(url, decode=True))
     np.testing.assert_allclose(got["prior"][:, 0].numpy(), prior.astype(np.float16).astype(np.float32))
+
+
+def test_next_object_store_shard_opens_while_the_current_one_is_read(s3_bucket, monkeypatch):
+    """The reader does not wait for a shard's last sample to be taken before it opens the
+    next shard; and a pass stopped early closes the shard it opened ahead."""
+    import threading
+
+    from pipeline.shards import loaders
+
+    url = s3_bucket + "/ahead"
+    write_windows(url, n_train=6, n_test=0, per_shard=2)  # three shards of two samples
+    second_opened = threading.Event()
+    opened = []
+
+    def spy(shard_url):
+        stream = loaders.open_shard.__wrapped__(shard_url)
+        opened.append(stream)
+        if shard_url.endswith("-000001.tar"):
+            second_opened.set()
+        return stream
+
+    spy.__wrapped__ = loaders.open_shard
+    monkeypatch.setattr(loaders, "open_shard", spy)
+    keys, waited = [], []
+    for batch in eval_loader(url, "train", 0, 1, 1):
+        keys.extend(batch["key"])
+        if len(keys) == 2:  # the first shard's last sample: the second must be open already
+            waited.append(second_opened.wait(timeout=10))
+    assert waited == [True] and len(keys) == 6 and len(opened) == 3
+    assert all(s.closed for s in opened)
+
+    opened.clear()
+    it = iter(eval_loader(url, "train", 0, 1, 1))
+    next(it)
+    it.close()  # stopped inside the first shard: the second, opened ahead, is closed too
+    for _ in range(100):
+        if len(opened) == 2 and all(s.closed for s in opened):
+            break
+        threading.Event().wait(0.05)
+    assert len(opened) == 2 and all(s.closed for s in opened)
