@@ -89,6 +89,7 @@ def run_quickstart(qs: QuickstartConfig, fresh: bool = False) -> dict:
         shutil.rmtree(root)
     root.mkdir(parents=True, exist_ok=True)
     timings: dict[str, float] = {}
+    ray_startup: dict[str, float] = {}  # of each stage run on Ray: start-up before its work
     data_url = _data_url(qs, root)
     prior_url = storage.join(qs.data_root or str(root / "data"), "priors")
 
@@ -113,15 +114,18 @@ def run_quickstart(qs: QuickstartConfig, fresh: bool = False) -> dict:
         print(f"reusing {teacher_ckpt}")
     else:
         result = train(_job(qs, root, "teacher-day", "day", qs.teacher_steps, qs.teacher_workers))
+        ray_startup["teacher_training"] = result.startup_s
         teacher_ckpt.parent.mkdir(parents=True, exist_ok=True)
         shutil.copy(result.checkpoint_path, teacher_ckpt.with_suffix(".partial"))
         teacher_ckpt.with_suffix(".partial").replace(teacher_ckpt)
     timings["teacher_training"] = time.perf_counter() - t
 
     t = stage("3/6 teacher job (Ray Data) -> prior shards")
-    run_teacher(TeacherConfig(windows_url=str(data_url), checkpoint=str(teacher_ckpt), out_url=str(prior_url),
-                              concurrency=2, tracking={"tracking_uri": f"sqlite:///{root / 'mlflow.db'}",
-                                                       "experiment": qs.experiment}))
+    summary = run_teacher(TeacherConfig(windows_url=str(data_url), checkpoint=str(teacher_ckpt), out_url=str(prior_url),
+                                        concurrency=2, tracking={"tracking_uri": f"sqlite:///{root / 'mlflow.db'}",
+                                                                 "experiment": qs.experiment}))
+    if summary["shards_written"]:
+        ray_startup["priors"] = summary["startup_s"]
     timings["priors"] = time.perf_counter() - t
 
     checkpoints = {"teacher (day test)": (str(teacher_ckpt), "day"), "teacher (night test)": (str(teacher_ckpt), "night")}
@@ -133,6 +137,7 @@ def run_quickstart(qs: QuickstartConfig, fresh: bool = False) -> dict:
             print(f"reusing {final}")
         else:
             result = train(_job(qs, root, name, stage_name, qs.steps, qs.num_workers, prior))
+            ray_startup[name] = result.startup_s
             final.parent.mkdir(parents=True, exist_ok=True)
             shutil.copy(result.checkpoint_path, final)
         checkpoints[label] = (str(final), "night")
@@ -150,12 +155,23 @@ def run_quickstart(qs: QuickstartConfig, fresh: bool = False) -> dict:
     timings["evaluation"] = time.perf_counter() - t
 
     print("\n" + summary_table(rows))
-    (root / "quickstart_results.json").write_text(json.dumps({"rows": rows, "timings_s": timings}, indent=2))
+    (root / "quickstart_results.json").write_text(json.dumps(
+        {"rows": rows, "timings_s": timings, "ray_startup_s": ray_startup}, indent=2))
     print("\nstage times: " + ", ".join(f"{k} {v:.0f}s" for k, v in timings.items()))
+    print(ray_startup_line(ray_startup, sum(timings.values())))
     print(f"results: {root / 'quickstart_results.json'}")
     print("browse the runs, metrics, depth pictures and checkpoints:\n  "
           + tracking.mlflow_ui_hint(f"sqlite:///{root / 'mlflow.db'}"))
-    return {"rows": rows, "timings": timings}
+    return {"rows": rows, "timings": timings, "ray_startup": ray_startup}
+
+
+def ray_startup_line(ray_startup: dict[str, float], wall_s: float) -> str:
+    """One line: Ray's start-up per stage run on Ray, and its share of the wall time."""
+    if not ray_startup:
+        return "Ray start-up: no stage ran on Ray this time (all reused)"
+    total = sum(ray_startup.values())
+    return (f"Ray start-up: {total:.0f}s of {wall_s:.0f}s ({total / max(wall_s, 1e-9):.0%}): "
+            + ", ".join(f"{k} {v:.0f}s" for k, v in ray_startup.items()))
 
 
 def summary_table(rows: dict) -> str:

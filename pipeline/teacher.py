@@ -180,6 +180,19 @@ def process_shard(cfg: TeacherConfig, predictor, name: str, expected: int, sourc
     return info, frames_done
 
 
+def _summary(cfg: TeacherConfig, teacher_hash: str, source_hash: str, frames: int = 0, seconds: float = 0.0,
+             busy: float = 0.0, parallel: int = 1, on_ray: bool = False, written: int = 0, skipped: int = 0) -> dict:
+    """What ``run_teacher`` returns and logs, the same fields whether it wrote shards or not.
+    ``busy`` is the actors' summed busy time, ``parallel`` how many ran at once."""
+    return {"frames": frames, "seconds": seconds, "frames_per_s": frames / seconds if seconds else 0.0,
+            # throughput once the model is loaded: frames over the busy time per actor (one, in-process)
+            "frames_per_s_steady": frames / (busy / parallel) if busy else 0.0,
+            # Ray's share: the job's time less the actors' busy time (none in-process)
+            "startup_s": max(0.0, seconds - busy / parallel) if on_ray and busy else 0.0,
+            "shards_written": written, "shards_skipped": skipped,
+            "teacher_sha256": teacher_hash, "source_manifest_sha256": source_hash, "out_url": cfg.out_url}
+
+
 def _verified(cfg: TeacherConfig, name: str, teacher_hash: str, source_sha: str) -> ShardInfo | None:
     """The ShardInfo of a complete output shard made from the same teacher and source, else None."""
     out_url = storage.join(cfg.out_url, name)
@@ -222,8 +235,7 @@ def run_teacher(cfg: TeacherConfig, ray_address: str | None = None, executor=Non
         if (existing.config.get("teacher_sha256") == teacher_hash
                 and existing.config.get("source_manifest_sha256") == source_hash):
             print(f"[teacher] {cfg.out_url} is complete for this teacher and source; nothing to do")
-            return {"frames": 0, "shards_written": 0, "shards_skipped": len(existing.shards),
-                    "teacher_sha256": teacher_hash, "out_url": cfg.out_url}
+            return _summary(cfg, teacher_hash, source_hash, skipped=len(existing.shards))
         if not cfg.overwrite:
             raise FileExistsError(f"{cfg.out_url} holds priors of another teacher or source; set overwrite=true")
     # Shards of a killed run are kept when their sidecar matches (resume); the manifest is not.
@@ -250,16 +262,14 @@ def run_teacher(cfg: TeacherConfig, ray_address: str | None = None, executor=Non
             frames += int(row["frames"])
             busy += float(row["seconds"])
     seconds = time.perf_counter() - t0
-    # Throughput once the model is loaded: frames over the busy time per actor (one, in-process).
-    parallel = min(cfg.concurrency, max(len(todo), 1)) if executor is run_actors else 1
-    steady = frames / (busy / parallel) if busy else 0.0
     commit.commit([done[s.name] for s in shards], manifest_config)
-    summary = {"frames": frames, "seconds": seconds, "frames_per_s": frames / seconds if seconds else 0.0,
-               "frames_per_s_steady": steady,
-               "shards_written": len(todo), "shards_skipped": len(shards) - len(todo),
-               "teacher_sha256": teacher_hash, "source_manifest_sha256": source_hash, "out_url": cfg.out_url}
+    on_ray = executor is run_actors
+    summary = _summary(cfg, teacher_hash, source_hash, frames=frames, seconds=seconds, busy=busy,
+                       parallel=min(cfg.concurrency, max(len(todo), 1)) if on_ray else 1, on_ray=on_ray,
+                       written=len(todo), skipped=len(shards) - len(todo))
     print(f"[teacher] wrote {len(todo)} shards, {frames} frames in {seconds:.1f}s "
-          f"({summary['frames_per_s']:.1f} frames/s with start-up, {steady:.1f} in the actors); manifest at {cfg.out_url}/manifest.json")
+          f"({summary['frames_per_s']:.1f} frames/s with start-up, {summary['frames_per_s_steady']:.1f} "
+          f"in the actors); manifest at {cfg.out_url}/manifest.json")
     if cfg.tracking.enabled:
         _log(cfg, summary)
     return summary

@@ -148,8 +148,14 @@ class Progress:
                 f"{rate:.1f} samples/s | data wait {wait:.0f}% | ETA {eta:.0f}s")
 
 
+# Reported with every step's metrics: when rank 0 entered the loop (Unix time; after a
+# restart, the last start), so that the driver can tell Ray's start-up from the training.
+WORKER_STARTED = "worker_started_unix"
+
+
 def train_loop_per_worker(loop_config: dict) -> None:
     """Entry point of every Ray Train worker (and of the in-process run)."""
+    started_at = time.time()  # wall clock, to compare with the driver's: see _run_on_ray
     session: Session = loop_config.get("_session") or RaySession()
     job = JobConfig.model_validate(loop_config["job"])
     run_id = loop_config.get("run_id")
@@ -246,7 +252,7 @@ def train_loop_per_worker(loop_config: dict) -> None:
             }, step=step + 1)
 
         is_last = step + 1 == steps
-        metrics = {"step": step + 1, "loss_self": losses["loss_self"]}
+        metrics = {"step": step + 1, "loss_self": losses["loss_self"], WORKER_STARTED: started_at}
         if (step + 1) % job.train.eval_every == 0 or is_last:
             last_val = _validate(job, unwrap(depth_net), method, session, logger, step + 1)
             current = last_val.get(VAL_METRIC, float("inf"))
@@ -311,6 +317,7 @@ class TrainResult:
     run_id: str | None
     metrics: dict
     run_dir: str
+    startup_s: float = 0.0  # Ray's share: from starting Ray and the worker group to rank 0's loop
 
 
 def _manifest_hashes(job: JobConfig) -> dict[str, str]:
@@ -382,13 +389,16 @@ def train(job: JobConfig, ray_address: str | None = None, parent_run_id: str | N
                        "total_steps": steps, "fault_marker": _fault_marker(job, run_dir)}
         with tracking.system_metrics(job.tracking.tracking_uri, run_id, job.tracking.system_metrics,
                                      job.tracking.system_metrics_interval_s):
+            ray_started = time.time()
             if job.train.num_workers == 0:
                 final_dir, metrics = _run_in_process(job, loop_config, run_dir, session)
             else:
                 final_dir, metrics = _run_on_ray(job, loop_config, ray_address, callbacks)
+            worker_started = metrics.pop(WORKER_STARTED, None)
+        startup = max(0.0, worker_started - ray_started) if worker_started and job.train.num_workers else 0.0
         logger.note(describe(job, steps, metrics))
     local_ckpt = _finalise(job, run_id, final_dir)
-    return TrainResult(local_ckpt, run_id, metrics, run_dir)
+    return TrainResult(local_ckpt, run_id, metrics, run_dir, startup)
 
 
 def _fault_marker(job: JobConfig, run_dir: str) -> str | None:

@@ -30,6 +30,9 @@ def test_quickstart_tiny_end_to_end(tmp_path):
             assert row[cap]["const_abs_rel"] > 0
         assert {"spread", "log_corr", "saturated"} <= set(row["health"])
     assert "mlflow ui --backend-store-uri" in out.stdout
+    startup = results["ray_startup_s"]  # DASP trains on 2 Ray workers: a start-up, shorter than the stage
+    assert 0 < startup["dasp"] < results["timings_s"]["dasp"]
+    assert "Ray start-up: " in out.stdout and f"dasp {startup['dasp']:.0f}s" in out.stdout
 
     client = mlflow.MlflowClient(f"sqlite:///{root / 'mlflow.db'}")
     exp = client.get_experiment_by_name("dasp-quickstart")
@@ -46,4 +49,5 @@ def test_quickstart_tiny_end_to_end(tmp_path):
     again = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600, stdin=subprocess.DEVNULL)
     assert again.returncode == 0, again.stderr[-3000:]
     assert again.stdout.count("reusing") >= 4  # data, teacher, DASP, baseline
+    assert "Ray start-up: no stage ran on Ray this time (all reused)" in again.stdout
     assert "nothing to do" in again.stdout  # the priors

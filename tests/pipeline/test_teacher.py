@@ -86,6 +86,9 @@ def test_priors_match_direct_prediction_and_rerun_rewrites_only_missing(day_wind
         else:
             assert after[key] == mtime, f"{key} was rewritten"
     assert read_manifest(out).model_dump()["shards"] == priors.model_dump()["shards"]
+    # Complete now: a third run does nothing, and says so in a summary of the same fields.
+    done = run_teacher(cfg.model_copy(update={"tracking": cfg.tracking.model_copy(update={"enabled": False})}))
+    assert done["shards_written"] == 0 and done["startup_s"] == 0.0 and set(done) == set(again)
 
 
 def test_wrong_architecture_checkpoint_fails_before_writing(day_windows, tmp_path):

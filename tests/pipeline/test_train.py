@@ -55,6 +55,7 @@ def test_two_worker_dasp_run_on_s3_logs_everything(s3_data, mlflow_store, s3_ser
     assert result.checkpoint_path is not None
     state = ckpt_io.load(result.checkpoint_path)
     assert state["step"] == 8 and state["discriminator"] is not None and state["opt_d"] is not None
+    assert 0 < result.startup_s < 300 and "worker_started_unix" not in result.metrics  # Ray's share, told apart
 
     client = mlflow.MlflowClient(mlflow_store)
     run = client.get_run(result.run_id)
@@ -195,6 +196,7 @@ def test_truncated_latest_checkpoint_falls_back_to_the_previous_one(tiny_local_d
     assert f"{newest}: truncated or not a torch checkpoint" in out and "falling back" in out
     assert "resumed from step 2" in out
     assert ckpt_io.load(result.checkpoint_path)["step"] == 6
+    assert result.startup_s == 0.0 and "worker_started_unix" not in result.metrics  # in-process: no Ray
     assert not (tmp_path / "truncated" / "checkpoint_000009.partial").exists()
 
     for folder in (tmp_path / "truncated").glob("checkpoint_*"):  # nothing loads: stop, say why
