@@ -1,11 +1,14 @@
 """Data benchmark: render speed, read throughput (local disk vs S3 side by side, and a plain
 PNG-folder Dataset as the Monodepth2-style peer), and peak RSS while streaming.
 
-    .venv/bin/python benchmarks/bench_data.py [--samples 64] [--height 96] [--width 320]
+    .venv/bin/python benchmarks/bench_data.py [--samples 256] [--height 96] [--width 320]
 
 Writes benchmarks/results/bench_data.json. S3 is moto's server as a subprocess on loopback
 (the same one the tests use). Throughput is decoded samples per second (3 frames each, to
-float tensors, plus K and depth), one reader process, median of --repeats passes.
+float tensors, plus K and depth), one reader process, median of --repeats passes, over
+shards of 64 samples: for the whole pass, and steady (from the first batch on). The
+reader's own CPU time per sample is reported beside it: on these 2 cores moto's server
+takes CPU from the reader, which a remote store does not.
 Peak RSS is measured in a fresh subprocess (resource.getrusage) streaming a dataset and one
 10x larger; streaming must keep it flat.
 """
@@ -93,7 +96,7 @@ def make_samples(n, h, w, seed=0):
         }
 
 
-def write_dataset(url, samples, per_shard=64):
+def write_dataset(url, samples, per_shard=64):  # 64: several shards, so shard boundaries count
     from pipeline.shards import ShardWriter
 
     with ShardWriter(url, "windows", {"bench": True}, max_samples_per_shard=per_shard, overwrite=True) as w:
@@ -142,13 +145,22 @@ class PngFolderDataset(torch.utils.data.Dataset):
 
 
 def time_pass(make_iter, n_expected):
-    t0 = time.perf_counter()
-    n = 0
+    return timed_pass(make_iter, n_expected)["whole"]
+
+
+def timed_pass(make_iter, n_expected) -> dict:
+    """One pass: samples/s for the whole pass and from the first batch on, and this
+    process's CPU ms per sample (all its threads)."""
+    cpu0, t0 = time.process_time(), time.perf_counter()
+    n, first, t1 = 0, 0, None
     for batch in make_iter():
         n += batch["frames"].shape[0]
+        if t1 is None:
+            first, t1 = n, time.perf_counter()
     dt = time.perf_counter() - t0
     assert n == n_expected, (n, n_expected)
-    return n / dt
+    return {"whole": n / dt, "steady": (n - first) / (time.perf_counter() - t1),
+            "cpu_ms": 1000 * (time.process_time() - cpu0) / n}
 
 
 def rss_child(url: str) -> None:
@@ -186,6 +198,7 @@ def paper_size_per_core(tmp: str, frames: int, repeats: int, batch_size: int) ->
     core), median of ``repeats`` passes; plus the decode time of one frame by each library."""
     import cv2
     import torchvision.io as tvio
+    from torchcodec.decoders import decode_image
 
     from pipeline.shards import ShardWriter, eval_loader
     from pipeline.shards.samples import window_sample
@@ -224,7 +237,8 @@ def paper_size_per_core(tmp: str, frames: int, repeats: int, batch_size: int) ->
             "samples_per_s_per_core": round(statistics.median(rates), 1), "runs": [round(r, 1) for r in rates],
             "mib_per_frame": round(sum(len(e) for e in enc) / len(enc) / 2**20, 3),
             "decode_ms_per_frame": {
-                "PIL (the reader)": per_frame_ms(lambda d: np.asarray(Image.open(io.BytesIO(d)).convert("RGB"))),
+                "torchcodec (the reader)": per_frame_ms(lambda d: decode_image(d, mode="RGB")),
+                "PIL": per_frame_ms(lambda d: np.asarray(Image.open(io.BytesIO(d)).convert("RGB"))),
                 "cv2": per_frame_ms(lambda d: cv2.imdecode(np.frombuffer(d, np.uint8), cv2.IMREAD_COLOR)),
                 "torchvision.io": per_frame_ms(lambda d: tvio.decode_image(torch.frombuffer(bytearray(d), dtype=torch.uint8))),
             },
@@ -243,7 +257,7 @@ def paper_size_per_core(tmp: str, frames: int, repeats: int, batch_size: int) ->
 
 def main() -> int:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--samples", type=int, default=64)
+    ap.add_argument("--samples", type=int, default=256)
     ap.add_argument("--height", type=int, default=96)
     ap.add_argument("--width", type=int, default=320)
     ap.add_argument("--repeats", type=int, default=3)
@@ -309,19 +323,24 @@ def main() -> int:
             return torch.utils.data.DataLoader(peer_ds, batch_size=args.batch_size, num_workers=0)
 
         runs = {"local": [], "s3": [], "png_folder": []}
-        time_pass(loader(local_url), n)  # warm the page cache and imports
-        for _ in range(args.repeats):  # interleaved, so that both see the same machine load
-            runs["local"].append(time_pass(loader(local_url), n))
-            runs["s3"].append(time_pass(loader(s3_url), n))
-            runs["png_folder"].append(time_pass(peer, n))
-        med = {k: statistics.median(v) for k, v in runs.items()}
+        timed_pass(loader(local_url), n)  # warm the page cache and imports
+        for _ in range(args.repeats):  # interleaved, so that all see the same machine load
+            runs["local"].append(timed_pass(loader(local_url), n))
+            runs["s3"].append(timed_pass(loader(s3_url), n))
+            runs["png_folder"].append(timed_pass(peer, n))
+        med = {k: {m: statistics.median(r[m] for r in v) for m in ("whole", "steady", "cpu_ms")}
+               for k, v in runs.items()}
         result["read_throughput_samples_per_s"] = {
             "samples": n, "frames_per_sample": len(FRAME_IDS), "dataset_mib": round(shard_mib, 2),
+            "shards": len([f for f in os.listdir(local_url) if f.endswith(".tar")]),
             "reader": "eval_loader, 1 process (num_workers=0), batch %d" % args.batch_size,
-            **{f"{k}_median": round(v, 1) for k, v in med.items()},
-            **{f"{k}_runs": [round(x, 1) for x in v] for k, v in runs.items()},
-            "s3_over_local": round(med["s3"] / med["local"], 3),
-            "local_over_png_folder": round(med["local"] / med["png_folder"], 3),
+            **{f"{k}_median": round(v["whole"], 1) for k, v in med.items()},
+            **{f"{k}_steady_median": round(v["steady"], 1) for k, v in med.items()},
+            **{f"{k}_cpu_ms_per_sample": round(v["cpu_ms"], 2) for k, v in med.items()},
+            **{f"{k}_runs": [round(x["whole"], 1) for x in v] for k, v in runs.items()},
+            "s3_over_local": round(med["s3"]["whole"] / med["local"]["whole"], 3),
+            "s3_over_local_steady": round(med["s3"]["steady"] / med["local"]["steady"], 3),
+            "local_over_png_folder": round(med["local"]["whole"] / med["png_folder"]["whole"], 3),
         }
 
         # peak RSS: a dataset and one 10x larger, streamed in a fresh process

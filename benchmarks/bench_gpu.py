@@ -9,6 +9,9 @@
 - **Training steps** (``dasp.step.training_step``) at 320x576, batch 8: the full DASP step
   (G + D, T = 3) and the night-only baseline step, with bf16 autocast on a GPU, in samples/s.
 - **Peak GPU memory** of each (``torch.cuda.max_memory_allocated``, reset before each).
+- **JPEG frame decode** of one training batch's frames (batch x 3 frames, q95): TorchCodec on
+  one CPU thread, frame by frame, as the shard reader does, against TorchCodec's batched
+  ``decode_jpeg(device="cuda")``, in frames/s: whether decoding on the GPU is worth building.
 
 A mode that cannot run here is recorded with the reason (``"skipped": ...``), never silently
 dropped; on a CPU the CUDA-only modes are skipped, which is how the test exercises the script
@@ -207,6 +210,53 @@ def bench_training(height: int, width: int, batch: int, device: torch.device, wa
     return {"steps": [dasp, night], "dasp_vs_night_step": dasp["median_s"] / night["median_s"]}
 
 
+def _jpeg_frames(n: int, height: int, width: int) -> list[bytes]:
+    """``n`` camera-like JPEGs (smooth gradients and noise, q95), as the converters write them."""
+    import cv2
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    yy, xx = np.mgrid[0:height, 0:width].astype(np.float32)
+    frames = []
+    for i in range(n):
+        img = 127 + 80 * np.sin(xx / (17 + i) + yy / 29)[..., None] + rng.normal(0, 6, (height, width, 3))
+        frames.append(cv2.imencode(".jpg", np.clip(img, 0, 255).astype(np.uint8), [cv2.IMWRITE_JPEG_QUALITY, 95])[1].tobytes())
+    return frames
+
+
+def bench_decode(height: int, width: int, batch: int, device: torch.device, warmup: int, repeats: int) -> list[dict]:
+    """A batch's JPEG frames decoded on one CPU thread (the reader's way) and on the GPU."""
+    from torchcodec.decoders import decode_jpeg
+
+    frames = _jpeg_frames(3 * batch, height, width)
+    tensors = [torch.frombuffer(bytearray(f), dtype=torch.uint8) for f in frames]
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        cpu_s = timed(lambda: [decode_jpeg(t) for t in tensors], torch.device("cpu"), warmup, repeats)
+    finally:
+        torch.set_num_threads(threads)
+    rows = [{"where": "cpu, 1 thread, frame by frame", "frames": len(frames), "height": height, "width": width,
+             "median_s": cpu_s, "frames_per_s": len(frames) / cpu_s}]
+    gpu = {"where": f"{device}, batched decode_jpeg", "frames": len(frames), "height": height, "width": width}
+    if device.type != "cuda":
+        gpu["skipped"] = "GPU decoding needs a CUDA device"
+    else:
+        try:
+            _reset_peak(device)
+            gpu_s = timed(lambda: decode_jpeg(tensors, device=device), device, warmup, repeats)
+            gpu |= {"median_s": gpu_s, "frames_per_s": len(frames) / gpu_s, "peak_mib": _peak_mib(device),
+                    "vs_one_cpu_core": cpu_s / gpu_s}
+        except Exception as err:  # noqa: BLE001 - a decoder that fails here is a result
+            gpu["skipped"] = f"failed: {type(err).__name__}: {err}"
+    rows.append(gpu)
+    for row in rows:
+        print(f"  decode {row['where']:32s}: "
+              + (f"{row['frames_per_s']:.0f} frames/s" if "frames_per_s" in row else f"skipped ({row['skipped']})"),
+              flush=True)
+    return rows
+
+
 def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
@@ -235,6 +285,7 @@ def main(argv: list[str] | None = None) -> dict:
         "inference": bench_inference(depth_net, height, width, batches, args.modes, device, warmup, repeats),
         "training": bench_training(height, width, train_batch, device, warmup=max(1, warmup // 2),
                                    repeats=max(2, repeats // 4)),
+        "jpeg_decode": bench_decode(height, width, train_batch, device, warmup, repeats),
     }
     payload = {"machine": machine(), **results}
     out = Path(args.output)

@@ -32,3 +32,6 @@ def test_bench_gpu_tiny_on_cpu(tmp_path):
     assert all(s["samples_per_s"] > 0 and s["precision"] == "fp32" for s in steps.values())
     # The DASP step does strictly more work (a discriminator, all three depths).
     assert data["training"]["dasp_vs_night_step"] > 1
+    cpu_decode, gpu_decode = data["jpeg_decode"]
+    assert cpu_decode["frames"] == 6 and cpu_decode["frames_per_s"] > 0
+    assert "CUDA" in gpu_decode["skipped"]
