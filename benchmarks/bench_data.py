@@ -7,8 +7,10 @@ Writes benchmarks/results/bench_data.json. S3 is moto's server as a subprocess o
 (the same one the tests use). Throughput is decoded samples per second (3 frames each, to
 float tensors, plus K and depth), one reader process, median of --repeats passes, over
 shards of 64 samples: for the whole pass, and steady (from the first batch on). The
-reader's own CPU time per sample is reported beside it: on these 2 cores moto's server
-takes CPU from the reader, which a remote store does not.
+reader's own CPU time per sample is reported beside it, and moto's server's: on these 2
+cores the server takes CPU from the reader, which a remote store does not. So local and S3
+are also measured side by side with the reader pinned to one core and the server to another
+(``store_off_core``), which is a cluster's situation: the S3 client's cost stays on the reader's core.
 Peak RSS is measured in a fresh subprocess (resource.getrusage) streaming a dataset and one
 10x larger; streaming must keep it flat.
 """
@@ -148,9 +150,29 @@ def time_pass(make_iter, n_expected):
     return timed_pass(make_iter, n_expected)["whole"]
 
 
-def timed_pass(make_iter, n_expected) -> dict:
-    """One pass: samples/s for the whole pass and from the first batch on, and this
-    process's CPU ms per sample (all its threads)."""
+def process_cpu_s(pid: int) -> float:
+    """User + system CPU seconds of another process (Linux /proc), e.g. moto's server."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def pin_this_process(cpus: set[int]) -> set[int]:
+    """Pin every thread of this process (the s3fs loop and prefetch threads included) to
+    ``cpus``; returns the mask it had."""
+    before = os.sched_getaffinity(0)
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            os.sched_setaffinity(int(tid), cpus)
+        except (ProcessLookupError, OSError):  # a thread that has just ended
+            pass
+    return before
+
+
+def timed_pass(make_iter, n_expected, server_pid: int | None = None) -> dict:
+    """One pass: samples/s for the whole pass and from the first batch on, this process's
+    CPU ms per sample (all its threads) and, given its pid, the store's server's."""
+    server0 = process_cpu_s(server_pid) if server_pid else 0.0
     cpu0, t0 = time.process_time(), time.perf_counter()
     n, first, t1 = 0, 0, None
     for batch in make_iter():
@@ -160,7 +182,36 @@ def timed_pass(make_iter, n_expected) -> dict:
     dt = time.perf_counter() - t0
     assert n == n_expected, (n, n_expected)
     return {"whole": n / dt, "steady": (n - first) / (time.perf_counter() - t1),
-            "cpu_ms": 1000 * (time.process_time() - cpu0) / n}
+            "cpu_ms": 1000 * (time.process_time() - cpu0) / n,
+            "server_cpu_ms": 1000 * (process_cpu_s(server_pid) - server0) / n if server_pid else 0.0}
+
+
+def store_off_core(local, s3, n: int, server_pid: int, repeats: int) -> dict:
+    """Local vs S3 with the reader (all its threads) pinned to one core and moto's server to
+    another: as on a cluster, where the store's CPU is not the loader's. The S3 client's own
+    cost (s3fs, aiohttp, the prefetch thread) stays on the reader's core."""
+    cpus = sorted(os.sched_getaffinity(0))
+    reader_cpu, server_cpu = {cpus[0]}, {cpus[1]}
+    server_before = os.sched_getaffinity(server_pid)
+    before = pin_this_process(reader_cpu)
+    os.sched_setaffinity(server_pid, server_cpu)
+    try:
+        runs = {"local": [], "s3": []}
+        for _ in range(repeats):  # interleaved
+            runs["local"].append(timed_pass(local, n))
+            runs["s3"].append(timed_pass(s3, n, server_pid))
+    finally:
+        pin_this_process(before)
+        os.sched_setaffinity(server_pid, server_before)
+    med = {k: {m: statistics.median(r[m] for r in v) for m in ("whole", "steady", "cpu_ms")}
+           for k, v in runs.items()}
+    return {"reader_cpu": sorted(reader_cpu), "server_cpu": sorted(server_cpu),
+            **{f"{k}_median": round(v["whole"], 1) for k, v in med.items()},
+            **{f"{k}_steady_median": round(v["steady"], 1) for k, v in med.items()},
+            **{f"{k}_cpu_ms_per_sample": round(v["cpu_ms"], 2) for k, v in med.items()},
+            **{f"{k}_runs": [round(x["whole"], 1) for x in v] for k, v in runs.items()},
+            "s3_over_local": round(med["s3"]["whole"] / med["local"]["whole"], 3),
+            "s3_over_local_steady": round(med["s3"]["steady"] / med["local"]["steady"], 3)}
 
 
 def rss_child(url: str) -> None:
@@ -326,7 +377,7 @@ def main() -> int:
         timed_pass(loader(local_url), n)  # warm the page cache and imports
         for _ in range(args.repeats):  # interleaved, so that all see the same machine load
             runs["local"].append(timed_pass(loader(local_url), n))
-            runs["s3"].append(timed_pass(loader(s3_url), n))
+            runs["s3"].append(timed_pass(loader(s3_url), n, server.process.pid))
             runs["png_folder"].append(timed_pass(peer, n))
         med = {k: {m: statistics.median(r[m] for r in v) for m in ("whole", "steady", "cpu_ms")}
                for k, v in runs.items()}
@@ -341,7 +392,12 @@ def main() -> int:
             "s3_over_local": round(med["s3"]["whole"] / med["local"]["whole"], 3),
             "s3_over_local_steady": round(med["s3"]["steady"] / med["local"]["steady"], 3),
             "local_over_png_folder": round(med["local"]["whole"] / med["png_folder"]["whole"], 3),
+            # moto's server is a Python process on these same cores; a remote store's is not
+            "s3_server_cpu_ms_per_sample": round(statistics.median(r["server_cpu_ms"] for r in runs["s3"]), 2),
         }
+        if len(os.sched_getaffinity(0)) >= 2:
+            result["read_throughput_samples_per_s"]["store_off_core"] = store_off_core(
+                loader(local_url), loader(s3_url), n, server.process.pid, args.repeats)
 
         # peak RSS: a dataset and one 10x larger, streamed in a fresh process
         big = make_samples(n_big, args.height, args.width, seed=1)
