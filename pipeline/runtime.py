@@ -11,10 +11,19 @@ WORKER_ENV_KEYS = ("MLFLOW_TRACKING_URI", "MLFLOW_S3_ENDPOINT_URL", "AWS_ENDPOIN
                    "AWS_DEFAULT_REGION", "AWS_REGION")
 
 
+# Ray 2.61's Train workers print every line twice: the patch that sends print() to Train's
+# logger also tees to sys.stdout whenever it is not sys.__stdout__, and Ray's own worker
+# always wraps it (ray._private.utils.Unbuffered). With the patch off, a worker's print
+# reaches the driver and the worker's .out log once. A value set in the environment wins.
+WORKER_ENV_DEFAULTS = {"RAY_TRAIN_ENABLE_PRINT_PATCH": "0"}
+
+
 def worker_env() -> dict[str, str]:
-    """The non-secret environment workers need to reach the same stores. Credentials are left
-    to each node's own AWS chain, so they never travel in a runtime_env."""
-    return {k: os.environ[k] for k in WORKER_ENV_KEYS if k in os.environ}
+    """The non-secret environment workers need to reach the same stores, and Ray Train's
+    print setting (:data:`WORKER_ENV_DEFAULTS`). Credentials are left to each node's own AWS
+    chain, so they never travel in a runtime_env."""
+    keys = (*WORKER_ENV_KEYS, *WORKER_ENV_DEFAULTS)
+    return {**WORKER_ENV_DEFAULTS, **{k: os.environ[k] for k in keys if k in os.environ}}
 
 
 def start_ray(address: str | None = None, *, num_cpus: int | None = None, dashboard: bool = True,

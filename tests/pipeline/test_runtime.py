@@ -2,7 +2,17 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
 from pipeline import runtime, storage
+
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_worker_env_carries_endpoints_and_never_a_secret(monkeypatch):
@@ -16,6 +26,30 @@ def test_worker_env_carries_endpoints_and_never_a_secret(monkeypatch):
     assert env["MLFLOW_TRACKING_URI"] == "http://127.0.0.1:5000"
     assert not {"AWS_SECRET_ACCESS_KEY", "AWS_SESSION_TOKEN", "MLFLOW_TRACKING_PASSWORD"} & set(env)
     assert "s3cr3t" not in repr(env)
+    assert env["RAY_TRAIN_ENABLE_PRINT_PATCH"] == "0"  # see runtime.WORKER_ENV_DEFAULTS
+    monkeypatch.setenv("RAY_TRAIN_ENABLE_PRINT_PATCH", "1")
+    assert runtime.worker_env()["RAY_TRAIN_ENABLE_PRINT_PATCH"] == "1"  # the user's value wins
+
+
+@pytest.mark.timeout(240)
+def test_a_train_worker_line_reaches_the_driver_once(tmp_path):
+    """A fresh Ray started by start_ray; a 1-worker TorchTrainer prints a marker. Ray 2.61's
+    print patch printed it twice (without WORKER_ENV_DEFAULTS this test sees 2)."""
+    script = textwrap.dedent("""
+        import ray
+        from ray.train import RunConfig, ScalingConfig
+        from ray.train.torch import TorchTrainer
+        from pipeline import runtime
+
+        runtime.start_ray(num_cpus=2, dashboard=False)
+        TorchTrainer(lambda: print("MARKER-LINE", flush=True), scaling_config=ScalingConfig(num_workers=1),
+                     run_config=RunConfig(storage_path=%r)).fit()
+        ray.shutdown()
+    """ % str(tmp_path / "ray"))
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=220,
+                          cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert (proc.stdout + proc.stderr).count("MARKER-LINE") == 1, proc.stdout[-2000:]
 
 
 def test_start_ray_leaves_a_running_ray_alone(ray_local):
