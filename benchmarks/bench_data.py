@@ -38,6 +38,8 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from PIL import Image  # noqa: E402
 
+from benchmarks.common import process_cpu_s  # noqa: E402
+
 FRAME_IDS = [-1, 0, 1]
 
 
@@ -148,13 +150,6 @@ class PngFolderDataset(torch.utils.data.Dataset):
 
 def time_pass(make_iter, n_expected):
     return timed_pass(make_iter, n_expected)["whole"]
-
-
-def process_cpu_s(pid: int) -> float:
-    """User + system CPU seconds of another process (Linux /proc), e.g. moto's server."""
-    with open(f"/proc/{pid}/stat") as f:
-        fields = f.read().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def pin_this_process(cpus: set[int]) -> set[int]:

@@ -28,6 +28,8 @@ import time
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 
+from benchmarks.common import proc_stat  # noqa: E402
+
 RESULTS = os.path.join(HERE, "results", "bench_tune.json")
 RAY_PROCS = ("ray::ImplicitFunc", "ray::_TrainDriver", "ray::TrainController", "ray::RayTrainWorker")
 
@@ -71,7 +73,7 @@ def _descends_from(pid: int, ancestor: int) -> bool:
     """Ray workers are children of the raylet that this driver started."""
     for _ in range(16):
         try:
-            pid = int(open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[1])
+            pid = int(proc_stat(pid)[1])
         except (OSError, IndexError, ValueError):
             return False
         if pid == ancestor:

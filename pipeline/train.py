@@ -155,7 +155,7 @@ WORKER_STARTED = "worker_started_unix"
 
 def train_loop_per_worker(loop_config: dict) -> None:
     """Entry point of every Ray Train worker (and of the in-process run)."""
-    started_at = time.time()  # wall clock, to compare with the driver's: see _run_on_ray
+    started_at = time.time()  # wall clock, to compare with the driver's: see train()
     session: Session = loop_config.get("_session") or RaySession()
     job = JobConfig.model_validate(loop_config["job"])
     run_id = loop_config.get("run_id")

@@ -11,6 +11,8 @@ from pathlib import Path
 
 import pytest
 
+from benchmarks import common
+
 ROOT = Path(__file__).resolve().parents[1]
 spec = importlib.util.spec_from_file_location("bench_data", ROOT / "benchmarks" / "bench_data.py")
 bench_data = importlib.util.module_from_spec(spec)
@@ -22,7 +24,7 @@ def test_process_cpu_counts_a_busy_child_and_not_an_idle_one():
     idle = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(1.5)"])
     try:
         time.sleep(1.2)
-        busy_s, idle_s = bench_data.process_cpu_s(busy.pid), bench_data.process_cpu_s(idle.pid)
+        busy_s, idle_s = common.process_cpu_s(busy.pid), common.process_cpu_s(idle.pid)
     finally:
         busy.wait()
         idle.wait()
