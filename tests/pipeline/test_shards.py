@@ -596,14 +596,15 @@ def test_next_object_store_shard_opens_while_the_current_one_is_read(s3_bucket, 
     second_opened = threading.Event()
     opened = []
 
+    real_open_shard = loaders.open_shard
+
     def spy(shard_url):
-        stream = loaders.open_shard.__wrapped__(shard_url)
+        stream = real_open_shard(shard_url)
         opened.append(stream)
         if shard_url.endswith("-000001.tar"):
             second_opened.set()
         return stream
 
-    spy.__wrapped__ = loaders.open_shard
     monkeypatch.setattr(loaders, "open_shard", spy)
     keys, waited = [], []
     for batch in eval_loader(url, "train", 0, 1, 1):
