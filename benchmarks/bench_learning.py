@@ -26,10 +26,13 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn  # noqa: E402
+
 from benchmarks.common import machine  # noqa: E402
 from dasp import health  # noqa: E402
 from dasp.augment import augment_windows  # noqa: E402
 from dasp.config import MONODEPTH2_LOSS, MethodConfig  # noqa: E402
+from dasp.game import Game  # noqa: E402
 from dasp.geometry import disp_to_depth, relative_poses  # noqa: E402
 from dasp.metrics import compute_depth_metrics  # noqa: E402
 from dasp.schedule import make_discriminator_scheduler, make_scheduler  # noqa: E402
@@ -52,6 +55,7 @@ def dasp_recipe(lself: dict) -> dict:
 
 VEL = {"loss.lambda_velocity": 0.1, "loss.velocity_target": "vector", "model.init_depth": 10.0,
        "model.pose_translation_scale": 1.0}
+G01 = dasp_recipe(MD2 | VEL | {"loss.weight_g": 0.1})
 RECIPES: dict[str, dict] = {
     "paper": {},
     "md2": MD2,
@@ -73,6 +77,17 @@ RECIPES: dict[str, dict] = {
     "dasp_md2_vel_g01": dasp_recipe(MD2 | VEL | {"loss.weight_g": 0.1}),
     "dasp_md2_vel_far": dasp_recipe(MD2 | VEL | {"model.max_depth": 1000.0}),
     "dasp_paper_vel_g01": dasp_recipe(VEL | {"loss.weight_g": 0.1}),
+    # The stable-game screen (issue: DASP's gain on every seed): one lever at a time on top of
+    # dasp_md2_vel_g01, then the best ones combined.
+    "g01_guard": G01 | {"game.guard_gap": 0.5, "game.guard_release": 0.2},
+    "g01_guard025": G01 | {"game.guard_gap": 0.25, "game.guard_release": 0.1},
+    "g01_r1": G01 | {"game.r1_gamma": 0.5},
+    "g01_sn": G01 | {"discriminator.spectral_norm": True},
+    "g01_beta05": G01 | {"optim.beta1_d": 0.5},
+    "g01_pool": G01 | {"game.fake_pool_size": 50},
+    "g001": G01 | {"loss.weight_g": 0.01},
+    "ctl_no_gan": G01 | {"loss.weight_g": 0.0},
+    "ctl_baseline_all_frames": MD2 | VEL | {"model.depth_frames": "all"},
     "md2_tvec_init_far": MD2 | {"loss.lambda_velocity": 0.1, "loss.velocity_target": "vector",
                                 "model.init_depth": 10.0, "model.min_depth": 0.5, "model.max_depth": 300.0},
 }
@@ -185,7 +200,7 @@ def teacher_priors(depth_net, day: dict, cfg: MethodConfig) -> np.ndarray:
 
 
 def run(recipe: str, seed: int, steps: int, eval_every: int, train: dict, val: dict, threads: int,
-        picture_dir: Path | None = None, priors: np.ndarray | None = None) -> dict:
+        picture_dir: Path | None = None, priors: np.ndarray | None = None, ema_decay: float | None = None) -> dict:
     torch.set_num_threads(threads)
     cfg = method_config(RECIPES[recipe])
     adversarial = cfg.discriminator.enabled
@@ -193,6 +208,10 @@ def run(recipe: str, seed: int, steps: int, eval_every: int, train: dict, val: d
         raise ValueError(f"recipe {recipe} is a DASP recipe: pass --teacher-recipe")
     torch.manual_seed(seed)
     depth_net, pose_net, disc = build_models(cfg)
+    game = Game(cfg.game, torch.Generator().manual_seed(seed + 1)) if adversarial else None
+    ema = None
+    if ema_decay:
+        ema = AveragedModel(depth_net, multi_avg_fn=get_ema_multi_avg_fn(ema_decay), use_buffers=True)
     opt_g, opt_d = build_optimizers(depth_net, pose_net, disc, cfg)
     sched = make_scheduler(opt_g, 10**9, cfg.optim)
     sched_d = make_discriminator_scheduler(opt_d, 10**9, cfg.optim)
@@ -205,20 +224,32 @@ def run(recipe: str, seed: int, steps: int, eval_every: int, train: dict, val: d
         prior = None
         if adversarial:
             prior = torch.from_numpy(priors[rng.integers(0, len(priors), cfg.optim.batch_size)])
-        losses = training_step(depth_net, pose_net, disc, opt_g, opt_d, batch, prior, cfg, step=step)
+        losses = training_step(depth_net, pose_net, disc, opt_g, opt_d, batch, prior, cfg, step=step, game=game)
+        if game is not None and game.event:
+            print(f"  {recipe} seed {seed} step {step + 1}: game guard {game.event} "
+                  f"(mean gap {game.guard.mean_gap():.2f})", flush=True)
+        if ema is not None:
+            ema.update_parameters(depth_net)
         sched.step()
         if sched_d is not None:
             sched_d.step()
         if (step + 1) % eval_every == 0 or step + 1 == steps:
             ev = evaluate(depth_net, val["val"], cfg)
             ev["test"] = evaluate(depth_net, val["test"], cfg)
+            if ema is not None:
+                ev["ema"] = {"val": evaluate(ema.module, val["val"], cfg), "test": evaluate(ema.module, val["test"], cfg)}
+            if game is not None:
+                ev["d_steps_skipped"] = game.guard.skipped
             ev |= {"step": step + 1, "seconds": round(time.perf_counter() - t0, 1),
                    **{k: round(v, 5) for k, v in losses.items()}}
             curve.append(ev)
             print(f"  {recipe} seed {seed} step {step + 1}: ratio {ev['ratio']:.3f} (test {ev['test']['ratio']:.3f}) "
                   f"metric {ev['metric_ratio']:.3f} "
                   f"corr {ev['log_corr']:.2f} spread {ev['spread']:.3f} sat {ev['saturated']:.2f} "
-                  f"photo {losses['loss_photo']:.4f} ({ev['seconds']:.0f}s)", flush=True)
+                  f"photo {losses['loss_photo']:.4f}"
+                  + (f" | ema {ev['ema']['val']['ratio']:.3f} (test {ev['ema']['test']['ratio']:.3f})" if ema else "")
+                  + (f" | d {losses['d_real']:.2f}/{losses['d_fake']:.2f} skipped {game.guard.skipped}" if game else "")
+                  + f" ({ev['seconds']:.0f}s)", flush=True)
     if picture_dir is not None:
         picture_dir.mkdir(parents=True, exist_ok=True)
         picture(depth_net, val["test"], cfg, picture_dir / f"{recipe}_seed{seed}.png")
@@ -240,6 +271,7 @@ def main(argv=None) -> None:
     ap.add_argument("--teacher-recipe", default=None, help="train this recipe on day first; its priors feed DASP recipes")
     ap.add_argument("--teacher-steps", type=int, default=300)
     ap.add_argument("--pictures", type=Path, default=None, help="folder for a held-out picture per run")
+    ap.add_argument("--ema", type=float, default=None, help="also score an EMA of the depth net's weights (decay)")
     args = ap.parse_args(argv)
     if args.list:
         print(json.dumps(RECIPES, indent=1))
@@ -268,18 +300,25 @@ def main(argv=None) -> None:
         np.savez(cached, priors=teachers[seed])
         print(f"  teacher on held-out night: val {row['on_night']['val']['ratio']:.3f} "
               f"test {row['on_night']['test']['ratio']:.3f}", flush=True)
-    for recipe in args.recipes:
-        for seed in args.seeds:
-            rows.append(run(recipe, seed, args.steps, args.eval_every, train, held, args.threads, args.pictures,
-                            priors=teachers.get(seed)))
-    for row in rows:
-        row.pop("depth_net")
     name = "bench_learning" + (f"_{args.tag}" if args.tag else "")
     RESULTS.mkdir(exist_ok=True)
     out = RESULTS / f"{name}.json"
-    out.write_text(json.dumps({"machine": machine(), "domain": args.domain, "fps": args.fps,
-                               "seeds": {"train": TRAIN_SEED, "val": VAL_SEED, "test": TEST_SEED},
-                               "steps": args.steps, "rows": rows}, indent=1))
+
+    def write() -> None:  # after every row, so that a stopped run keeps what it finished
+        for row in rows:
+            row.pop("depth_net", None)
+        tmp = out.with_suffix(".partial")
+        tmp.write_text(json.dumps({"machine": machine(), "domain": args.domain, "fps": args.fps,
+                                   "seeds": {"train": TRAIN_SEED, "val": VAL_SEED, "test": TEST_SEED},
+                                   "steps": args.steps, "ema_decay": args.ema, "rows": rows}, indent=1))
+        tmp.replace(out)
+
+    for recipe in args.recipes:
+        for seed in args.seeds:
+            rows.append(run(recipe, seed, args.steps, args.eval_every, train, held, args.threads, args.pictures,
+                            priors=teachers.get(seed), ema_decay=args.ema))
+            write()
+    write()
     print("\n| recipe | seed | val ratio | test ratio | test metric ratio | test log corr |\n|---|---|---|---|---|---|")
     for r in rows:
         f = r["final"]

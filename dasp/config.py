@@ -35,6 +35,12 @@ class ModelConfig(StrictModel):
         [-1, 0, 1], description="Frames of a training window relative to the target 0."
     )
     num_scales: int = Field(4, description="Decoder output scales used by the losses.")
+    depth_frames: Literal["needed", "all"] = Field(
+        "needed",
+        description="Frames of a window the depth net runs on: needed = only those some loss reads "
+        "(the target alone for Monodepth2's loss); all = every frame, as DASP's step does, so that "
+        "BatchNorm sees the same batch (the study's control row ctl_baseline_all_frames).",
+    )
     pose_translation_scale: float = Field(
         0.01, gt=0,
         description="Factor on the pose decoder's translation output (Monodepth2: 0.01, as for "
@@ -152,11 +158,41 @@ class DiscriminatorConfig(StrictModel):
     num_blocks: int = Field(4, ge=1, description="SPLB blocks (the paper stacks 4).")
     reduction: int = Field(2, ge=1, description="r: STLM channel compression.")
     num_heads: int = Field(4, ge=1, description="Heads of every axial attention.")
+    spectral_norm: bool = Field(
+        False, description="Spectral normalisation of every conv and linear layer of D (Miyato et al. "
+        "2018; not in the paper): a 1-Lipschitz bound per layer.")
 
     @model_validator(mode="after")
     def _one_branch(self) -> "DiscriminatorConfig":
         if self.enabled and not (self.use_stlm or self.use_aslm):
             raise ValueError("an enabled discriminator needs use_stlm or use_aslm")
+        return self
+
+
+class GameConfig(StrictModel):
+    """Stabilisers of the adversarial game (dasp.game; none is in the paper). Defaults are what
+    validation picked on the small protocol (docs/learning.md); the paper configs turn them off."""
+
+    fake_pool_size: int = Field(
+        0, ge=0, description="History of past fakes D also judges (pix2pix's ImagePool; RNW: 50); 0: off.")
+    r1_gamma: float = Field(
+        0.0, ge=0, description="R1 penalty gamma/2 E||grad D(real)||^2 on the priors (GAN_stability: 10); 0: off.")
+    r1_every: int = Field(
+        4, ge=1, description="Lazy R1: the penalty every this many D steps, scaled by it (StyleGAN2).")
+    instance_noise: float = Field(
+        0.0, ge=0, description="Std of Gaussian noise added to every mean-normalised map D sees; 0: off.")
+    guard_gap: float | None = Field(
+        None, gt=0, le=1,
+        description="Game-health guard: skip D's step while the mean of d_real - d_fake over "
+        "guard_window steps exceeds this (D winning outright; LSGAN's equilibrium is near 0); None: off.")
+    guard_release: float = Field(
+        0.3, ge=0, le=1, description="The guard lets D step again once the window's mean gap is below this.")
+    guard_window: int = Field(20, ge=1, description="Steps in the guard's moving window of the gap.")
+
+    @model_validator(mode="after")
+    def _release_below_gap(self) -> "GameConfig":
+        if self.guard_gap is not None and self.guard_release >= self.guard_gap:
+            raise ValueError(f"guard_release ({self.guard_release}) must be below guard_gap ({self.guard_gap})")
         return self
 
 
@@ -181,7 +217,15 @@ class OptimConfig(StrictModel):
     )
     beta1: float = Field(0.9, ge=0, lt=1, description="Adam beta1 (G and D).")
     beta2: float = Field(0.999, ge=0, lt=1, description="Adam beta2 (G and D).")
+    beta1_d: float | None = Field(
+        None, ge=0, lt=1, description="D's own Adam beta1 (CycleGAN: 0.5); None: beta1.")
     grad_clip: float | None = Field(None, description="Max gradient norm; None disables clipping.")
+    ema_decay: float | None = Field(
+        None, gt=0, lt=1,
+        description="Keep an exponential moving average of the depth net's weights and BatchNorm "
+        "statistics (torch.optim.swa_utils, not in the paper): validation scores it, and the "
+        "checkpoint's depth_net is it (the trained weights are kept for resuming); None: off.",
+    )
 
 
 class AugmentConfig(StrictModel):
@@ -204,6 +248,7 @@ class MethodConfig(StrictModel):
     discriminator: DiscriminatorConfig = DiscriminatorConfig()
     optim: OptimConfig = OptimConfig()
     augment: AugmentConfig = AugmentConfig()
+    game: GameConfig = GameConfig()
 
     @model_validator(mode="after")
     def _sources_in_window(self) -> "MethodConfig":

@@ -11,9 +11,12 @@ import contextlib
 
 import torch
 from torch import nn
+from torch.nn.attention import SDPBackend, sdpa_kernel
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
 from dasp import geometry
 from dasp.config import MethodConfig
+from dasp.game import Game, r1_penalty
 from dasp.losses import SelfSupervisedLoss, VelocityLoss, ViewInputs, lsgan_d_loss, lsgan_g_loss
 from dasp.nets.discriminator import normalize_depth_sequence
 from dasp.schedule import linear_ramp
@@ -58,8 +61,17 @@ def build_optimizers(depth_net, pose_net, discriminator, cfg: MethodConfig):
     opt_g = torch.optim.Adam(params_g, lr=cfg.optim.lr_peak, betas=betas)
     opt_d = None
     if discriminator is not None:
-        opt_d = torch.optim.Adam(discriminator.parameters(), lr=cfg.optim.lr_d, betas=betas)
+        beta1_d = cfg.optim.beta1 if cfg.optim.beta1_d is None else cfg.optim.beta1_d
+        opt_d = torch.optim.Adam(discriminator.parameters(), lr=cfg.optim.lr_d, betas=(beta1_d, cfg.optim.beta2))
     return opt_g, opt_d
+
+
+def build_ema(depth_net: nn.Module, cfg: MethodConfig) -> AveragedModel | None:
+    """An EMA of the (unwrapped) depth net's weights and buffers with ``optim.ema_decay``, on
+    the net's device; ``ema.update_parameters(net)`` after each step, ``ema.module`` to predict."""
+    if cfg.optim.ema_decay is None:
+        return None
+    return AveragedModel(unwrap(depth_net), multi_avg_fn=get_ema_multi_avg_fn(cfg.optim.ema_decay), use_buffers=True)
 
 
 def source_indices(cfg: MethodConfig) -> list[int]:
@@ -70,8 +82,11 @@ def source_indices(cfg: MethodConfig) -> list[int]:
 def depth_frame_indices(cfg: MethodConfig, adversarial: bool) -> list[int]:
     """Indices into ``frame_ids`` whose depth some loss needs: the target always; L_self's
     sources for L_geom / L_proj; the discriminator's T frames for L_G. Monodepth2's loss needs
-    only the target's, which makes its step about 1.5x faster on a 3-frame window."""
+    only the target's, which makes its step about 1.5x faster on a 3-frame window. With
+    ``model.depth_frames: all``, every frame."""
     frame_ids = cfg.model.frame_ids
+    if cfg.model.depth_frames == "all":
+        return list(range(len(frame_ids)))
     needed = {frame_ids.index(0)}
     if cfg.loss.use_geom or cfg.loss.use_proj:
         needed.update(source_indices(cfg))
@@ -150,6 +165,16 @@ def gradient_sizes(loss_self: torch.Tensor, loss_g: torch.Tensor, output: torch.
     return sizes
 
 
+def mean_over_ranks(*values: torch.Tensor) -> list[float]:
+    """The scalars' means over the DDP ranks (as they are without torch.distributed), so that
+    every rank takes the same game-guard decision and the collectives stay in step."""
+    stacked = torch.stack([v.detach().float() for v in values])
+    if torch.distributed.is_available() and torch.distributed.is_initialized():
+        torch.distributed.all_reduce(stacked)
+        stacked /= torch.distributed.get_world_size()
+    return stacked.tolist()
+
+
 def _optimise(loss: torch.Tensor, optimizer, max_norm: float | None, scaler=None) -> None:
     """Backward, optional gradient clipping (on unscaled gradients under fp16), step."""
     optimizer.zero_grad(set_to_none=True)
@@ -181,6 +206,7 @@ def training_step(
     scaler: torch.amp.GradScaler | None = None,
     step: int | None = None,
     measure_gradients: bool = False,
+    game: Game | None = None,
 ) -> dict[str, float]:
     """G step (L_self + weight_g * L_G), then D step (weight_d * L_D) on detached fakes.
 
@@ -193,6 +219,9 @@ def training_step(
     depth net's output), and their ratio (two extra backward passes through the losses only).
     During the G step D's parameters do not require grad and D is called unwrapped, so D
     receives no gradient and DDP sees no D forward without a backward.
+    ``game`` (:class:`dasp.game.Game`, kept by the caller across steps) adds the stabilisers of
+    ``cfg.game``: instance noise on what D sees, the fake pool, lazy R1, and the guard, which
+    skips D's step (D then runs without gradients, to keep watching the gap) while D wins.
     """
     loss_fn = loss_fn or SelfSupervisedLoss(cfg.loss, cfg.model.min_depth, cfg.model.max_depth)
     autocast = autocast or contextlib.nullcontext()
@@ -227,7 +256,7 @@ def training_step(
         fake = normalize_depth_sequence(depth_sequence(disps32, indices, cfg))
         d_inner.requires_grad_(False)
         with autocast:
-            loss_g = lsgan_g_loss(d_inner(fake).float())
+            loss_g = lsgan_g_loss(d_inner(game.noise(fake) if game else fake).float())
         d_inner.requires_grad_(True)
         losses["loss_g"] = loss_g
         weighted_g = adversarial_weight(cfg, step) * loss_g
@@ -240,15 +269,35 @@ def training_step(
 
     if adversarial and opt_d is not None:
         real = normalize_depth_sequence(prior.float())
-        # One forward over real and fake together: one DDP forward per backward.
-        with autocast:
-            logits = discriminator(torch.cat([real, fake.detach()])).float()
-        real_logits, fake_logits = logits.split([real.shape[0], fake.shape[0]])
+        fake_d = game.pool.query(fake.detach()) if game else fake.detach()
+        skip = game is not None and game.guard.engaged
+        with_r1 = game is not None and not skip and game.r1_due()
+        if game:
+            real, fake_d = game.noise(real), game.noise(fake_d)
+        if with_r1:
+            real = real.detach().requires_grad_(True)
+        # One forward over real and fake together: one DDP forward per backward. R1's double
+        # backward needs attention's math kernel (the fused ones have no second derivative).
+        kernels = sdpa_kernel(SDPBackend.MATH) if with_r1 else contextlib.nullcontext()
+        with autocast, torch.set_grad_enabled(not skip), kernels:
+            logits = (d_inner if skip else discriminator)(torch.cat([real, fake_d])).float()
+        real_logits, fake_logits = logits.split([real.shape[0], fake_d.shape[0]])
         loss_d = cfg.loss.weight_d * lsgan_d_loss(real_logits, fake_logits)
-        _optimise(loss_d, opt_d, cfg.optim.grad_clip, scaler)
+        if with_r1:
+            losses["loss_r1"] = r1_penalty(real_logits, real)
+            # Lazy regularisation: every r1_every-th step, scaled by r1_every (StyleGAN2).
+            loss_d = loss_d + 0.5 * game.cfg.r1_gamma * game.cfg.r1_every * losses["loss_r1"]
+        if not skip:
+            _optimise(loss_d, opt_d, cfg.optim.grad_clip, scaler)
         losses["loss_d"] = loss_d
         losses["d_real"] = real_logits.mean()
         losses["d_fake"] = fake_logits.mean()
+        if game is not None:
+            game.d_steps += 0 if skip else 1
+            game.guard.skipped += int(skip)
+            game.event = game.guard.observe(*mean_over_ranks(losses["d_real"], losses["d_fake"]))
+            losses["d_gap"] = torch.tensor(game.guard.mean_gap())
+            losses["d_skipped"] = torch.tensor(float(skip))
     if scaler is not None:
         scaler.update()
     return {k: float(v.detach()) for k, v in losses.items()}

@@ -1,7 +1,8 @@
 """Training checkpoints: everything needed to continue a run exactly where it stopped.
 
 One file, ``checkpoint.pt``, in a Ray checkpoint directory. It holds the nets, both
-optimisers, the scheduler, the step, the configs and rank 0's RNG states. It loads with
+optimisers, the schedulers, the adversarial game's state (guard, fake pool: rank 0's), the
+step, the configs and rank 0's RNG states. It loads with
 ``torch.load(weights_only=True)``, so it holds only tensors and plain containers.
 """
 
@@ -56,9 +57,14 @@ def save(
     opt_d=None,
     scheduler=None,
     scheduler_d=None,
+    game=None,
+    ema=None,
     extra: dict | None = None,
 ) -> Path:
-    """Write ``checkpoint.pt`` into ``directory`` (written to a temp name, then renamed)."""
+    """Write ``checkpoint.pt`` into ``directory`` (written to a temp name, then renamed).
+
+    With an ``ema`` (:func:`dasp.step.build_ema`), ``depth_net`` holds the averaged weights,
+    which every reader of a checkpoint predicts with, and ``depth_net_train`` the trained ones."""
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     state = {
@@ -67,13 +73,16 @@ def save(
         "stage": job_config.get("stage"),
         "method_config": job_config["method"],
         "job_config": job_config,
-        "depth_net": unwrap(depth_net).state_dict(),
+        "depth_net": (ema.module if ema is not None else unwrap(depth_net)).state_dict(),
+        "depth_net_train": unwrap(depth_net).state_dict() if ema is not None else None,
+        "ema_n_averaged": int(ema.n_averaged) if ema is not None else None,
         "pose_net": unwrap(pose_net).state_dict(),
         "discriminator": unwrap(discriminator).state_dict() if discriminator is not None else None,
         "opt_g": opt_g.state_dict() if opt_g is not None else None,
         "opt_d": opt_d.state_dict() if opt_d is not None else None,
         "scheduler": scheduler.state_dict() if scheduler is not None else None,
         "scheduler_d": scheduler_d.state_dict() if scheduler_d is not None else None,
+        "game": game.state_dict() if game is not None else None,
         "rng": rng_state(),
         "extra": extra or {},
     }
@@ -116,9 +125,11 @@ def load_latest(candidates: Iterable[str]) -> tuple[dict, str] | tuple[None, Non
 
 
 def restore(state: dict, depth_net, pose_net, discriminator=None, opt_g=None, opt_d=None,
-            scheduler=None, rng: bool = True, scheduler_d=None) -> int:
-    """Load ``state`` into the (unwrapped) objects; returns the step to continue from."""
-    unwrap(depth_net).load_state_dict(state["depth_net"])
+            scheduler=None, rng: bool = True, scheduler_d=None, game=None) -> int:
+    """Load ``state`` into the (unwrapped) objects; returns the step to continue from. The
+    trained depth net's weights are ``depth_net_train`` where an EMA was kept (see
+    :func:`restore_ema`)."""
+    unwrap(depth_net).load_state_dict(state.get("depth_net_train") or state["depth_net"])
     unwrap(pose_net).load_state_dict(state["pose_net"])
     if discriminator is not None and state.get("discriminator") is not None:
         unwrap(discriminator).load_state_dict(state["discriminator"])
@@ -130,9 +141,18 @@ def restore(state: dict, depth_net, pose_net, discriminator=None, opt_g=None, op
         scheduler.load_state_dict(state["scheduler"])
     if scheduler_d is not None and state.get("scheduler_d") is not None:
         scheduler_d.load_state_dict(state["scheduler_d"])
+    if game is not None and state.get("game") is not None:
+        game.load_state_dict(state["game"])
     if rng:
         set_rng_state(state["rng"])
     return int(state["step"])
+
+
+def restore_ema(state: dict, ema) -> None:
+    """Load the averaged weights of ``state`` into ``ema``; a checkpoint written without an EMA
+    starts the average at its weights."""
+    ema.module.load_state_dict(state["depth_net"])
+    ema.n_averaged.fill_(state.get("ema_n_averaged") or 1)
 
 
 def fetch(uri: str, cache_dir: str | Path | None = None, tracking_uri: str | None = None) -> str:

@@ -2,7 +2,9 @@
 synthetic default, with nothing to start by hand.
 
 1. synthetic day/night windows  2. day teacher (stage day)  3. teacher job -> priors
-4. DASP on 2 Ray workers  5. night-only baseline, same budget  6. evaluate the three rows.
+4. DASP on 2 Ray workers  5. night-only baseline, same budget  6. evaluate the rows: the
+teacher on day and night, and DASP and the baseline at their best checkpoint on validation
+(their final checkpoints are scored too, and printed below the table).
 
 A second run reuses every stage that is already complete (its manifest or final checkpoint
 exists) unless ``--fresh`` is given.
@@ -129,40 +131,58 @@ def run_quickstart(qs: QuickstartConfig, fresh: bool = False) -> dict:
     timings["priors"] = time.perf_counter() - t
 
     checkpoints = {"teacher (day test)": (str(teacher_ckpt), "day"), "teacher (night test)": (str(teacher_ckpt), "night")}
+    finals = {}
     for label, name, stage_name, prior in [("DASP", "dasp", "dasp", str(prior_url)),
                                            ("night-only Monodepth2", "night-baseline", "night_baseline", None)]:
         t = stage(f"{4 if stage_name == 'dasp' else 5}/6 {label} ({stage_name}) on {qs.num_workers} workers")
-        final = root / name / "checkpoint.pt"
+        final, best = root / name / "checkpoint.pt", root / name / "best.pt"
         if final.exists():
             print(f"reusing {final}")
         else:
             result = train(_job(qs, root, name, stage_name, qs.steps, qs.num_workers, prior))
             ray_startup[name] = result.startup_s
             final.parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy(result.checkpoint_path, final)
-        checkpoints[label] = (str(final), "night")
+            shutil.copy(result.best_checkpoint_path or result.checkpoint_path, best)
+            shutil.copy(result.checkpoint_path, final)  # last: its presence marks the stage complete
+        # The reported checkpoint of a student is its best on validation (docs/DESIGN.md).
+        checkpoints[label] = (str(best if best.exists() else final), "night")
+        finals[label] = str(final)
         timings[name] = time.perf_counter() - t
 
     t = stage("6/6 evaluation on the test split (the teacher on day and night)")
     eval_job = _job(qs, root, "eval", "night_baseline", 1, 0)
-    rows = {}
+    rows, final_rows = {}, {}
     for label, (ckpt, domain) in checkpoints.items():
-        res = evaluate_job(eval_job, ckpt, str(data_url), "test", name=f"eval-{label}", title=label, domain=domain)
-        rows[label] = {f"{cap:g}": m | {"const_abs_rel": res.health[f"const_abs_rel_{cap:g}"]}
-                       for cap, m in res.metrics.items()}
-        rows[label]["domain"] = domain
-        rows[label]["health"] = res.health
+        rows[label] = _test_row(eval_job, ckpt, str(data_url), label, domain)
+    for label, ckpt in finals.items():
+        final_rows[label] = _test_row(eval_job, ckpt, str(data_url), f"{label} (final)", "night")
     timings["evaluation"] = time.perf_counter() - t
 
     print("\n" + summary_table(rows))
+    print("DASP and the baseline are their best checkpoints on validation; their final ones on the test split: "
+          + ", ".join(f"{label} {ratio_at_60(row):.2f}x" for label, row in final_rows.items()))
     (root / "quickstart_results.json").write_text(json.dumps(
-        {"rows": rows, "timings_s": timings, "ray_startup_s": ray_startup}, indent=2))
+        {"rows": rows, "final_rows": final_rows, "reported_checkpoint": "best on validation (abs_rel@60)",
+         "timings_s": timings, "ray_startup_s": ray_startup}, indent=2))
     print("\nstage times: " + ", ".join(f"{k} {v:.0f}s" for k, v in timings.items()))
     print(ray_startup_line(ray_startup, sum(timings.values())))
     print(f"results: {root / 'quickstart_results.json'}")
     print("browse the runs, metrics, depth pictures and checkpoints:\n  "
           + tracking.mlflow_ui_hint(f"sqlite:///{root / 'mlflow.db'}"))
     return {"rows": rows, "timings": timings, "ray_startup": ray_startup}
+
+
+def _test_row(eval_job: JobConfig, ckpt: str, data_url: str, label: str, domain: str) -> dict:
+    """One row of the summary: the checkpoint's metrics per cap on the test split, with the constant's."""
+    res = evaluate_job(eval_job, ckpt, data_url, "test", name=f"eval-{label}", title=label, domain=domain)
+    row: dict = {f"{cap:g}": m | {"const_abs_rel": res.health[f"const_abs_rel_{cap:g}"]}
+                 for cap, m in res.metrics.items()}
+    return row | {"domain": domain, "health": res.health}
+
+
+def ratio_at_60(row: dict) -> float:
+    """abs_rel@60 over a constant predictor's on the same frames."""
+    return row["60"]["abs_rel"] / max(row["60"]["const_abs_rel"], 1e-9)
 
 
 def ray_startup_line(ray_startup: dict[str, float], wall_s: float) -> str:

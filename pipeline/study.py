@@ -142,6 +142,7 @@ def run_unit(study: Study, row: RowConfig, seed: int, rerun: bool = False) -> di
 
     if row.kind == "teacher":
         checkpoint, train_metrics, steps, t_train = study.teacher_ckpt, {}, 0, 0.0
+        final_checkpoint = checkpoint
         with tracking.run(study.tracking_uri, study.experiment, f"{study.cfg.name}-{row.name}-s{seed}",
                           run_key=f"study/{study.cfg.name}/{row.name}/{seed}",
                           params={"checkpoint": checkpoint, "data": study.windows_url}, tags={"stage": "eval"},
@@ -159,7 +160,10 @@ def run_unit(study: Study, row: RowConfig, seed: int, rerun: bool = False) -> di
             job = job.model_copy(update={"train": job.train.model_copy(update={"resume": False})})
         print(f"[study] {row.name} seed {seed}: training {job.stage} for {job.train.max_steps} steps", flush=True)
         result = train(job)
-        checkpoint, run_id, train_metrics = result.checkpoint_path, result.run_id, result.metrics
+        # A trained row reports its best checkpoint on validation (docs/DESIGN.md), the final one beside it.
+        checkpoint, run_id, train_metrics = (result.best_checkpoint_path or result.checkpoint_path,
+                                             result.run_id, result.metrics)
+        final_checkpoint = result.checkpoint_path
         steps = int(job.train.max_steps or (result.metrics or {}).get("step") or 0)
         t_train = time.perf_counter() - t0
         # The test metrics join the (finished) training run, at its last step.
@@ -168,6 +172,7 @@ def run_unit(study: Study, row: RowConfig, seed: int, rerun: bool = False) -> di
     res = {
         "study": study.cfg.name, "row": row.name, "seed": seed, "kind": row.kind,
         "fingerprint": study.fingerprint(row, seed), "run_id": run_id, "checkpoint": checkpoint,
+        "final_checkpoint": final_checkpoint,
         "steps": steps, "seconds": time.perf_counter() - t0, "train_seconds": t_train,
         "test": {f"{c:g}": m for c, m in test.metrics.items()}, "test_count": test.count,
         "test_health": test.health,

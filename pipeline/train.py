@@ -25,9 +25,10 @@ import torch
 
 from dasp.augment import augment_windows, flip_priors
 from dasp.config import MethodConfig, monodepth2_loss
+from dasp.game import Game
 from dasp.losses import SelfSupervisedLoss
 from dasp.schedule import make_discriminator_scheduler, make_scheduler
-from dasp.step import build_models, build_optimizers, training_step, unwrap
+from dasp.step import build_ema, build_models, build_optimizers, training_step, unwrap
 from pipeline import checkpoint as ckpt_io
 from pipeline import runtime, storage, tracking
 from pipeline.config import JobConfig, dump_yaml, flatten
@@ -176,13 +177,14 @@ def train_loop_per_worker(loop_config: dict) -> None:
     opt_g, opt_d = build_optimizers(depth_net, pose_net, discriminator, method)
     scheduler = make_scheduler(opt_g, per_epoch, method.optim)
     scheduler_d = make_discriminator_scheduler(opt_d, per_epoch, method.optim)
+    game = Game(method.game, torch.Generator().manual_seed(job.seed * 1000 + rank)) if adversarial else None
     start_step = 0
     best = float("inf")
     state, restored = ckpt_io.load_latest(session.checkpoints())
     if state is not None:
         best = float(state["extra"].get("best", best))
         start_step = ckpt_io.restore(state, depth_net, pose_net, discriminator, opt_g, opt_d, scheduler,
-                                     scheduler_d=scheduler_d)
+                                     scheduler_d=scheduler_d, game=game)
         if rank == 0:
             print(f"[{job.stage}] resumed from step {start_step} on {world} worker(s) ({restored})", flush=True)
     # Each rank draws its own data and noise; the checkpoint restores rank 0's RNG exactly.
@@ -193,6 +195,9 @@ def train_loop_per_worker(loop_config: dict) -> None:
     pose_net = session.prepare(pose_net)
     if discriminator is not None:
         discriminator = session.prepare(discriminator)
+    ema = build_ema(depth_net, method)  # on the net's device; what validation scores
+    if ema is not None and state is not None:
+        ckpt_io.restore_ema(state, ema)
     autocast, scaler = _autocast(job, device)
     loss_fn = SelfSupervisedLoss(method.loss, method.model.min_depth, method.model.max_depth)
     logger = tracking.RunLogger(job.tracking.tracking_uri, run_id, enabled=(rank == 0 and bool(run_id)))
@@ -213,7 +218,13 @@ def train_loop_per_worker(loop_config: dict) -> None:
 
     progress = Progress(steps, bs, world, start_step, t_start=time.perf_counter())
     last_val: dict = {}
-    best_unsaved = False
+
+    def save(folder: str, at_step: int) -> None:
+        ckpt_io.save(folder, step=at_step, job_config=tracking.redact_tree(job.model_dump(mode="json")),
+                     depth_net=depth_net, pose_net=pose_net, discriminator=discriminator,
+                     opt_g=opt_g, opt_d=opt_d, scheduler=scheduler, scheduler_d=scheduler_d, game=game, ema=ema,
+                     extra={"mlflow_run_id": run_id or "", "best": best, "steps_per_epoch": per_epoch})
+
     fault_marker = loop_config.get("fault_marker")
     for step in range(start_step, steps):
         t0 = time.perf_counter()
@@ -226,7 +237,11 @@ def train_loop_per_worker(loop_config: dict) -> None:
         log_now = (step + 1) % job.train.log_every == 0 or step + 1 == steps
         losses = training_step(depth_net, pose_net, discriminator, opt_g, opt_d, batch, prior,
                                method, loss_fn=loss_fn, autocast=autocast, scaler=scaler, step=step,
-                               measure_gradients=log_now)
+                               measure_gradients=log_now, game=game)
+        if ema is not None:
+            ema.update_parameters(unwrap(depth_net))
+        if game is not None and game.event and rank == 0:
+            _report_guard(job.stage, game, step + 1, logger)
         lr = opt_g.param_groups[0]["lr"]
         lr_d = opt_d.param_groups[0]["lr"] if opt_d is not None else None
         scheduler.step()
@@ -254,27 +269,47 @@ def train_loop_per_worker(loop_config: dict) -> None:
         is_last = step + 1 == steps
         metrics = {"step": step + 1, "loss_self": losses["loss_self"], WORKER_STARTED: started_at}
         if (step + 1) % job.train.eval_every == 0 or is_last:
-            last_val = _validate(job, unwrap(depth_net), method, session, logger, step + 1)
+            last_val = _validate(job, ema.module if ema is not None else unwrap(depth_net), method, session,
+                                 logger, step + 1)
             current = last_val.get(VAL_METRIC, float("inf"))
-            best_unsaved = best_unsaved or current < best
-            best = min(best, current)
+            if current < best:
+                best = current
+                if rank == 0:
+                    _keep_best(save, step + 1, loop_config.get("best_url"), logger, job.tracking.log_checkpoints)
         metrics.update(last_val)
         metrics["best_" + VAL_METRIC] = best
         if (step + 1) % job.train.checkpoint_every == 0 or is_last:
             with tempfile.TemporaryDirectory() as tmp:
                 if rank == 0:
-                    ckpt_io.save(tmp, step=step + 1, job_config=tracking.redact_tree(job.model_dump(mode="json")),
-                                 depth_net=depth_net, pose_net=pose_net, discriminator=discriminator,
-                                 opt_g=opt_g, opt_d=opt_d, scheduler=scheduler, scheduler_d=scheduler_d,
-                                 extra={"mlflow_run_id": run_id or "", "best": best, "steps_per_epoch": per_epoch})
-                if rank == 0 and best_unsaved and job.tracking.log_checkpoints:
-                    # The best checkpoint so far (by validation abs_rel@60), replaced as it improves.
-                    logger.artifact(str(Path(tmp) / ckpt_io.FILENAME), "checkpoints/best")
-                    best_unsaved = False
+                    save(tmp, step + 1)
                 session.report(metrics, tmp if rank == 0 else None)
             logger.flush()  # only what a checkpoint covers reaches MLflow: no step twice
         elif (step + 1) % job.train.eval_every == 0:
             session.report(metrics, None)
+
+
+def _report_guard(stage: str, game: Game, step: int, logger) -> None:
+    """The game-health guard changed state: a console line and the MLflow tag dasp.game_guard."""
+    what = ("D wins outright: its steps are skipped until the gap falls back" if game.event == "engaged"
+            else "the gap fell back: D steps again")
+    print(f"[{stage}] game guard {game.event} at step {step}: mean d_real - d_fake over "
+          f"{game.guard.window} steps {game.guard.mean_gap():.2f}; {what} "
+          f"({game.guard.skipped} D steps skipped so far)", flush=True)
+    logger.tag("dasp.game_guard", f"{game.event} at step {step} (gap {game.guard.mean_gap():.2f}, "
+               f"{game.guard.skipped} D steps skipped)")
+
+
+def _keep_best(save, step: int, best_url: str | None, logger, log_checkpoints: bool) -> None:
+    """The best checkpoint on validation (abs_rel@60), kept beside the final one: written to
+    ``best_url`` (the run folder's best/checkpoint.pt) and logged as MLflow's checkpoints/best,
+    each replaced as validation improves."""
+    with tempfile.TemporaryDirectory() as tmp:
+        save(tmp, step)
+        path = Path(tmp) / ckpt_io.FILENAME
+        if best_url:
+            storage.atomic_write_bytes(best_url, path.read_bytes())
+        if log_checkpoints:
+            logger.artifact(str(path), "checkpoints/best")
 
 
 def _validate(job: JobConfig, depth_net, method: MethodConfig, session: Session, logger, step: int) -> dict:
@@ -318,6 +353,7 @@ class TrainResult:
     metrics: dict
     run_dir: str
     startup_s: float = 0.0  # Ray's share: from starting Ray and the worker group to rank 0's loop
+    best_checkpoint_path: str | None = None  # local path of the best-on-validation checkpoint.pt
 
 
 def _manifest_hashes(job: JobConfig) -> dict[str, str]:
@@ -385,8 +421,9 @@ def train(job: JobConfig, ray_address: str | None = None, parent_run_id: str | N
         print(f"[{job.stage}] {job.name}: {steps} steps ({per_epoch}/epoch) on {world} worker(s), batch "
               f"{job.method.optim.batch_size} ({per_worker_batch(job, world)} per worker); "
               f"storage {tracking.redact_text(run_dir)}" + (f"; MLflow run {run_id}" if run_id else ""), flush=True)
+        best_url = storage.join(run_dir, "best", ckpt_io.FILENAME)
         loop_config = {"job": job.model_dump(mode="json"), "run_id": run_id, "steps_per_epoch": per_epoch,
-                       "total_steps": steps, "fault_marker": _fault_marker(job, run_dir)}
+                       "total_steps": steps, "fault_marker": _fault_marker(job, run_dir), "best_url": best_url}
         with tracking.system_metrics(job.tracking.tracking_uri, run_id, job.tracking.system_metrics,
                                      job.tracking.system_metrics_interval_s):
             ray_started = time.time()
@@ -398,7 +435,8 @@ def train(job: JobConfig, ray_address: str | None = None, parent_run_id: str | N
         startup = max(0.0, worker_started - ray_started) if worker_started and job.train.num_workers else 0.0
         logger.note(describe(job, steps, metrics))
     local_ckpt = _finalise(job, run_id, final_dir)
-    return TrainResult(local_ckpt, run_id, metrics, run_dir, startup)
+    best_ckpt = ckpt_io.fetch(best_url) if storage.exists(best_url) else None
+    return TrainResult(local_ckpt, run_id, metrics, run_dir, startup, best_ckpt)
 
 
 def _fault_marker(job: JobConfig, run_dir: str) -> str | None:

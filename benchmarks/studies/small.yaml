@@ -8,7 +8,8 @@
 # the mean grows), and through the pose the raw one falls fastest by t -> 0 with depth -> 0.
 # Both drove the L_proj rows flat in first runs (docs/study/results.md).
 # Rows: the day teacher (trained once, evaluated on day and night), the night-only Monodepth2
-# baseline, Table III #1/#2 with a plain PatchGAN discriminator (the paper's "SPLB x"), #5
+# baseline, two controls (the baseline with depth on every frame, as DASP's step runs it, and
+# DASP with D trained but no adversarial gradient to G), Table III #1/#2 with a plain PatchGAN discriminator (the paper's "SPLB x"), #5
 # (SPLB only), #8 (full DASP, T=3), T=1, and #8 with the other reading of STLM's Eq. 10.
 #   dasp study --config benchmarks/studies/small.yaml            # reuses finished rows
 #   dasp study --config benchmarks/studies/small.yaml steps=40   # any StudyConfig key
@@ -26,7 +27,7 @@ height: 64
 width: 160
 steps: 300
 eval_every: 50
-seeds: [0, 1]
+seeds: [0, 1, 2]
 output: benchmarks/results/study/small
 data:
   synthetic:
@@ -51,6 +52,16 @@ rows:
       stage: night_baseline
       method: {loss: {use_proj: false, use_geom: false}}
     table1: Monodepth2 (night-only)
+  - name: ctl_baseline_all_frames
+    label: night-only, depth on every frame
+    overrides:
+      stage: night_baseline
+      method: {model: {depth_frames: all}, loss: {use_proj: false, use_geom: false}}
+  - name: ctl_no_gan
+    label: "#5, D trained but weight_g 0"
+    overrides:
+      stage: dasp
+      method: {loss: {use_proj: false, weight_g: 0.0}}
   - name: p1_patch
     label: "#1 plain D"
     overrides:

@@ -38,8 +38,14 @@ def check_depth_sequence(depth_seq: torch.Tensor, num_frames: int) -> tuple[int,
 
 
 def build_discriminator(cfg: DiscriminatorConfig) -> nn.Module:
-    """The discriminator ``cfg.kind`` names: SPLB (the paper's) or a plain PatchGAN."""
-    return PatchDiscriminator(cfg) if cfg.kind == "patch" else Discriminator(cfg)
+    """The discriminator ``cfg.kind`` names: SPLB (the paper's) or a plain PatchGAN, with
+    spectral normalisation of its conv and linear weights when ``cfg.spectral_norm``."""
+    net = PatchDiscriminator(cfg) if cfg.kind == "patch" else Discriminator(cfg)
+    if cfg.spectral_norm:
+        for module in list(net.modules()):
+            if isinstance(module, (nn.Conv2d, nn.Linear)):
+                nn.utils.parametrizations.spectral_norm(module)
+    return net
 
 
 class PatchDiscriminator(nn.Module):

@@ -42,6 +42,7 @@ method:
     use_aslm: true         # Table III "ASLM"
     num_frames: 3          # T (Table II)
     base_channels: 32
+    spectral_norm: false   # spectral norm on D's layers (drove D to win outright and depth flat here)
   optim:
     batch_size: 8          # global batch (4 per worker on 2 workers); the paper's 8
     epochs: 50
@@ -52,6 +53,17 @@ method:
     decay_factor: 0.5
     lr_d: 1.0e-4           # D's peak learning rate
     lr_d_schedule: generator  # D follows G's warm-up and decay | constant
+    beta1_d: null          # D's own Adam beta1; null: beta1
+    ema_decay: 0.98        # small protocol: validation and the checkpoint use an EMA of the depth net's
+                           # weights (a 50-step horizon); the paper: none (docs/learning.md)
+  game:                    # stabilisers of the adversarial game (dasp/game.py); none is in the paper
+    fake_pool_size: 0      # history of past fakes D also judges (RNW: 50)
+    r1_gamma: 0.0          # R1 penalty on the priors; 0: off
+    r1_every: 4            # lazy R1 every this many D steps
+    instance_noise: 0.0    # Gaussian std on the maps D sees; 0: off
+    guard_gap: 0.5         # game-health guard: skip D's step while mean(d_real - d_fake) over the window > this
+    guard_release: 0.2     # ... until it falls below this
+    guard_window: 20       # steps in the guard's window
   augment:
     enabled: true          # Monodepth2's flips and colour jitter
 data:

@@ -109,6 +109,8 @@ def test_depth_is_computed_only_for_frames_a_loss_needs():
     assert depth_frame_indices(cfg, adversarial=False) == [2]  # the target only
     cfg.discriminator.num_frames = 3
     assert depth_frame_indices(cfg, adversarial=True) == [1, 2, 3]  # D's T frames
+    cfg.model.depth_frames = "all"  # the control that gives BatchNorm DASP's batch
+    assert depth_frame_indices(cfg, adversarial=False) == [0, 1, 2, 3, 4]
 
 
 def test_source_frame_ids_hold_l_self_fixed_while_t_grows():

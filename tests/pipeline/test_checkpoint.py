@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from dasp.config import MethodConfig
+from dasp.config import GameConfig, MethodConfig
+from dasp.game import Game
 from dasp.schedule import make_discriminator_scheduler, make_scheduler
 from dasp.step import build_models, build_optimizers
 from pipeline import checkpoint as ckpt_io
@@ -27,11 +28,17 @@ def test_round_trip_restores_everything(tmp_path):
         opt_d.step()
         sched.step()
         sched_d.step()
+    game = Game(GameConfig(fake_pool_size=2, guard_gap=0.5, guard_window=2))
+    game.pool.query(torch.rand(3, 3, 1, 8, 8))
+    game.guard.observe(0.9, 0.1)
+    game.guard.observe(0.9, 0.2)
+    game.d_steps, game.guard.skipped = 5, 1
     random.seed(3)
     np.random.seed(4)
     torch.manual_seed(5)
     ckpt_io.save(tmp_path, step=7, job_config={"stage": "dasp", "method": cfg.model_dump()}, depth_net=nets[0],
-                 pose_net=nets[1], discriminator=nets[2], opt_g=opt_g, opt_d=opt_d, scheduler=sched, scheduler_d=sched_d)
+                 pose_net=nets[1], discriminator=nets[2], opt_g=opt_g, opt_d=opt_d, scheduler=sched, scheduler_d=sched_d,
+                 game=game)
     expected = (random.random(), np.random.rand(), torch.rand(1).item())
     assert not (tmp_path / "checkpoint.pt.partial").exists()
 
@@ -40,8 +47,13 @@ def test_round_trip_restores_everything(tmp_path):
     f_opt_g, f_opt_d = build_optimizers(*fresh, cfg)
     f_sched = make_scheduler(f_opt_g, 10, cfg.optim)
     f_sched_d = make_discriminator_scheduler(f_opt_d, 10, cfg.optim)
-    step = ckpt_io.restore(ckpt_io.load(tmp_path), *fresh, f_opt_g, f_opt_d, f_sched, scheduler_d=f_sched_d)
+    f_game = Game(game.cfg)
+    step = ckpt_io.restore(ckpt_io.load(tmp_path), *fresh, f_opt_g, f_opt_d, f_sched, scheduler_d=f_sched_d,
+                           game=f_game)
     assert step == 7
+    assert f_game.guard.engaged and list(f_game.guard.gaps) == pytest.approx([0.8, 0.7])
+    assert (f_game.d_steps, f_game.guard.skipped) == (5, 1)
+    assert all(torch.equal(a, b) for a, b in zip(f_game.pool.items, game.pool.items, strict=True))
     assert (random.random(), np.random.rand(), torch.rand(1).item()) == expected
     for a, b in zip(nets[0].state_dict().values(), fresh[0].state_dict().values(), strict=True):
         assert torch.equal(a, b)
@@ -67,3 +79,40 @@ def test_fetch_from_s3_file_and_folder(s3_bucket, random_teacher, tmp_path):
     assert ckpt_io.load(local_dir)["step"] == 0
     with pytest.raises(ckpt_io.CheckpointError, match="runs/nothing"):
         ckpt_io.fetch(f"{s3_bucket}/runs/nothing", tmp_path / "c")
+
+
+def test_an_ema_checkpoint_predicts_with_the_average_and_resumes_the_trained_weights(tmp_path):
+    from dasp.inference import DepthPredictor
+    from dasp.step import build_ema
+
+    cfg = MethodConfig()
+    cfg.model.height, cfg.model.width = 64, 96
+    cfg.optim.ema_decay = 0.5
+    torch.manual_seed(0)
+    depth_net, pose_net, _ = build_models(cfg, with_discriminator=False)
+    ema = build_ema(depth_net, cfg)
+    for _ in range(3):
+        with torch.no_grad():
+            for p in depth_net.parameters():
+                p.add_(0.1)
+        ema.update_parameters(depth_net)
+    ckpt_io.save(tmp_path, step=3, job_config={"stage": "day", "method": cfg.model_dump()}, depth_net=depth_net,
+                 pose_net=pose_net, ema=ema)
+    state = ckpt_io.load(tmp_path)
+    name = next(iter(dict(depth_net.named_parameters())))
+    # AveragedModel's first update copies w+0.1; then 0.5 (w+0.1) + 0.5 (w+0.2) = w+0.15; then
+    # 0.5 (w+0.15) + 0.5 (w+0.3) = w+0.225, which is the trained w+0.3 less 0.075.
+    trained = dict(depth_net.named_parameters())[name]
+    assert torch.allclose(state["depth_net"][name], trained - 0.075, atol=1e-6)
+    assert torch.equal(state["depth_net_train"][name], trained) and state["ema_n_averaged"] == 3
+
+    torch.manual_seed(1)
+    fresh, fresh_pose, _ = build_models(cfg, with_discriminator=False)
+    fresh_ema = build_ema(fresh, cfg)
+    ckpt_io.restore(state, fresh, fresh_pose, rng=False)
+    ckpt_io.restore_ema(state, fresh_ema)
+    assert torch.equal(dict(fresh.named_parameters())[name], trained)
+    assert torch.equal(dict(fresh_ema.module.named_parameters())[name], state["depth_net"][name])
+    assert int(fresh_ema.n_averaged) == 3
+    predictor = DepthPredictor.load(str(tmp_path / ckpt_io.FILENAME), device="cpu")  # the averaged net
+    assert torch.equal(dict(predictor.depth_net.named_parameters())[name], state["depth_net"][name])

@@ -50,11 +50,20 @@ def test_two_worker_dasp_run_on_s3_logs_everything(s3_data, mlflow_store, s3_ser
         "train.max_steps=8", "train.eval_every=4", "train.checkpoint_every=4",
         "train.log_every=1", f"train.storage_path=s3://{bucket}/runs", f"tracking.tracking_uri={mlflow_store}",
         "method.optim.lr_start=5e-4", "method.optim.lr_peak=5e-4", "method.optim.warmup_steps=0",
+        # Every stabiliser of the game on, through DDP: R1's double backward, the pool, spectral
+        # norm, and a guard on a hair trigger, whose decision must agree on both ranks.
+        "method.game.r1_gamma=1", "method.game.r1_every=2", "method.game.fake_pool_size=4",
+        "method.discriminator.spectral_norm=true", "method.game.guard_gap=0.02",
+        "method.game.guard_release=0.01", "method.game.guard_window=1",
     ])
     result = train(job)
     assert result.checkpoint_path is not None
     state = ckpt_io.load(result.checkpoint_path)
     assert state["step"] == 8 and state["discriminator"] is not None and state["opt_d"] is not None
+    assert len(state["game"]["pool"]) == 4 and len(state["game"]["gaps"]) == 1
+    # The best checkpoint on validation is kept beside the final one, in the run's storage.
+    best = ckpt_io.load(result.best_checkpoint_path)
+    assert best["step"] in (4, 8) and best["extra"]["best"] == pytest.approx(result.metrics["best_val_abs_rel_60"])
     assert 0 < result.startup_s < 300 and "worker_started_unix" not in result.metrics  # Ray's share, told apart
 
     client = mlflow.MlflowClient(mlflow_store)
@@ -66,7 +75,12 @@ def test_two_worker_dasp_run_on_s3_logs_everything(s3_data, mlflow_store, s3_ser
     history = [m.value for m in sorted(client.get_metric_history(result.run_id, "train/loss_self"), key=lambda m: m.step)]
     assert len(history) == 8
     assert np.mean(history[-3:]) < np.mean(history[:3]), history
-    assert {"train/loss_g", "train/loss_d", "val/abs_rel_60", "val/a1_40"} <= set(run.data.metrics)
+    assert {"train/loss_g", "train/loss_d", "train/loss_r1", "train/d_gap", "val/abs_rel_60", "val/a1_40"} <= set(run.data.metrics)
+    skipped = [m.value for m in client.get_metric_history(result.run_id, "train/d_skipped")]
+    assert len(skipped) == 8 and set(skipped) <= {0.0, 1.0}
+    assert state["game"]["skipped"] == sum(skipped)
+    if sum(skipped):  # the guard engaged at least once: said so as a tag
+        assert run.data.tags["dasp.game_guard"].split(" at step ")[0] in ("engaged", "released")
     assert 0 < run.data.metrics["val/abs_rel_60"] < 10
     artifacts = {a.path for a in client.list_artifacts(result.run_id)}
     assert {"config.yaml", "depth", "checkpoints"} <= artifacts
@@ -76,7 +90,7 @@ def test_two_worker_dasp_run_on_s3_logs_everything(s3_data, mlflow_store, s3_ser
     assert any(p.endswith(".png") for p in pictures)
     # Checkpoints went to S3 through Ray's storage.
     keys = [o["Key"] for o in s3_server.client().list_objects_v2(Bucket=bucket, Prefix="runs/dasp-s3/").get("Contents", [])]
-    assert any(k.endswith("checkpoint.pt") for k in keys)
+    assert any(k.endswith("checkpoint.pt") for k in keys) and "runs/dasp-s3/best/checkpoint.pt" in keys
     # The MLflow model loads and predicts depth for one frame.
     model = mlflow.pytorch.load_model(f"runs:/{result.run_id}/model")
     out = model(torch.rand(1, 3, 64, 96))
