@@ -36,7 +36,7 @@ from dasp.game import Game  # noqa: E402
 from dasp.geometry import disp_to_depth, relative_poses  # noqa: E402
 from dasp.metrics import compute_depth_metrics  # noqa: E402
 from dasp.schedule import make_discriminator_scheduler, make_scheduler  # noqa: E402
-from dasp.step import build_models, build_optimizers, training_step  # noqa: E402
+from dasp.step import build_models, build_optimizers, temporal_indices, training_step  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
 CACHE = Path(__file__).resolve().parent / ".cache"
@@ -56,6 +56,8 @@ def dasp_recipe(lself: dict) -> dict:
 VEL = {"loss.lambda_velocity": 0.1, "loss.velocity_target": "vector", "model.init_depth": 10.0,
        "model.pose_translation_scale": 1.0}
 G01 = dasp_recipe(MD2 | VEL | {"loss.weight_g": 0.1})
+# L_proj as the small study's rows #2, #8 and T=1 have it: the raw distance, training depth only.
+PROJ = {"loss.use_proj": True, "loss.proj_normalize": False, "loss.proj_trains_pose": False}
 RECIPES: dict[str, dict] = {
     "paper": {},
     "md2": MD2,
@@ -86,6 +88,10 @@ RECIPES: dict[str, dict] = {
     "g01_beta05": G01 | {"optim.beta1_d": 0.5},
     "g01_pool": G01 | {"game.fake_pool_size": 50},
     "g001": G01 | {"loss.weight_g": 0.01},
+    "t1": G01 | PROJ | {"discriminator.num_frames": 1},
+    "t1_guard": G01 | PROJ | {"discriminator.num_frames": 1, "game.guard_gap": 0.5, "game.guard_release": 0.2},
+    "p8": G01 | PROJ,
+    "p8_guard": G01 | PROJ | {"game.guard_gap": 0.5, "game.guard_release": 0.2},
     "ctl_no_gan": G01 | {"loss.weight_g": 0.0},
     "ctl_baseline_all_frames": MD2 | VEL | {"model.depth_frames": "all"},
     "md2_tvec_init_far": MD2 | {"loss.lambda_velocity": 0.1, "loss.velocity_target": "vector",
@@ -223,7 +229,8 @@ def run(recipe: str, seed: int, steps: int, eval_every: int, train: dict, val: d
         batch = augment_windows(next(it), cfg.augment, gen)
         prior = None
         if adversarial:
-            prior = torch.from_numpy(priors[rng.integers(0, len(priors), cfg.optim.batch_size)])
+            frames = temporal_indices(cfg.model.frame_ids, cfg.discriminator.num_frames)  # D's T of the 3
+            prior = torch.from_numpy(priors[rng.integers(0, len(priors), cfg.optim.batch_size)][:, frames])
         losses = training_step(depth_net, pose_net, disc, opt_g, opt_d, batch, prior, cfg, step=step, game=game)
         if game is not None and game.event:
             print(f"  {recipe} seed {seed} step {step + 1}: game guard {game.event} "
@@ -257,6 +264,44 @@ def run(recipe: str, seed: int, steps: int, eval_every: int, train: dict, val: d
             "depth_net": depth_net}
 
 
+def reported(row: dict, rule: str) -> dict:
+    """The evaluation a rule reports: ``final`` (the last step's weights), ``best`` (the step with
+    the best validation ratio), ``ema`` (the EMA's last step) or ``ema_best``."""
+    curve = row["curve"]
+    if rule.startswith("ema"):
+        evals = [{"step": e["step"], **e["ema"]["val"], "test": e["ema"]["test"]} for e in curve if "ema" in e]
+        if not evals:
+            return {}
+    else:
+        evals = [{"step": e["step"], "ratio": e["ratio"], "test": e["test"]} for e in curve]
+    return min(evals, key=lambda e: e["ratio"]) if rule.endswith("best") else evals[-1]
+
+
+RULES = ("final", "best", "ema", "ema_best")
+
+
+def table(paths: list[Path]) -> str:
+    """Markdown: test ratio per recipe and seed under every reporting rule (validation in brackets)."""
+    rows, seen = [], set()
+    for path in paths:
+        for row in json.loads(Path(path).read_text())["rows"]:
+            key = (row["recipe"], row["seed"], row.get("role"))
+            if row.get("role") != "teacher" and key not in seen:
+                seen.add(key)
+                rows.append(row)
+    lines = ["| recipe | seed | " + " | ".join(f"{r}: test (val)" for r in RULES) + " | val curve |",
+             "|---|---|" + "---|" * (len(RULES) + 1)]
+    for row in sorted(rows, key=lambda r: (r["recipe"], r["seed"])):
+        cells = []
+        for rule in RULES:
+            e = reported(row, rule)
+            cells.append(f"{e['test']['ratio']:.3f} ({e['ratio']:.3f})" + (f" @{e['step']}" if rule.endswith("best") else "")
+                         if e else "")
+        curve = " ".join(f"{e['ratio']:.2f}" for e in row["curve"])
+        lines.append(f"| {row['recipe']} | {row['seed']} | " + " | ".join(cells) + f" | {curve} |")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--recipes", nargs="+", default=["md2_vel_init"])
@@ -268,6 +313,8 @@ def main(argv=None) -> None:
     ap.add_argument("--fps", type=float, default=16.0, help="synthetic frame rate: ego-motion per frame = speed / fps")
     ap.add_argument("--tag", default="")
     ap.add_argument("--list", action="store_true")
+    ap.add_argument("--table", nargs="+", type=Path, default=None,
+                    help="print the per-seed table of these result JSONs under every reporting rule, and stop")
     ap.add_argument("--teacher-recipe", default=None, help="train this recipe on day first; its priors feed DASP recipes")
     ap.add_argument("--teacher-steps", type=int, default=300)
     ap.add_argument("--pictures", type=Path, default=None, help="folder for a held-out picture per run")
@@ -275,6 +322,9 @@ def main(argv=None) -> None:
     args = ap.parse_args(argv)
     if args.list:
         print(json.dumps(RECIPES, indent=1))
+        return
+    if args.table:
+        print(table(args.table))
         return
     h, w = BASE["model.height"], BASE["model.width"]
     train = render(TRAIN_SEED, "train", args.domain, 4, 60, h, w, args.fps)

@@ -9,6 +9,7 @@ import sys
 
 import mlflow
 import pytest
+import torch
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
 
@@ -30,6 +31,14 @@ def test_quickstart_tiny_end_to_end(tmp_path):
             assert row[cap]["const_abs_rel"] > 0
         assert {"spread", "log_corr", "saturated"} <= set(row["health"])
     assert "mlflow ui --backend-store-uri" in out.stdout
+    # Students are reported at their best checkpoint on validation; the final ones are scored too.
+    assert results["reported_checkpoint"].startswith("best on validation")
+    assert set(results["final_rows"]) == {"DASP", "night-only Monodepth2"}
+    for name in ("dasp", "night-baseline"):
+        best = torch.load(root / name / "best.pt", weights_only=True)
+        final = torch.load(root / name / "checkpoint.pt", weights_only=True)
+        assert best["step"] <= final["step"] and best["extra"]["best"] == final["extra"]["best"]
+    assert "their final ones on the test split: DASP " in out.stdout
     startup = results["ray_startup_s"]  # DASP trains on 2 Ray workers: a start-up, shorter than the stage
     assert 0 < startup["dasp"] < results["timings_s"]["dasp"]
     assert "Ray start-up: " in out.stdout and f"dasp {startup['dasp']:.0f}s" in out.stdout
