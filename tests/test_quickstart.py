@@ -22,7 +22,8 @@ def test_quickstart_tiny_end_to_end(tmp_path):
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
     table = [line for line in out.stdout.splitlines() if line.startswith("| ") and " m |" in line]
     labels = {line.split("|")[1].strip() for line in table}
-    assert labels == {"teacher (day test)", "teacher (night test)", "DASP", "night-only Monodepth2"}
+    assert labels == {"teacher (day test)", "teacher (night test)", "DASP", "night-only Monodepth2",
+                      "DASP (final)", "night-only Monodepth2 (final)"}  # each evaluation's own table too
     results = json.loads((root / "quickstart_results.json").read_text())
     assert {row["domain"] for row in results["rows"].values()} == {"day", "night"}
     for row in results["rows"].values():

@@ -60,7 +60,7 @@ def test_two_worker_dasp_run_on_s3_logs_everything(s3_data, mlflow_store, s3_ser
     assert result.checkpoint_path is not None
     state = ckpt_io.load(result.checkpoint_path)
     assert state["step"] == 8 and state["discriminator"] is not None and state["opt_d"] is not None
-    assert len(state["game"]["pool"]) == 4 and len(state["game"]["gaps"]) == 1
+    assert len(state["game"]["pool"]) == 4 and len(state["game"]["guard"]["gaps"]) == 1
     # The best checkpoint on validation is kept beside the final one, in the run's storage.
     best = ckpt_io.load(result.best_checkpoint_path)
     assert best["step"] in (4, 8) and best["extra"]["best"] == pytest.approx(result.metrics["best_val_abs_rel_60"])
@@ -78,7 +78,7 @@ def test_two_worker_dasp_run_on_s3_logs_everything(s3_data, mlflow_store, s3_ser
     assert {"train/loss_g", "train/loss_d", "train/loss_r1", "train/d_gap", "val/abs_rel_60", "val/a1_40"} <= set(run.data.metrics)
     skipped = [m.value for m in client.get_metric_history(result.run_id, "train/d_skipped")]
     assert len(skipped) == 8 and set(skipped) <= {0.0, 1.0}
-    assert state["game"]["skipped"] == sum(skipped)
+    assert state["game"]["guard"]["skipped"] == sum(skipped)
     if sum(skipped):  # the guard engaged at least once: said so as a tag
         assert run.data.tags["dasp.game_guard"].split(" at step ")[0] in ("engaged", "released")
     assert 0 < run.data.metrics["val/abs_rel_60"] < 10
