@@ -26,8 +26,6 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn  # noqa: E402
-
 from benchmarks.common import machine  # noqa: E402
 from dasp import health  # noqa: E402
 from dasp.augment import augment_windows  # noqa: E402
@@ -36,7 +34,7 @@ from dasp.game import Game  # noqa: E402
 from dasp.geometry import disp_to_depth, relative_poses  # noqa: E402
 from dasp.metrics import compute_depth_metrics  # noqa: E402
 from dasp.schedule import make_discriminator_scheduler, make_scheduler  # noqa: E402
-from dasp.step import build_models, build_optimizers, temporal_indices, training_step  # noqa: E402
+from dasp.step import build_ema, build_models, build_optimizers, temporal_indices, training_step  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
 CACHE = Path(__file__).resolve().parent / ".cache"
@@ -215,9 +213,7 @@ def run(recipe: str, seed: int, steps: int, eval_every: int, train: dict, val: d
     torch.manual_seed(seed)
     depth_net, pose_net, disc = build_models(cfg)
     game = Game(cfg.game, torch.Generator().manual_seed(seed + 1)) if adversarial else None
-    ema = None
-    if ema_decay:
-        ema = AveragedModel(depth_net, multi_avg_fn=get_ema_multi_avg_fn(ema_decay), use_buffers=True)
+    ema = build_ema(depth_net, cfg.model_copy(update={"optim": cfg.optim.model_copy(update={"ema_decay": ema_decay})}))
     opt_g, opt_d = build_optimizers(depth_net, pose_net, disc, cfg)
     sched = make_scheduler(opt_g, 10**9, cfg.optim)
     sched_d = make_discriminator_scheduler(opt_d, 10**9, cfg.optim)

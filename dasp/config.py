@@ -170,8 +170,9 @@ class DiscriminatorConfig(StrictModel):
 
 
 class GameConfig(StrictModel):
-    """Stabilisers of the adversarial game (dasp.game; none is in the paper). Defaults are what
-    validation picked on the small protocol (docs/learning.md); the paper configs turn them off."""
+    """Stabilisers of the adversarial game (dasp.game; none is in the paper). Every default is
+    off, as the paper trains; what validation picked for the small protocol is set in
+    jobs/configs/demo.yaml (docs/learning.md, "The stable game")."""
 
     fake_pool_size: int = Field(
         0, ge=0, description="History of past fakes D also judges (pix2pix's ImagePool; RNW: 50); 0: off.")

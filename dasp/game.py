@@ -59,7 +59,7 @@ def r1_penalty(real_logits: torch.Tensor, real_inputs: torch.Tensor) -> torch.Te
 
 @dataclass
 class GameGuard:
-    """Skips D's step while D wins outright (docs/DESIGN.md "The adversarial game").
+    """Skips D's step while D wins outright (docs/DESIGN.md, "The game's stabilisers").
 
     ``observe(d_real, d_fake)`` after every D step (or skipped step) records the gap, and
     :attr:`engaged` says whether the next D step is skipped. Engages when the mean gap of a

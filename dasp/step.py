@@ -295,7 +295,10 @@ def training_step(
         if game is not None:
             game.d_steps += 0 if skip else 1
             game.guard.skipped += int(skip)
-            game.event = game.guard.observe(*mean_over_ranks(losses["d_real"], losses["d_fake"]))
+            # The all-reduce only where a decision hangs on it: the guard on.
+            observed = (losses["d_real"], losses["d_fake"])
+            gaps = mean_over_ranks(*observed) if game.guard.gap is not None else [float(v.detach()) for v in observed]
+            game.event = game.guard.observe(*gaps)
             losses["d_gap"] = torch.tensor(game.guard.mean_gap())
             losses["d_skipped"] = torch.tensor(float(skip))
     if scaler is not None:
