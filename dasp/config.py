@@ -227,6 +227,12 @@ class OptimConfig(StrictModel):
         "statistics (torch.optim.swa_utils, not in the paper): validation scores it, and the "
         "checkpoint's depth_net is it (the trained weights are kept for resuming); None: off.",
     )
+    ema_warmup: bool = Field(
+        False,
+        description="Grow the EMA's horizon with the steps averaged: decay min(ema_decay, (1+n)/(10+n)) "
+        "after n updates (TensorFlow's num_updates rule), so a short run's average is not held "
+        "back by its first, random weights; False: ema_decay from the first update.",
+    )
 
 
 class AugmentConfig(StrictModel):

@@ -69,9 +69,19 @@ def build_optimizers(depth_net, pose_net, discriminator, cfg: MethodConfig):
 def build_ema(depth_net: nn.Module, cfg: MethodConfig) -> AveragedModel | None:
     """An EMA of the (unwrapped) depth net's weights and buffers with ``optim.ema_decay``, on
     the net's device; ``ema.update_parameters(net)`` after each step, ``ema.module`` to predict."""
-    if cfg.optim.ema_decay is None:
+    decay = cfg.optim.ema_decay
+    if decay is None:
         return None
-    return AveragedModel(unwrap(depth_net), multi_avg_fn=get_ema_multi_avg_fn(cfg.optim.ema_decay), use_buffers=True)
+    if not cfg.optim.ema_warmup:
+        return AveragedModel(unwrap(depth_net), multi_avg_fn=get_ema_multi_avg_fn(decay), use_buffers=True)
+
+    def warmed_up_ema(ema_params, model_params, num_averaged):
+        # TensorFlow's ExponentialMovingAverage(num_updates) rule: the horizon grows with the
+        # steps averaged, so early weights (a random net) leave the average within tens of steps.
+        n = float(num_averaged)
+        get_ema_multi_avg_fn(min(decay, (1 + n) / (10 + n)))(ema_params, model_params, num_averaged)
+
+    return AveragedModel(unwrap(depth_net), multi_avg_fn=warmed_up_ema, use_buffers=True)
 
 
 def source_indices(cfg: MethodConfig) -> list[int]:

@@ -16,6 +16,7 @@ import json
 import shutil
 import time
 from pathlib import Path
+from typing import Any
 
 from pydantic import Field
 
@@ -51,6 +52,11 @@ class QuickstartConfig(StrictModel):
     test_sequences: int = Field(2, description="Synthetic night test sequences.")
     teacher_steps: int = Field(150, description="Steps of the day teacher (0.44x a constant predictor on "
                                "day validation at step 150 of a 200-step demo run, 2026-12-15).")
+    teacher_overrides: dict[str, Any] = Field(
+        default_factory=lambda: {"method": {"optim": {"ema_decay": None}}},
+        description="JobConfig overrides of the day teacher's job only (as the study's "
+        "data.teacher_overrides). Default: no EMA, which lagged the still-improving teacher "
+        "(0.55-0.59x a constant on day against 0.44x without, 2026-12-18).")
     steps: int = Field(160, description="Steps of DASP and of the baseline (equal budget).")
     batch_size: int = Field(8, description="Global batch, split over the workers (4 each on 2).")
     num_workers: int = Field(2, description="Ray Train workers for DASP and the baseline.")
@@ -69,8 +75,10 @@ def _data_url(qs: QuickstartConfig, root: Path) -> str:
     return storage.join(qs.data_root or str(root / "data"), "synthetic")
 
 
-def _job(qs: QuickstartConfig, root: Path, name: str, stage: str, steps: int, workers: int, prior=None) -> JobConfig:
-    """A stage's job: ``qs.base``'s method (the small-protocol recipe) at the quickstart's sizes."""
+def _job(qs: QuickstartConfig, root: Path, name: str, stage: str, steps: int, workers: int, prior=None,
+         overrides: dict | None = None) -> JobConfig:
+    """A stage's job: ``qs.base``'s method (the small-protocol recipe) at the quickstart's sizes,
+    then ``overrides``."""
     return derive_job(REPO / qs.base, {
         "name": name, "stage": stage, "seed": qs.seed,
         "method": {"model": {"height": qs.height, "width": qs.width},
@@ -82,7 +90,7 @@ def _job(qs: QuickstartConfig, root: Path, name: str, stage: str, steps: int, wo
                   "storage_path": str(root / "ray")},
         "eval": {"max_val_samples": 32, "num_pictures": 3},
         "tracking": {"tracking_uri": f"sqlite:///{root / 'mlflow.db'}", "experiment": qs.experiment},
-    }, where=f"quickstart stage {name} ({qs.base})")
+    }, overrides or {}, where=f"quickstart stage {name} ({qs.base})")
 
 
 def run_quickstart(qs: QuickstartConfig, fresh: bool = False) -> dict:
@@ -115,7 +123,8 @@ def run_quickstart(qs: QuickstartConfig, fresh: bool = False) -> dict:
     if teacher_ckpt.exists():
         print(f"reusing {teacher_ckpt}")
     else:
-        result = train(_job(qs, root, "teacher-day", "day", qs.teacher_steps, qs.teacher_workers))
+        result = train(_job(qs, root, "teacher-day", "day", qs.teacher_steps, qs.teacher_workers,
+                                overrides=qs.teacher_overrides))
         ray_startup["teacher_training"] = result.startup_s
         teacher_ckpt.parent.mkdir(parents=True, exist_ok=True)
         shutil.copy(result.checkpoint_path, teacher_ckpt.with_suffix(".partial"))

@@ -56,6 +56,8 @@ method:
     beta1_d: null          # D's own Adam beta1; null: beta1
     ema_decay: 0.98        # small protocol: validation and the checkpoint use an EMA of the depth net's
                            # weights (a 50-step horizon); the paper: none (docs/learning.md)
+    ema_warmup: true       # small protocol: the horizon grows as (1+n)/(10+n) up to ema_decay, so a
+                           # 160-step run's average is not held back by its first weights
   game:                    # stabilisers of the adversarial game (dasp/game.py); none is in the paper
     fake_pool_size: 0      # history of past fakes D also judges (RNW: 50)
     r1_gamma: 0.0          # R1 penalty on the priors; 0: off

@@ -182,3 +182,21 @@ def test_init_depth_sets_the_initial_prediction():
     assert 3.0 < depth.median().item() < 30.0  # 10 m, give or take the random convs' output
     with pytest.raises(ValueError, match="init_depth"):
         depth_net.decoder.init_depth(500.0, 0.1, 100.0)
+
+
+@pytest.mark.parametrize("warmup, expected", [(False, [1.0, 1.02, 1.0596]), (True, [1.0, 20 / 11, 5 / 11 + 2.25])])
+def test_ema_follows_its_decay_rule(warmup, expected):
+    """The first update copies the net (w=1). decay 0.98: without warm-up, 0.98 from then on; with
+    it, min(0.98, (1+n)/(10+n)) after n averaged updates: 2/11, then 3/12, so the average follows
+    a young run's weights (w=2, 3) closely."""
+    from dasp.step import build_ema
+
+    cfg = MethodConfig()
+    cfg.optim.ema_decay, cfg.optim.ema_warmup = 0.98, warmup
+    net = torch.nn.Linear(1, 1, bias=False)
+    ema = build_ema(net, cfg)
+    for step, want in enumerate(expected, start=1):
+        with torch.no_grad():
+            net.weight.fill_(float(step))
+        ema.update_parameters(net)
+        assert ema.module.weight.item() == pytest.approx(want, rel=1e-5)
