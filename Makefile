@@ -11,7 +11,7 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet --upgrade pip
 	# torch/torchvision first, as the pair that imports together here (docs/DESIGN.md "Installing").
 	$(PY) -m pip install --quiet "torch==2.14.1" "torchvision==0.29.1"
-	$(PY) -m pip install --quiet -e ".[dev,real]"
+	$(PY) -m pip install --quiet -e ".[dev,real,server]"
 	# nuscenes-devkit 1.2.0 pins numpy<2, which would downgrade numpy under pandas and
 	# ml-dtypes; it runs on numpy 2 (tests/pipeline/test_nuscenes.py), so install it alone.
 	$(PY) -m pip install --quiet --no-deps "nuscenes-devkit==1.2.0"

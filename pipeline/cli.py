@@ -43,10 +43,11 @@ def main(argv: list[str] | None = None) -> int:
     from dasp.torch_file import CheckpointError
     from pipeline.config import ConfigError
     from pipeline.storage import DestinationError
+    from pipeline.tracking import TrackingError
 
     try:
         result = args.func(args)
-    except (ConfigError, CheckpointError, DestinationError) as err:  # bad input: one line naming it
+    except (ConfigError, CheckpointError, DestinationError, TrackingError) as err:  # bad input: one line naming it
         print(f"dasp {args.command}: error: {err}", file=sys.stderr)
         return 2
     return int(result or 0)

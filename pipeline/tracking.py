@@ -16,6 +16,7 @@ import time
 import warnings
 from pathlib import Path
 from typing import Any
+from unittest import mock  # patch.dict: os.environ set for a block, then restored
 
 SECRET_PATTERN = re.compile(r"(secret|password|token|credential|access_key|api_key|auth)", re.I)
 REDACTED = "***"
@@ -145,8 +146,72 @@ def _artifact_root_for(tracking_uri: str) -> str | None:
     return None
 
 
+class TrackingError(RuntimeError):
+    """The tracking server refuses the job (no or wrong credentials, no permission on the
+    experiment) or its artifact store refuses writes. The message names the tracking URI
+    without credentials; :func:`setup` raises it before any run is created."""
+
+
+def refusal(tracking_uri: str, experiment: str, status: int | None, code: str = "") -> TrackingError | None:
+    """The :class:`TrackingError` for an HTTP 401 / 403 from MLflow, saying what to set; else None."""
+    where = f"MLflow at {redact_text(tracking_uri)}"
+    if status == 401:
+        return TrackingError(f"{where} refused the job: 401 {code or 'UNAUTHENTICATED'} (no or wrong credentials: "
+                             "set MLFLOW_TRACKING_USERNAME and MLFLOW_TRACKING_PASSWORD)")
+    if status == 403:
+        return TrackingError(f"{where} refused the job: 403 {code or 'PERMISSION_DENIED'} (the user in "
+                             f"MLFLOW_TRACKING_USERNAME needs EDIT on experiment {experiment!r})")
+    return None
+
+
+@contextlib.contextmanager
+def refusals_named(tracking_uri: str, experiment: str):
+    """MLflow's 401 / 403 as a :class:`TrackingError` (:func:`refusal`)."""
+    from mlflow.exceptions import MlflowException
+
+    try:
+        yield
+    except MlflowException as err:
+        named = refusal(tracking_uri, experiment, err.get_http_status_code(), err.error_code)
+        if named is None:
+            raise
+        raise named from None
+
+
+# The preflight's HTTP retries: MLflow's default (7, backoff 2) takes about 4 min to give up
+# on an artifact store answering 500 (a missing bucket behind the proxy, measured 251 s).
+PREFLIGHT_RETRIES = {"MLFLOW_HTTP_REQUEST_MAX_RETRIES": "1", "MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR": "1"}
+
+
+def check_artifact_store(tracking_uri: str, experiment: str, artifact_location: str) -> None:
+    """Write a probe under the experiment's artifact location, through the same artifact
+    repository the run will use (proxied ``mlflow-artifacts:``, ``s3://``, files): a store
+    that refuses writes fails here, not at the run's first artifact. The probe stays (one small
+    file, ``.dasp-preflight/probe.txt``, overwritten by every job, outside every run's folder):
+    deleting it through the proxy needs MANAGE on the experiment, which a job's user lacks."""
+    import tempfile
+
+    from mlflow.store.artifact.artifact_repository_registry import get_artifact_repository
+
+    try:
+        with mock.patch.dict(os.environ, PREFLIGHT_RETRIES), tempfile.TemporaryDirectory() as tmp:
+            repo = get_artifact_repository(artifact_location.rstrip("/") + "/.dasp-preflight")
+            probe = Path(tmp) / "probe.txt"
+            probe.write_text("dasp preflight: the artifact store takes writes\n")
+            repo.log_artifact(str(probe))
+    except Exception as err:  # noqa: BLE001 - every store fails in its own way; the message names it
+        response = getattr(err, "response", None)  # requests' HTTPError from the proxied store
+        named = refusal(tracking_uri, experiment, getattr(response, "status_code", None))
+        if named is not None:
+            raise named from None
+        reason = (str(err).strip().splitlines() or [type(err).__name__])[0][:300]
+        raise TrackingError(f"MLflow at {redact_text(tracking_uri)}: the artifact store {artifact_location} "
+                            f"refuses writes ({redact_text(reason)})") from None
+
+
 def setup(tracking_uri: str, experiment: str, artifact_location: str | None = None) -> str:
-    """Create the store and the experiment (driver side). Returns the experiment id."""
+    """Create the store and the experiment (driver side), and check that its artifact store
+    takes writes (:func:`check_artifact_store`). Returns the experiment id."""
     import mlflow
 
     quiet_credential_urls(tracking_uri)
@@ -154,11 +219,13 @@ def setup(tracking_uri: str, experiment: str, artifact_location: str | None = No
         Path(tracking_uri[len("sqlite:///") :]).parent.mkdir(parents=True, exist_ok=True)
     mlflow.set_tracking_uri(tracking_uri)
     client = mlflow.MlflowClient(tracking_uri)
-    exp = client.get_experiment_by_name(experiment)
-    if exp is not None:
-        return exp.experiment_id
-    location = artifact_location or _artifact_root_for(tracking_uri)
-    return client.create_experiment(experiment, artifact_location=location)
+    with refusals_named(tracking_uri, experiment):
+        exp = client.get_experiment_by_name(experiment)
+        if exp is None:
+            location = artifact_location or _artifact_root_for(tracking_uri)
+            exp = client.get_experiment(client.create_experiment(experiment, artifact_location=location))
+    check_artifact_store(tracking_uri, experiment, exp.artifact_location)
+    return exp.experiment_id
 
 
 def find_run(tracking_uri: str, experiment_id: str, run_key: str) -> str | None:
@@ -232,8 +299,9 @@ def run(
         yield RunLogger(tracking_uri, None, enabled=False)
         return
     experiment_id = setup(tracking_uri, experiment, artifact_location)
-    run_id = start_run(tracking_uri, experiment_id, run_name, run_key, params or {}, tags or {}, resume=resume,
-                       parent_run_id=parent_run_id, datasets=datasets, description=description)
+    with refusals_named(tracking_uri, experiment):
+        run_id = start_run(tracking_uri, experiment_id, run_name, run_key, params or {}, tags or {}, resume=resume,
+                           parent_run_id=parent_run_id, datasets=datasets, description=description)
     logger = RunLogger(tracking_uri, run_id)
     status = "FAILED"
     try:
@@ -260,8 +328,8 @@ def log_params(tracking_uri: str, run_id: str, params: dict[str, Any]) -> None:
 
 
 class RunLogger:
-    """Rank-0 logger bound to one run. Metric points are buffered and flushed at checkpoints,
-    so that after a restart from a checkpoint no step is logged twice.
+    """Rank-0 logger bound to one run. Metric points are buffered and flushed before each
+    report to Ray; after a restart, :meth:`skip_logged_steps` keeps any step from being logged twice.
 
     An MLflow server that is down does not stop training: a failed flush keeps its points,
     a failed tag, text, image or artifact is kept as well, a warning says so once per outage,

@@ -31,7 +31,7 @@ from dasp.schedule import make_discriminator_scheduler, make_scheduler
 from dasp.step import build_ema, build_models, build_optimizers, training_step, unwrap
 from pipeline import checkpoint as ckpt_io
 from pipeline import runtime, storage, tracking
-from pipeline.config import JobConfig, dump_yaml, flatten
+from pipeline.config import ConfigError, JobConfig, dump_yaml, flatten
 from pipeline.evaluate import evaluate_depth_net
 from pipeline.session import LocalSession, RaySession, Session
 from pipeline.shards import manifest_sha256, prior_train_loader, read_manifest, train_loader
@@ -180,9 +180,11 @@ def train_loop_per_worker(loop_config: dict) -> None:
     game = Game(method.game, torch.Generator().manual_seed(job.seed * 1000 + rank)) if adversarial else None
     start_step = 0
     best = float("inf")
+    resumed_from: list[int] = []  # the steps this run restarted from, oldest first (kept in checkpoints)
     state, restored = ckpt_io.load_latest(session.checkpoints())
     if state is not None:
         best = float(state["extra"].get("best", best))
+        resumed_from = [*state["extra"].get("resumed_from", []), int(state["step"])]
         start_step = ckpt_io.restore(state, depth_net, pose_net, discriminator, opt_g, opt_d, scheduler,
                                      scheduler_d=scheduler_d, game=game)
         if rank == 0:
@@ -223,7 +225,8 @@ def train_loop_per_worker(loop_config: dict) -> None:
         ckpt_io.save(folder, step=at_step, job_config=tracking.redact_tree(job.model_dump(mode="json")),
                      depth_net=depth_net, pose_net=pose_net, discriminator=discriminator,
                      opt_g=opt_g, opt_d=opt_d, scheduler=scheduler, scheduler_d=scheduler_d, game=game, ema=ema,
-                     extra={"mlflow_run_id": run_id or "", "best": best, "steps_per_epoch": per_epoch})
+                     extra={"mlflow_run_id": run_id or "", "best": best, "steps_per_epoch": per_epoch,
+                            "resumed_from": resumed_from})
 
     fault_marker = loop_config.get("fault_marker")
     for step in range(start_step, steps):
@@ -278,13 +281,17 @@ def train_loop_per_worker(loop_config: dict) -> None:
                     _keep_best(save, step + 1, loop_config.get("best_url"), logger, job.tracking.log_checkpoints)
         metrics.update(last_val)
         metrics["best_" + VAL_METRIC] = best
+        # Points reach MLflow before each report: Tune may stop a trial inside the report (ASHA,
+        # max_t), and a flush after it lost a trial's last points. After a restart from an older
+        # checkpoint, skip_logged_steps drops the steps already logged: none is logged twice.
         if (step + 1) % job.train.checkpoint_every == 0 or is_last:
+            logger.flush()
             with tempfile.TemporaryDirectory() as tmp:
                 if rank == 0:
                     save(tmp, step + 1)
                 session.report(metrics, tmp if rank == 0 else None)
-            logger.flush()  # only what a checkpoint covers reaches MLflow: no step twice
         elif (step + 1) % job.train.eval_every == 0:
+            logger.flush()
             session.report(metrics, None)
 
 
@@ -397,6 +404,9 @@ def train(job: JobConfig, ray_address: str | None = None, parent_run_id: str | N
     """
     job = job.resolved()
     stage_settings(job)  # fail before any start-up cost
+    if job.train.fail_at_step is not None and "://" in job.train.storage_path:
+        raise ConfigError(f"train.fail_at_step needs a local train.storage_path (the injected fault's "
+                          f"once-only marker is a local file); got {job.train.storage_path}")
     world = max(1, job.train.num_workers)
     if job.train.min_workers:
         if job.train.min_workers > world:
@@ -440,7 +450,7 @@ def train(job: JobConfig, ray_address: str | None = None, parent_run_id: str | N
 
 
 def _fault_marker(job: JobConfig, run_dir: str) -> str | None:
-    if job.train.fail_at_step is None or "://" in run_dir:
+    if job.train.fail_at_step is None:
         return None
     Path(run_dir).mkdir(parents=True, exist_ok=True)
     return str(Path(run_dir) / ".fault_injected")

@@ -7,6 +7,7 @@ import pytest
 pytest_plugins = [
     "tests.fixtures.s3",
     "tests.fixtures.services",
+    "tests.fixtures.mlflow_auth",
 ]
 
 # Ray changes workers' working directory: tests pass absolute paths only.

@@ -312,3 +312,16 @@ def test_mlflow_server_runs_basic_auth_on_postgres_and_s3():
     assert env["MLFLOW_ARTIFACTS_DESTINATION"]["value"].startswith("s3://")
     for secret in ("POSTGRES_PASSWORD", "MLFLOW_AUTH_ADMIN_PASSWORD", "MLFLOW_FLASK_SERVER_SECRET_KEY"):
         assert "secretKeyRef" in env[secret]["valueFrom"]
+
+
+def test_the_mlflow_image_installs_exactly_the_server_extra_the_tests_run():
+    """infra/mlflow/Dockerfile's pip line and pyproject's `server` extra (which `make test`
+    installs for the PostgreSQL/basic-auth tests) name the same pinned requirements."""
+    import tomllib
+
+    extra = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["optional-dependencies"]["server"]
+    dockerfile = (INFRA / "mlflow" / "Dockerfile").read_text().replace("\\\n", " ")
+    (line,) = [ln for ln in dockerfile.splitlines() if ln.startswith("RUN pip install")]
+    words = shlex.split(line.split("&&")[0])
+    assert sorted(w for w in words if "==" in w) == sorted(extra)
+    assert all("==" in requirement for requirement in extra)

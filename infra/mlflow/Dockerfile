@@ -2,8 +2,10 @@
 #   docker build -t dasp-mlflow:3.18.0 infra/mlflow
 FROM python:3.11-slim
 
-# mlflow[auth] brings Flask-WTF for the basic-auth app; psycopg2 for PostgreSQL; boto3 for S3.
-RUN pip install --no-cache-dir "mlflow[auth]==3.18.0" psycopg2-binary==2.9.10 boto3==1.43.117 \
+# The `server` extra of pyproject.toml, exactly (tests/test_infra.py checks it): mlflow[auth]
+# brings Flask-WTF for the basic-auth app; psycopg 3 is the driver SQLAlchemy 2.1 uses for
+# postgresql://; boto3 for the proxied S3 artifacts.
+RUN pip install --no-cache-dir "mlflow[auth]==3.18.0" "psycopg[binary]==3.3.10" "boto3==1.43.117" \
     && useradd --create-home --uid 1000 mlflow
 COPY entrypoint.py /usr/local/bin/mlflow-entrypoint
 USER mlflow

@@ -1,6 +1,9 @@
 """Tiny datasets shared by the pipeline tests (generated once per session)."""
 
+from pathlib import Path
+
 import pytest
+import yaml
 
 
 def tiny_synthetic_config(**kw):
@@ -38,3 +41,42 @@ def random_teacher(tmp_path_factory):
     folder = tmp_path_factory.mktemp("teacher")
     return str(ckpt_io.save(folder, step=0, job_config=job.model_dump(mode="json"), depth_net=depth_net,
                             pose_net=pose_net))
+
+
+def tiny_run_overrides(name: str, steps: int, dataset: str, tracking_uri: str, tmp_path) -> list[str]:
+    """Overrides of a tiny in-process run that validates and checkpoints at its last step,
+    logged to experiment ``name``."""
+    return [f"name={name}", "method.model.height=64", "method.model.width=96", "method.optim.batch_size=2",
+            "data.reader.num_workers=0", f"data.windows_url={dataset}", "train.num_workers=0",
+            f"train.max_steps={steps}", f"train.eval_every={steps}", f"train.checkpoint_every={steps}",
+            f"train.storage_path={tmp_path / 'runs'}", "eval.max_val_samples=2", "eval.num_pictures=0",
+            f"tracking.tracking_uri={tracking_uri}", f"tracking.experiment={name}", "tracking.log_checkpoints=false"]
+
+
+def write_search(folder: Path, data_url: str, tracking_uri: str, name: str, num_samples: int,
+                 space: dict | None = None, steps: int = 4, experiment: str = "tune-tests", **extra) -> Path:
+    """base.yaml (a tiny night-baseline training) and tune.yaml that refers to it relatively."""
+    folder.mkdir(parents=True, exist_ok=True)
+    base = {
+        "name": "never-used", "stage": "night_baseline",
+        "method": {"model": {"height": 64, "width": 96}, "optim": {"batch_size": 2, "warmup_steps": 0}},
+        "data": {"windows_url": data_url, "loader_workers": 0, "reader": {"num_workers": 0}},
+        "train": {"num_workers": 2, "max_steps": steps, "eval_every": 2, "checkpoint_every": steps,
+                  "log_every": 2, "num_checkpoints_kept": 1, "storage_path": str(folder / "plain-runs")},
+        "eval": {"max_val_samples": 4, "num_pictures": 0},
+        "tracking": {"tracking_uri": tracking_uri, "experiment": experiment, "log_model": False},
+    }
+    (folder / "base.yaml").write_text(yaml.safe_dump(base))
+    search = {
+        "name": name, "base": "base.yaml", "num_samples": num_samples, "max_concurrent_trials": 2,
+        "workers_per_trial": 1, "seed": 0, "storage_path": str(folder / "searches"),
+        "asha": {"grace_period": 1, "reduction_factor": 2},
+        "space": space or {
+            "method.optim.lr_peak": {"type": "loguniform", "lower": 1e-4, "upper": 1e-3},
+            "eval.min_depth": {"type": "choice", "values": [0.001, 20.0]},
+        },
+        **extra,
+    }
+    path = folder / "tune.yaml"
+    path.write_text(yaml.safe_dump(search, sort_keys=False))
+    return path

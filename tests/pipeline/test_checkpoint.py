@@ -24,6 +24,9 @@ def test_round_trip_restores_everything(tmp_path):
     sched = make_scheduler(opt_g, 10, cfg.optim)
     sched_d = make_discriminator_scheduler(opt_d, 10, cfg.optim)
     for _ in range(7):
+        for net in nets:  # real gradients, so that Adam's moments are not empty
+            for p in net.parameters():
+                p.grad = torch.randn_like(p)
         opt_g.step()
         opt_d.step()
         sched.step()
@@ -55,8 +58,15 @@ def test_round_trip_restores_everything(tmp_path):
     assert (f_game.d_steps, f_game.guard.skipped) == (5, 1)
     assert all(torch.equal(a, b) for a, b in zip(f_game.pool.items, game.pool.items, strict=True))
     assert (random.random(), np.random.rand(), torch.rand(1).item()) == expected
-    for a, b in zip(nets[0].state_dict().values(), fresh[0].state_dict().values(), strict=True):
-        assert torch.equal(a, b)
+    for net, restored in zip(nets, fresh, strict=True):  # depth, pose and D
+        for a, b in zip(net.state_dict().values(), restored.state_dict().values(), strict=True):
+            assert torch.equal(a, b)
+    for opt, restored in ((opt_g, f_opt_g), (opt_d, f_opt_d)):
+        saved, loaded = opt.state_dict()["state"], restored.state_dict()["state"]
+        assert saved and saved.keys() == loaded.keys()
+        for key, moments in saved.items():
+            assert moments["exp_avg"].abs().sum() > 0
+            assert all(torch.equal(moments[name], loaded[key][name]) for name in ("step", "exp_avg", "exp_avg_sq"))
     assert f_opt_g.param_groups[0]["lr"] == pytest.approx(opt_g.param_groups[0]["lr"])
     assert f_sched.last_epoch == sched.last_epoch
     assert f_sched_d.last_epoch == sched_d.last_epoch == 7

@@ -115,12 +115,14 @@ def test_gt_equals_devkit_map_pointcloud_to_image(nu, lists, tmp_path):
     from pipeline.sources.common import zbuffer_uv
 
     out = str(tmp_path / "nu")
-    convert_nuscenes(small_cfg(nu.dataroot, train_scenes_file=lists[0], test_scenes_file=lists[1],
-                               gt_resolution="crop"), out)
+    counts = convert_nuscenes(small_cfg(nu.dataroot, train_scenes_file=lists[0], test_scenes_file=lists[1],
+                                        gt_resolution="crop"), out)
     nusc = NuScenes(version=nu.version, dataroot=nu.dataroot, verbose=False)
     explorer = NuScenesExplorer(nusc)
     geom = CropResize.make(fx.NU_W, fx.NU_H, 152, 76, 76, 38, "bottom").crop_only()
-    for s in iter_samples(out, split="test"):
+    test = list(iter_samples(out, split="test"))
+    assert len(test) == counts["test-night"] > 0  # an empty conversion does not pass
+    for s in test:
         ts = int(s["__key__"].rsplit("/", 1)[1])
         ki = nu.scenes[NIGHT]["timestamps"].index(ts)
         sample = nusc.get("sample", nu.scenes[NIGHT]["sample_tokens"][nu.scenes[NIGHT]["key_indices"].index(ki)])

@@ -156,8 +156,10 @@ def test_split_files_are_honoured(raw_fixture, tmp_path):
 
 def test_gt_resolution_output(raw_fixture, tmp_path):
     out = str(tmp_path / "rc")
-    convert_robotcar(small_cfg(raw_fixture.root, gt_resolution="output"), out)
-    for s in iter_samples(out, split="test"):
+    counts = convert_robotcar(small_cfg(raw_fixture.root, gt_resolution="output"), out)
+    test = list(iter_samples(out, split="test"))
+    assert len(test) == counts["test-night"] == 2  # an empty conversion does not pass
+    for s in test:
         assert decode_npy(s["depth.npy"]).shape == (40, 72)
 
 

@@ -237,5 +237,5 @@ def test_generate_dataset_writes_every_split(tmp_path):
     day_test = list(eval_loader(url, split="test", domain="day", batch_size=per_seq))
     assert day_test[0]["depth"].shape[0] == per_seq and {m["domain"] for m in day_test[0]["meta"]} == {"day"}
     assert day_test[0]["pose_gt"].shape == (per_seq, 3, 4, 4)
-    with pytest.raises(Exception, match="(?i)exist|overwrite"):
+    with pytest.raises(FileExistsError, match="overwrite"):
         generate_dataset(cfg, url, progress=False)

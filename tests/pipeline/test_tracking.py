@@ -13,6 +13,7 @@ import pytest
 from pipeline import tracking
 from pipeline.config import load_job_config
 from pipeline.shards import manifest_sha256
+from tests.pipeline.conftest import tiny_run_overrides
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -20,16 +21,6 @@ pytestmark = pytest.mark.timeout(300)
 def _rest(server: str, path: str) -> dict:
     with urllib.request.urlopen(f"{server}/api/2.0/mlflow/{path}", timeout=30) as r:
         return json.load(r)
-
-
-def _tiny_run(name: str, steps: int, dataset: str, tracking_uri: str, tmp_path) -> list[str]:
-    """Overrides of a tiny in-process run that validates and checkpoints at its last step,
-    logged to experiment ``name``."""
-    return [f"name={name}", "method.model.height=64", "method.model.width=96", "method.optim.batch_size=2",
-            "data.reader.num_workers=0", f"data.windows_url={dataset}", "train.num_workers=0",
-            f"train.max_steps={steps}", f"train.eval_every={steps}", f"train.checkpoint_every={steps}",
-            f"train.storage_path={tmp_path / 'runs'}", "eval.max_val_samples=2", "eval.num_pictures=0",
-            f"tracking.tracking_uri={tracking_uri}", f"tracking.experiment={name}", "tracking.log_checkpoints=false"]
 
 
 def test_redact_hides_credentials_in_keys_and_urls():
@@ -50,7 +41,7 @@ def test_source_tags_name_the_entry_point_and_commit(monkeypatch):
 def test_training_run_has_standard_tags_note_inputs_and_system_metrics(tiny_local_dataset, mlflow_server, tmp_path):
     from pipeline.train import train
 
-    job = load_job_config(None, _tiny_run("std-fields", 3, tiny_local_dataset, mlflow_server, tmp_path) + [
+    job = load_job_config(None, tiny_run_overrides("std-fields", 3, tiny_local_dataset, mlflow_server, tmp_path) + [
         "stage=day", "eval.max_val_samples=4", "tracking.log_model=false", "tracking.system_metrics_interval_s=0.5"])
     result = train(job)
     run = _rest(mlflow_server, f"runs/get?run_id={result.run_id}")["run"]
@@ -85,7 +76,7 @@ def test_registered_model_has_a_signature_and_loads_by_models_uri(tiny_local_dat
     from pipeline.study import write_priors_in_process
     from pipeline.train import train
 
-    job = load_job_config(None, _tiny_run("registry", 2, tiny_local_dataset, mlflow_server, tmp_path) + [
+    job = load_job_config(None, tiny_run_overrides("registry", 2, tiny_local_dataset, mlflow_server, tmp_path) + [
         "stage=day", "tracking.system_metrics=false", "tracking.registered_model=dasp-test"])
     result = train(job)
     versions = _rest(mlflow_server, "registered-models/search")["registered_models"]
@@ -190,7 +181,7 @@ def test_no_credential_reaches_mlflow_or_the_log(tiny_local_dataset, mlflow_serv
         monkeypatch.setenv(name, value)
     url_secret = "url-secret-7e5a2b"
     uri = mlflow_server.replace("http://", f"http://dasp-user:{url_secret}@")
-    assert main(["train", *_tiny_run("secrets", 2, tiny_local_dataset, uri, tmp_path), "stage=night_baseline",
+    assert main(["train", *tiny_run_overrides("secrets", 2, tiny_local_dataset, uri, tmp_path), "stage=night_baseline",
                  "eval.num_pictures=2", "tracking.log_checkpoints=true", "tracking.system_metrics=false"]) == 0
     markers = [*secrets.values(), url_secret]
     logs = "".join(capfd.readouterr())

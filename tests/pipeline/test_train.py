@@ -118,12 +118,14 @@ def test_killed_worker_restarts_from_checkpoint_in_the_same_run(tiny_local_datas
     assert "sigkill" in (tmp_path / "faulty" / ".fault_injected").read_text()
     state = ckpt_io.load(result.checkpoint_path)
     assert state["step"] == 8
+    assert state["extra"]["resumed_from"] == [3]  # the step-3 checkpoint, not a fresh start
     client = mlflow.MlflowClient(mlflow_store)
     exp = client.get_experiment_by_name(job.tracking.experiment)
     assert len(client.search_runs([exp.experiment_id])) == 1
     steps = [m.step for m in client.get_metric_history(result.run_id, "train/loss_self")]
     assert sorted(steps) == list(range(1, 9)), steps
     lrs = {m.step: m.value for m in client.get_metric_history(result.run_id, "train/lr")}
+    assert sorted(lrs) == list(range(1, 9))
     per_epoch = state["extra"].get("steps_per_epoch") or 1
     for step, lr in lrs.items():
         assert lr == pytest.approx(lr_at(step - 1, per_epoch, job.method.optim), rel=1e-6)
@@ -151,6 +153,18 @@ def test_evaluation_of_perfect_and_scaled_predictors(tiny_local_dataset):
     peek = Peek(eval_loader(tiny_local_dataset, split="test", batch_size=3, domain="night"))
     bad = evaluate_predictions(lambda images: 1.0 / (peek.current["depth"] + 1.0), peek, EvalConfig())
     assert bad.metrics[60.0]["abs_rel"] > 0.2 and math.isfinite(bad.metrics[60.0]["rmse"])
+
+
+def test_fault_injection_refuses_remote_run_storage():
+    """train.fail_at_step's once-only marker is a local file: on s3:// it would be silently
+    ignored, so the job refuses before any work."""
+    from pipeline.config import ConfigError
+    from pipeline.train import train
+
+    job = _job("fault-on-s3", ["stage=night_baseline", "train.fail_at_step=2",
+                               "train.storage_path=s3://some-bucket/runs", "tracking.enabled=false"])
+    with pytest.raises(ConfigError, match=r"train\.fail_at_step needs a local train\.storage_path.*s3://some-bucket"):
+        train(job)
 
 
 def test_config_errors_name_the_field_before_ray_starts():

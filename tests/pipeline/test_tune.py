@@ -26,7 +26,7 @@ from pipeline.config import ConfigError, load_job_config
 from pipeline.tune import run_tune
 from pipeline.tune_config import DEFAULT_SPACE, TuneConfig, load_tune_config
 from tests.conftest import REPO_ROOT
-from tests.pipeline.conftest import tiny_synthetic_config
+from tests.pipeline.conftest import tiny_synthetic_config, write_search
 
 pytestmark = pytest.mark.timeout(600)
 STEPS = 4  # per trial; eval every 2 -> 2 Tune iterations
@@ -41,35 +41,6 @@ def tiny_night(tmp_path_factory):
     generate_dataset(tiny_synthetic_config(num_train_day_sequences=0, num_train_night_sequences=1), url,
                      progress=False)
     return url
-
-
-def _write_search(folder: Path, data_url: str, tracking_uri: str, name: str, num_samples: int,
-                  space: dict | None = None, **extra) -> Path:
-    """base.yaml (a tiny night-baseline training) and tune.yaml that refers to it relatively."""
-    folder.mkdir(parents=True, exist_ok=True)
-    base = {
-        "name": "never-used", "stage": "night_baseline",
-        "method": {"model": {"height": 64, "width": 96}, "optim": {"batch_size": 2, "warmup_steps": 0}},
-        "data": {"windows_url": data_url, "loader_workers": 0, "reader": {"num_workers": 0}},
-        "train": {"num_workers": 2, "max_steps": STEPS, "eval_every": 2, "checkpoint_every": STEPS,
-                  "log_every": 2, "num_checkpoints_kept": 1, "storage_path": str(folder / "plain-runs")},
-        "eval": {"max_val_samples": 4, "num_pictures": 0},
-        "tracking": {"tracking_uri": tracking_uri, "experiment": "tune-tests", "log_model": False},
-    }
-    (folder / "base.yaml").write_text(yaml.safe_dump(base))
-    search = {
-        "name": name, "base": "base.yaml", "num_samples": num_samples, "max_concurrent_trials": 2,
-        "workers_per_trial": 1, "seed": 0, "storage_path": str(folder / "searches"),
-        "asha": {"grace_period": 1, "reduction_factor": 2},
-        "space": space or {
-            "method.optim.lr_peak": {"type": "loguniform", "lower": 1e-4, "upper": 1e-3},
-            "eval.min_depth": {"type": "choice", "values": [0.001, 20.0]},
-        },
-        **extra,
-    }
-    path = folder / "tune.yaml"
-    path.write_text(yaml.safe_dump(search, sort_keys=False))
-    return path
 
 
 def _children(tracking_uri: str, parent_id: str):
@@ -93,7 +64,7 @@ def _wait_cpus(target: float, timeout: float = 60) -> float:
 
 
 def test_bad_space_key_fails_before_ray_starts(tmp_path):
-    path = _write_search(tmp_path, "/nonexistent", f"sqlite:///{tmp_path}/m.db", "bad", 2,
+    path = write_search(tmp_path, "/nonexistent", f"sqlite:///{tmp_path}/m.db", "bad", 2,
                          space={"method.loss.lamda_photo": {"type": "uniform", "lower": 0.1, "upper": 1}})
     started = time.perf_counter()
     proc = subprocess.run([sys.executable, "-m", "pipeline.cli", "tune", "--config", str(path)],
@@ -135,7 +106,7 @@ def test_search_stops_bad_trials_logs_parent_and_children_and_writes_best_yaml(
     import ray
 
     free_before = ray.available_resources().get("CPU", 0)
-    cfg = load_tune_config(_write_search(tmp_path, tiny_night, mlflow_store, "asha", 4))
+    cfg = load_tune_config(write_search(tmp_path, tiny_night, mlflow_store, "asha", 4))
     out = run_tune(cfg)
     printed = capsys.readouterr().out
 
@@ -197,6 +168,10 @@ def test_search_stops_bad_trials_logs_parent_and_children_and_writes_best_yaml(
         assert child.info.status == ("KILLED" if r.status == "stopped early" else "FINISHED")
         assert child.data.params["eval.min_depth"] == str(r.params["eval.min_depth"])
         assert child.data.params["train.num_workers"] == "0"  # trained in the trial's own process
+        # Every trial's points up to its last report, stopped ones too (Tune stops a trial inside
+        # its report: a flush after the report lost them).
+        steps = [m.step for m in mlflow.MlflowClient(mlflow_store).get_metric_history(r.run_id, "train/loss_self")]
+        assert max(steps) == r.step, (r.trial_id, r.status, steps)
 
 
 def _finished_trials(folder: Path) -> set[str]:
@@ -218,7 +193,7 @@ def test_killed_search_resumes_with_every_trial_once(ray_local, mlflow_store, ti
 
     n = 3
     # On Ray Train (TorchTrainer worker groups), the path of workers_per_trial >= 2.
-    path = _write_search(tmp_path, tiny_night, mlflow_store, "resume", n, trial_in_process=False)
+    path = write_search(tmp_path, tiny_night, mlflow_store, "resume", n, trial_in_process=False)
     folder = tmp_path / "searches" / "resume"
     address = ray.get_runtime_context().gcs_address
     log = open(tmp_path / "first.log", "w")
