@@ -23,3 +23,14 @@ def _single_thread_torch():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(previous)
+
+
+# Fixtures whose tests start a Ray cluster or a shared server: such tests are `slow`
+# (`make test-fast` skips them) whether or not their module says so.
+SLOW_FIXTURES = {"ray_local", "mlflow_auth_server"}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if SLOW_FIXTURES & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.slow)

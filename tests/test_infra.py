@@ -228,12 +228,12 @@ def standard_resources() -> list[tuple[str, dict]]:
 
 @pytest.mark.parametrize("where, resource", standard_resources(), ids=lambda x: x if isinstance(x, str) else "")
 def test_standard_kinds_validate_against_the_kubernetes_schema(where, resource):
-    kv = pytest.importorskip("kubernetes_validate")
+    import kubernetes_validate as kv  # a dev requirement: a broken install fails here
     kv.validate(resource, kv.latest_version(), strict=True)
 
 
 def test_kubernetes_validation_catches_a_wrong_field():
-    kv = pytest.importorskip("kubernetes_validate")
+    import kubernetes_validate as kv  # a dev requirement: a broken install fails here
     (d,) = docs(KUBERAY / "raycluster.yaml")
     pod = _pod(d["spec"]["headGroupSpec"]["template"], "x")
     pod["spec"]["containers"][0]["resources"]["limitz"] = {}

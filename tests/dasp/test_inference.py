@@ -87,7 +87,6 @@ def test_size_not_divisible_by_32_without_a_training_size_is_refused():
 
 
 def test_onnx_export_parity(tmp_path):
-    pytest.importorskip("onnx")
     torch.manual_seed(2)
     net = DepthNet.create(18).eval()
     path = export_onnx(net, str(tmp_path / "depth.onnx"), H, W)

@@ -161,10 +161,10 @@ def _writers(uri: str, experiment: str, count: int, steps: int, kib: int, env: d
 def test_concurrent_writers_lose_no_point_and_leave_no_run_running(mlflow_auth_server, monkeypatch):
     server = mlflow_auth_server
     user, password = user_with(server, "EDIT", "auth-load")
-    steps = 100
-    procs = _writers(server.url, "auth-load", 4, steps, 16, job_env(user, password))
+    writers, steps = 8, 200  # a search's worth of trials logging at once
+    procs = _writers(server.url, "auth-load", writers, steps, 16, job_env(user, password))
     results = [json.loads(p.communicate(timeout=600)[0].strip().splitlines()[-1]) for p in procs]
-    assert [p.returncode for p in procs] == [0] * 4
+    assert [p.returncode for p in procs] == [0] * writers
     client = admin_client(server, monkeypatch)
     for result in results:
         run = client.get_run(result["run_id"])

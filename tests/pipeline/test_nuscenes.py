@@ -7,9 +7,8 @@ import json
 import os
 
 import numpy as np
+import nuscenes  # noqa: F401 - installed by make (the devkit, alone); a broken install fails here
 import pytest
-
-pytest.importorskip("nuscenes", reason="nuscenes-devkit is the optional extra 'real'")
 
 from pipeline.shards import iter_samples, read_manifest, verify_dataset  # noqa: E402
 from pipeline.sources.common import CropResize, SourceError, decode_npy, decode_png  # noqa: E402

@@ -32,6 +32,7 @@ def test_worker_env_carries_endpoints_and_never_a_secret(monkeypatch):
 
 
 @pytest.mark.timeout(240)
+@pytest.mark.slow  # starts a Ray and a TorchTrainer in a subprocess
 def test_a_train_worker_line_reaches_the_driver_once(tmp_path):
     """A fresh Ray started by start_ray; a 1-worker TorchTrainer prints a marker. Ray 2.61's
     print patch printed it twice (without WORKER_ENV_DEFAULTS this test sees 2)."""

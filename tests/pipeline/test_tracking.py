@@ -123,11 +123,14 @@ def test_run_context_ends_the_run_with_its_outcome(mlflow_store, error, status):
         assert run.data.tags["dasp.error"] == "RuntimeError: boom"
 
 
-def test_disabled_run_logs_nothing(mlflow_store):
+def test_disabled_run_logs_nothing(mlflow_store, tmp_path):
     with tracking.run(mlflow_store, "off", "r", run_key="k", enabled=False) as logger:
         logger.metrics({"x": 1.0}, step=1)
+        logger.flush()
         logger.text("t", "a.txt")
+        logger.finish()
     assert logger.run_id is None
+    assert not list(tmp_path.iterdir())  # no store, no artifact folder: nothing was created
 
 
 def test_mlflow_server_down_mid_run_loses_no_point(tmp_path, monkeypatch, capsys):

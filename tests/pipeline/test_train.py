@@ -40,6 +40,7 @@ def _job(name, overrides):
     return load_job_config(None, base + overrides)
 
 
+@pytest.mark.slow  # 2 Ray Train workers
 def test_two_worker_dasp_run_on_s3_logs_everything(s3_data, mlflow_store, s3_server):
     windows, priors, bucket = s3_data
     from pipeline.train import train
