@@ -32,7 +32,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 class QuickstartConfig(StrictModel):
-    """Sizes chosen for a 2-core laptop: 14.5 and 15.8 minutes measured here on 2026-12-18 (``--tiny``: 2-4 minutes, mostly Ray start-up)."""
+    """Sizes chosen for a 2-core laptop: 16.4 minutes measured here on 2026-12-18, quiet (``--tiny``: 2-4 minutes, mostly Ray start-up)."""
 
     root: str = Field("demo_runs", description="Local folder for runs, checkpoints and the MLflow store.")
     base: str = Field(

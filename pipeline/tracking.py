@@ -213,6 +213,7 @@ def setup(tracking_uri: str, experiment: str, artifact_location: str | None = No
     """Create the store and the experiment (driver side), and check that its artifact store
     takes writes (:func:`check_artifact_store`). Returns the experiment id."""
     import mlflow
+    from mlflow.exceptions import MlflowException
 
     quiet_credential_urls(tracking_uri)
     if tracking_uri.startswith("sqlite:///"):
@@ -223,7 +224,13 @@ def setup(tracking_uri: str, experiment: str, artifact_location: str | None = No
         exp = client.get_experiment_by_name(experiment)
         if exp is None:
             location = artifact_location or _artifact_root_for(tracking_uri)
-            exp = client.get_experiment(client.create_experiment(experiment, artifact_location=location))
+            try:
+                exp = client.get_experiment(client.create_experiment(experiment, artifact_location=location))
+            except MlflowException as err:
+                if err.error_code != "RESOURCE_ALREADY_EXISTS":
+                    raise
+                # Jobs started together (a search's trials, writers in bench_mlflow) race to create it.
+                exp = client.get_experiment_by_name(experiment)
     check_artifact_store(tracking_uri, experiment, exp.artifact_location)
     return exp.experiment_id
 
