@@ -149,7 +149,7 @@ def _artifact_root_for(tracking_uri: str) -> str | None:
 class TrackingError(RuntimeError):
     """The tracking server refuses the job (no or wrong credentials, no permission on the
     experiment) or its artifact store refuses writes. The message names the tracking URI
-    without credentials; :func:`setup` raises it before any run is created."""
+    without credentials; :func:`run` raises it before any run is created."""
 
 
 def refusal(tracking_uri: str, experiment: str, status: int | None, code: str = "") -> TrackingError | None:
@@ -209,9 +209,9 @@ def check_artifact_store(tracking_uri: str, experiment: str, artifact_location: 
                             f"refuses writes ({redact_text(reason)})") from None
 
 
-def setup(tracking_uri: str, experiment: str, artifact_location: str | None = None) -> str:
-    """Create the store and the experiment (driver side), and check that its artifact store
-    takes writes (:func:`check_artifact_store`). Returns the experiment id."""
+def setup(tracking_uri: str, experiment: str, artifact_location: str | None = None):
+    """Create the store and the experiment (driver side), or find them; returns the
+    experiment (``.experiment_id``, ``.artifact_location``). A 401 / 403 is a :class:`TrackingError`."""
     import mlflow
     from mlflow.exceptions import MlflowException
 
@@ -231,8 +231,7 @@ def setup(tracking_uri: str, experiment: str, artifact_location: str | None = No
                     raise
                 # Jobs started together (a search's trials, writers in bench_mlflow) race to create it.
                 exp = client.get_experiment_by_name(experiment)
-    check_artifact_store(tracking_uri, experiment, exp.artifact_location)
-    return exp.experiment_id
+    return exp
 
 
 def find_run(tracking_uri: str, experiment_id: str, run_key: str) -> str | None:
@@ -305,7 +304,10 @@ def run(
     if not enabled:
         yield RunLogger(tracking_uri, None, enabled=False)
         return
-    experiment_id = setup(tracking_uri, experiment, artifact_location)
+    exp = setup(tracking_uri, experiment, artifact_location)
+    # The preflight, before a run exists: only a job that is about to log needs the store to take writes.
+    check_artifact_store(tracking_uri, experiment, exp.artifact_location)
+    experiment_id = exp.experiment_id
     with refusals_named(tracking_uri, experiment):
         run_id = start_run(tracking_uri, experiment_id, run_name, run_key, params or {}, tags or {}, resume=resume,
                            parent_run_id=parent_run_id, datasets=datasets, description=description)

@@ -59,7 +59,7 @@ def trial_rows(cfg, grid, base, trials_storage, steps, job) -> list[TrialRow]:
         run_id = None
         if job.tracking.enabled:
             tj = trial_job(cfg, base, sample, trial_id, trials_storage)
-            exp = tracking.setup(tj.tracking.tracking_uri, tj.tracking.experiment)
+            exp = tracking.setup(tj.tracking.tracking_uri, tj.tracking.experiment).experiment_id
             run_key = f"{tj.tracking.experiment}/{tj.train.storage_path.rstrip('/')}/{tj.name}"
             run_id = tracking.find_run(tj.tracking.tracking_uri, exp, run_key)
         rows.append(TrialRow(trial_id, status, int(metrics.get("training_iteration", 0)), step,
