@@ -1,6 +1,6 @@
 # The "small" protocol, sized for the 2-core CPU dev machine: 64x160, batch 4, ResNet-18 from
 # random weights, 300 steps per row, in-process runs with 1 torch thread each, 2 at a time
-# (about 75 min of wall time for every row x 2 seeds). The recipe is jobs/configs/demo.yaml's,
+# (about 2 h of wall time for every row x 3 seeds). The recipe is jobs/configs/demo.yaml's,
 # chosen on validation by benchmarks/bench_learning.py at this size (docs/learning.md).
 # L_proj (rows #2, #8, T=1) is the raw 3D distance that trains depth only here
 # (loss.proj_normalize: false, loss.proj_trains_pose: false). With the velocity term the pose is
@@ -10,7 +10,9 @@
 # Rows: the day teacher (trained once, evaluated on day and night), the night-only Monodepth2
 # baseline, two controls (the baseline with depth on every frame, as DASP's step runs it, and
 # DASP with D trained but no adversarial gradient to G), Table III #1/#2 with a plain PatchGAN discriminator (the paper's "SPLB x"), #5
-# (SPLB only), #8 (full DASP, T=3), T=1, and #8 with the other reading of STLM's Eq. 10.
+# (SPLB only), #8 (full DASP, T=3) and T=1. The other reading of STLM's Eq. 10
+# (discriminator.stlm_temporal: axial) collapsed on both seeds of the 2026-12-15 run and is left
+# out of the 3-seed run for its 27 min (docs/study/results.md).
 #   dasp study --config benchmarks/studies/small.yaml            # reuses finished rows
 #   dasp study --config benchmarks/studies/small.yaml steps=40   # any StudyConfig key
 name: small
@@ -39,6 +41,8 @@ data:
     num_test_day_sequences: 2
     num_workers: 2
   teacher_steps: 300
+  teacher_overrides:       # as the quickstart: the still-improving teacher trains without the EMA
+    method: {optim: {ema_decay: null}}
 runner: {kind: local, parallel: 2, torch_threads: 1}
 grid: {num_frames: 4, stride: 23}
 rows:
@@ -94,8 +98,3 @@ rows:
       stage: dasp
       method: {loss: {use_proj: true, proj_normalize: false, proj_trains_pose: false}, discriminator: {num_frames: 1}}
     table2: true
-  - name: p8_stlm_axial
-    label: "#8, STLM conv over (W,T), (H,T)"
-    overrides:
-      stage: dasp
-      method: {loss: {use_proj: true, proj_normalize: false, proj_trains_pose: false}, discriminator: {num_frames: 3, stlm_temporal: axial}}
