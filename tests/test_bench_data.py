@@ -6,7 +6,6 @@ import os
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import pytest
@@ -19,16 +18,30 @@ bench_data = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(bench_data)
 
 
-def test_process_cpu_counts_a_busy_child_and_not_an_idle_one():
-    busy = subprocess.Popen([sys.executable, "-c", "import time\nt=time.time()\nwhile time.time()-t<1.5: pass"])
-    idle = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(1.5)"])
+# Each child reports its own CPU time, then blocks on stdin while the parent reads /proc: CPU
+# seconds, not wall-clock ones, so a loaded machine changes nothing.
+CHILD = """
+import sys, time
+while time.process_time() < {burn}:
+    pass
+print(time.process_time(), flush=True)
+sys.stdin.read()
+"""
+
+
+def test_process_cpu_reads_what_the_child_itself_counts():
+    children = {burn: subprocess.Popen([sys.executable, "-c", CHILD.format(burn=burn)], stdin=subprocess.PIPE,
+                                       stdout=subprocess.PIPE, text=True) for burn in (0.0, 0.8)}
     try:
-        time.sleep(1.2)
-        busy_s, idle_s = common.process_cpu_s(busy.pid), common.process_cpu_s(idle.pid)
+        reported = {burn: float(child.stdout.readline()) for burn, child in children.items()}
+        read = {burn: common.process_cpu_s(child.pid) for burn, child in children.items()}
     finally:
-        busy.wait()
-        idle.wait()
-    assert busy_s > 0.5 and idle_s < 0.3, (busy_s, idle_s)
+        for child in children.values():
+            child.communicate("")
+    assert reported[0.8] >= 0.8
+    for burn in children:  # /proc counts in clock ticks (10 ms)
+        assert abs(read[burn] - reported[burn]) < 0.05, (burn, read, reported)
+    assert read[0.8] - read[0.0] > 0.5, read
 
 
 @pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs 2 CPUs to pin to one of them")

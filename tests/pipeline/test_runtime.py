@@ -33,22 +33,34 @@ def test_worker_env_carries_endpoints_and_never_a_secret(monkeypatch):
 
 @pytest.mark.timeout(240)
 @pytest.mark.slow  # starts a Ray and a TorchTrainer in a subprocess
-def test_a_train_worker_line_reaches_the_driver_once(tmp_path):
-    """A fresh Ray started by start_ray; a 1-worker TorchTrainer prints a marker. Ray 2.61's
-    print patch printed it twice (without WORKER_ENV_DEFAULTS this test sees 2)."""
+def test_a_train_worker_prints_once_and_gets_its_secret_from_the_node_not_ray(tmp_path, s3_bucket):
+    """A fresh Ray started by start_ray; a 1-worker TorchTrainer reads from S3 and prints a marker.
+    Ray 2.61's print patch printed it twice (without WORKER_ENV_DEFAULTS this test sees 2). The
+    worker reads with the secret of the node's environment, and that secret is not in the
+    runtime_env Ray stores and logs for the job."""
+    storage.atomic_write_bytes(f"{s3_bucket}/probe.txt", b"read by a worker")
+    secret = "node-secret-6b0d2f"  # moto accepts any secret
     script = textwrap.dedent("""
+        import os
         import ray
         from ray.train import RunConfig, ScalingConfig
         from ray.train.torch import TorchTrainer
-        from pipeline import runtime
+        from pipeline import runtime, storage
+
+        def work():
+            assert storage.read_bytes(%(probe)r) == b"read by a worker"
+            assert os.environ["AWS_SECRET_ACCESS_KEY"] == %(secret)r
+            assert %(secret)r not in ray.get_runtime_context().get_runtime_env_string()
+            print("MARKER-LINE", flush=True)
 
         runtime.start_ray(num_cpus=2, dashboard=False)
-        TorchTrainer(lambda: print("MARKER-LINE", flush=True), scaling_config=ScalingConfig(num_workers=1),
-                     run_config=RunConfig(storage_path=%r)).fit()
+        assert %(secret)r not in ray.get_runtime_context().get_runtime_env_string()
+        TorchTrainer(work, scaling_config=ScalingConfig(num_workers=1),
+                     run_config=RunConfig(storage_path=%(storage)r)).fit()
         ray.shutdown()
-    """ % str(tmp_path / "ray"))
+    """ % {"probe": f"{s3_bucket}/probe.txt", "secret": secret, "storage": str(tmp_path / "ray")})
     proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=220,
-                          cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
+                          cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT), "AWS_SECRET_ACCESS_KEY": secret})
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert (proc.stdout + proc.stderr).count("MARKER-LINE") == 1, proc.stdout[-2000:]
 

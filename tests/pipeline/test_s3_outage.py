@@ -100,3 +100,21 @@ def test_long_outage_fails_naming_the_shard(s3_windows, s3_server, monkeypatch):
         assert time.monotonic() - t0 < 60
     finally:
         proxy.close()
+
+
+def test_proxy_keeps_an_idle_connection(s3_server):
+    """Between outages the proxy is a wire: a connection left idle for longer than its 5 s
+    connect bound still carries the request sent after (the bound once cut every idle
+    upstream, so keep-alive connections died at 5 s)."""
+    import socket
+
+    proxy = FlakyProxy(s3_server.port)
+    try:
+        with socket.create_connection(("127.0.0.1", proxy.port), timeout=10) as conn:
+            time.sleep(6)
+            conn.sendall(b"GET /moto-api/ HTTP/1.0\r\nHost: 127.0.0.1\r\n\r\n")
+            reply = conn.recv(64)
+        assert reply.startswith(b"HTTP/1.") and b" 200 " in reply, reply
+        assert proxy.outages == 0
+    finally:
+        proxy.close()
