@@ -10,7 +10,6 @@ import uuid
 import pytest
 
 from pipeline.cli import main
-from pipeline.storage import DestinationError
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -27,26 +26,27 @@ def _error_line(capsys) -> str:
 
 
 def test_missing_bucket_fails_before_any_work(s3_server, tiny_local_dataset, random_teacher, capsys):
+    """`data synth`, `teacher` and `train` each exit 2 with one line naming the URL, before
+    Ray or any net starts."""
+    import ray
+
+    ray_was_up = ray.is_initialized()  # a session fixture may have started one already
     url = f"s3://no-such-bucket-{uuid.uuid4().hex[:8]}/data"
+    reason = "FileNotFoundError: The specified bucket does not exist"
     t0 = time.monotonic()
     assert main(["data", "synth", "--out", url, *TINY]) == 2
-    assert _error_line(capsys) == (f"dasp data: error: cannot write to {url}: FileNotFoundError: "
-                                   "The specified bucket does not exist")
+    assert _error_line(capsys) == f"dasp data: error: cannot write to {url}: {reason}"
     assert time.monotonic() - t0 < 30
 
-    from pipeline.teacher import TeacherConfig, run_teacher
+    assert main(["teacher", "--windows", tiny_local_dataset, "--checkpoint", random_teacher,
+                 "--out", f"{url}/priors", "tracking.enabled=false"]) == 2
+    assert _error_line(capsys) == f"dasp teacher: error: cannot write to {url}/priors: {reason}"
+    assert ray.is_initialized() == ray_was_up
 
-    with pytest.raises(DestinationError, match=f"cannot write to {url}/priors"):
-        run_teacher(TeacherConfig(windows_url=tiny_local_dataset, checkpoint=random_teacher,
-                                  out_url=f"{url}/priors", tracking={"enabled": False}))
-
-    from pipeline.config import load_job_config
-    from pipeline.train import train
-
-    job = load_job_config(None, [f"data.windows_url={tiny_local_dataset}", "stage=night_baseline",
-                                 f"train.storage_path={url}/runs", "name=refused", "tracking.enabled=false"])
-    with pytest.raises(DestinationError, match=f"cannot write to {url}/runs/refused"):
-        train(job)  # before Ray or any net starts
+    assert main(["train", f"data.windows_url={tiny_local_dataset}", "stage=night_baseline",
+                 f"train.storage_path={url}/runs", "name=refused", "tracking.enabled=false"]) == 2
+    assert _error_line(capsys) == f"dasp train: error: cannot write to {url}/runs/refused: {reason}"
+    assert ray.is_initialized() == ray_was_up
 
 
 @pytest.fixture

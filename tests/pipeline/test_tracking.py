@@ -138,7 +138,7 @@ def test_mlflow_server_down_mid_run_loses_no_point(tmp_path, monkeypatch, capsys
     and they all reach the server, once each, when it is back on the same port."""
     from tests.fixtures.services import start_mlflow_server, stop_mlflow_server
 
-    monkeypatch.setenv("MLFLOW_HTTP_REQUEST_MAX_RETRIES", "0")  # as train sets it (tracking.request_retries)
+    monkeypatch.setenv("MLFLOW_HTTP_REQUEST_MAX_RETRIES", "2")  # train's default (tracking.request_retries)
     url, proc = start_mlflow_server(tmp_path)
     port = int(url.rsplit(":", 1)[1])
     try:
@@ -170,6 +170,50 @@ def test_mlflow_server_down_mid_run_loses_no_point(tmp_path, monkeypatch, capsys
         assert run.data.tags["dasp.note"] == "logged while the server was down"
         assert run.info.status == "FINISHED"
     finally:
+        stop_mlflow_server(proc)
+
+
+@pytest.mark.slow  # a 60-step run across a server restart, about 100 s
+def test_training_goes_on_through_an_mlflow_outage(tiny_local_dataset, tmp_path):
+    """`dasp train` (in-process) loses its server after its first points and gets it back on
+    the same port: the run trains to its last step, exits 0, and every point arrives once."""
+    import os
+    import subprocess
+    import sys
+
+    from tests.fixtures.services import start_mlflow_server, stop_mlflow_server
+
+    url, proc = start_mlflow_server(tmp_path)
+    port = int(url.rsplit(":", 1)[1])
+    steps = 60
+    cmd = [sys.executable, "-m", "pipeline.cli", "train", "stage=night_baseline",
+           *tiny_run_overrides("outage-train", steps, tiny_local_dataset, url, tmp_path),
+           "train.eval_every=10", "train.log_every=2", "tracking.system_metrics=false", "tracking.log_model=false"]
+    job = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL,
+                           env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])})
+    try:
+        client = mlflow.MlflowClient(url)
+        deadline, before = time.monotonic() + 240, []
+        while not before and time.monotonic() < deadline and job.poll() is None:
+            experiment = client.get_experiment_by_name("outage-train")
+            runs = client.search_runs([experiment.experiment_id]) if experiment else []
+            before = client.get_metric_history(runs[0].info.run_id, "train/loss_self") if runs else []
+            time.sleep(0.2)
+        assert before and job.poll() is None, "the run never logged a point, or ended before the outage"
+        stop_mlflow_server(proc)
+        time.sleep(5)
+        url, proc = start_mlflow_server(tmp_path, port)
+        out, err = job.communicate(timeout=300)
+        assert job.returncode == 0, err[-3000:]
+        assert "is unreachable" in err and "is back" in out + err
+        run = client.get_run(runs[0].info.run_id)
+        history = sorted(m.step for m in client.get_metric_history(run.info.run_id, "train/loss_self"))
+        assert max(m.step for m in before) < steps
+        assert history == list(range(2, steps + 1, 2))
+        assert run.info.status == "FINISHED"
+    finally:
+        if job.poll() is None:
+            job.kill()
         stop_mlflow_server(proc)
 
 
