@@ -74,6 +74,11 @@ class TrainConfig(StrictModel):
     )
 
 
+# The validation metric every stage reports, keeps its best checkpoint on and Tune schedules
+# on (lower is better): abs_rel at the 60 m cap, as EvalResult.flat_metrics("val_") names it.
+VAL_METRIC = "val_abs_rel_60"
+
+
 class EvalConfig(StrictModel):
     """The RNW/STEPS evaluation protocol (docs/DESIGN.md)."""
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import tempfile
 
 from pipeline import tracking
 from pipeline.config import JobConfig
@@ -38,7 +37,3 @@ def evaluate_job(job: JobConfig, checkpoint: str, data_url: str, split: str = "t
                 logger.image(result.picture, "depth/test.png")
         result.run_id = logger.run_id
     return result
-
-
-def tmpdir() -> str:
-    return tempfile.mkdtemp(prefix="dasp-")

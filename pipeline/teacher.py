@@ -278,18 +278,25 @@ def run_teacher(cfg: TeacherConfig, ray_address: str | None = None, executor=Non
 def run_actors(cfg: TeacherConfig, todo: list[ShardInfo], teacher_hash: str, ray_address: str | None) -> list[dict]:
     import ray
 
-    runtime.start_ray(ray_address)
-    items = [{"name": s.name, "num_samples": s.num_samples, "source_sha256": s.sha256} for s in todo]
-    ds = ray.data.from_items(items, override_num_blocks=len(items))
-    ds = ds.map_batches(
-        PriorShardActor,
-        fn_constructor_kwargs={"cfg": cfg.model_dump(), "teacher_hash": teacher_hash},
-        batch_size=1,
-        concurrency=min(cfg.concurrency, len(items)),
-        num_gpus=cfg.num_gpus_per_actor or None,
-        num_cpus=cfg.num_cpus_per_actor,
-    )
-    return [{k: (v.item() if hasattr(v, "item") else v) for k, v in row.items()} for row in ds.take_all()]
+    started = runtime.start_ray(ray_address)
+    try:
+        items = [{"name": s.name, "num_samples": s.num_samples, "source_sha256": s.sha256} for s in todo]
+        ds = ray.data.from_items(items, override_num_blocks=len(items))
+        ds = ds.map_batches(
+            PriorShardActor,
+            fn_constructor_kwargs={"cfg": cfg.model_dump(), "teacher_hash": teacher_hash},
+            batch_size=1,
+            concurrency=min(cfg.concurrency, len(items)),
+            num_gpus=cfg.num_gpus_per_actor or None,
+            num_cpus=cfg.num_cpus_per_actor,
+        )
+        return [{k: (v.item() if hasattr(v, "item") else v) for k, v in row.items()} for row in ds.take_all()]
+    finally:
+        # A Ray this job started is shut down by it. Left to the interpreter's exit, a Ray Data
+        # actor outlived `dasp teacher` by over 30 s, burning CPU; with this shutdown one was
+        # still there 10 s after the exit, and gone a minute later (2026-12-18).
+        if started:
+            ray.shutdown()
 
 
 def run_in_process(cfg: TeacherConfig, todo: list[ShardInfo], teacher_hash: str, _address=None) -> list[dict]:

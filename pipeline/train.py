@@ -31,13 +31,12 @@ from dasp.schedule import make_discriminator_scheduler, make_scheduler
 from dasp.step import build_ema, build_models, build_optimizers, training_step, unwrap
 from pipeline import checkpoint as ckpt_io
 from pipeline import runtime, storage, tracking
-from pipeline.config import ConfigError, JobConfig, dump_yaml, flatten
+from pipeline.config import VAL_METRIC, ConfigError, JobConfig, dump_yaml, flatten
 from pipeline.evaluate import evaluate_depth_net
 from pipeline.session import LocalSession, RaySession, Session
 from pipeline.shards import manifest_sha256, prior_train_loader, read_manifest, train_loader
+from pipeline.shards.loaders import SEED_PRIME
 from pipeline.storage import register_s3_gopen
-
-VAL_METRIC = "val_abs_rel_60"
 
 
 def stage_settings(job: JobConfig) -> tuple[str, bool]:
@@ -190,8 +189,9 @@ def train_loop_per_worker(loop_config: dict) -> None:
         if rank == 0:
             print(f"[{job.stage}] resumed from step {start_step} on {world} worker(s) ({restored})", flush=True)
     # Each rank draws its own data and noise; the checkpoint restores rank 0's RNG exactly.
-    torch.manual_seed(job.seed * 1000 + rank + 7919 * start_step)
-    np.random.seed((job.seed * 1000 + rank + 7919 * start_step) % 2**32)
+    rank_seed = job.seed * 1000 + rank + SEED_PRIME * start_step
+    torch.manual_seed(rank_seed)
+    np.random.seed(rank_seed % 2**32)
 
     depth_net = session.prepare(depth_net)
     pose_net = session.prepare(pose_net)
@@ -206,7 +206,7 @@ def train_loop_per_worker(loop_config: dict) -> None:
     logger.skip_logged_steps("train/loss_self")  # after a restart, never log a step twice
 
     bs = per_worker_batch(job, world)
-    shuffle_seed = job.seed + 7919 * start_step
+    shuffle_seed = job.seed + SEED_PRIME * start_step
     windows = _infinite(lambda epoch: train_loader(
         job.data.windows_url, split=job.data.train_split, domain=domain, batch_size=bs,
         steps_per_epoch=per_epoch, reader_cfg=job.data.reader, seed=shuffle_seed + epoch,

@@ -15,6 +15,7 @@ from pydantic import Field, ValidationError, field_validator, model_validator
 
 from dasp.config import StrictModel
 from pipeline.config import (
+    VAL_METRIC,
     ConfigError,
     JobConfig,
     config_relative,
@@ -24,7 +25,6 @@ from pipeline.config import (
     load_yaml,
 )
 
-VAL_METRIC = "val_abs_rel_60"  # the scheduler's metric (lower is better); pipeline.train reports it
 BEST_METRIC = "best_" + VAL_METRIC  # min over a trial's evaluations so far; ranks the trials
 _JSON = "json:"  # prefix of a list/dict choice value, so that Optuna sees a plain string
 

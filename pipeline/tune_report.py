@@ -14,10 +14,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from pipeline import storage, tracking
-from pipeline.config import dump_yaml
+from pipeline.config import VAL_METRIC, dump_yaml
 from pipeline.tune_config import (
     BEST_METRIC,
-    VAL_METRIC,
     TuneConfig,
     best_job,
     decode_choice,

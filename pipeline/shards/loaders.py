@@ -64,6 +64,10 @@ from pipeline.shards.manifest import DatasetError, read_manifest, require_sample
 from pipeline.shards.reader_config import ReaderConfig
 from pipeline.shards.schema import ShardError, ShardInfo
 
+# The prime that separates seeds: a shuffle's per-epoch salt here, and in the trainer the
+# stride that gives a run restarted at step s seeds no earlier start drew.
+SEED_PRIME = 7919
+
 log = logging.getLogger(__name__)
 
 
@@ -214,7 +218,7 @@ def _seeded_shuffle(src, bufsize: int, seed: int, rank: int, state: _State):
     if bufsize <= 1:
         yield from src
         return
-    s = wds.utils.make_seed(seed, rank, _worker_id(), state.epoch, 7919)
+    s = wds.utils.make_seed(seed, rank, _worker_id(), state.epoch, SEED_PRIME)
     yield from wds.filters._shuffle(src, bufsize=bufsize, initial=max(1, bufsize // 4), seed=s)
 
 

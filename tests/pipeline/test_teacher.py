@@ -106,10 +106,29 @@ def test_wrong_architecture_checkpoint_fails_before_writing(day_windows, tmp_pat
     assert not os.path.exists(out)
 
 
-def test_killed_teacher_job_rerun_writes_only_the_missing_shards(random_teacher, tmp_path):
-    """`dasp teacher` SIGKILLed once its first prior shard is complete: no manifest is left,
-    and a re-run keeps every complete shard (same bytes, same mtime), writes the rest, and
-    only then the manifest."""
+def orphaned_ray_workers() -> set[int]:
+    """Pids of Ray worker processes whose parent is gone (init adopted them). Ray Data's actors
+    outlive a SIGKILLed driver and its raylet, burning CPU, so the test reaps those it caused."""
+    pids = set()
+    for entry in os.listdir("/proc"):
+        try:
+            with open(f"/proc/{entry}/cmdline", "rb") as f:
+                cmd = f.read()
+            with open(f"/proc/{entry}/stat") as f:
+                ppid = int(f.read().rsplit(")", 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
+            continue
+        if cmd.startswith(b"ray::") and ppid == 1:
+            pids.add(int(entry))
+    return pids
+
+
+@pytest.mark.parametrize("executor", ["local", pytest.param("ray", marks=pytest.mark.slow)])
+def test_killed_teacher_job_rerun_writes_only_the_missing_shards(random_teacher, tmp_path, executor):
+    """`dasp teacher` SIGKILLed once its first prior shard is complete, on either executor
+    (Ray Data, the default, and the per-shard loop): no manifest is left, and a re-run keeps
+    every complete shard (same bytes, same mtime), writes the rest with every source sample,
+    and only then the manifest."""
     import signal
     import subprocess
     import sys
@@ -125,13 +144,19 @@ def test_killed_teacher_job_rerun_writes_only_the_missing_shards(random_teacher,
     assert len(day) >= 8
     out = tmp_path / "priors"
     argv = [sys.executable, "-m", "pipeline.cli", "teacher", "--windows", str(windows), "--checkpoint",
-            random_teacher, "--out", str(out), "executor=local", "batch_size=3", "tracking.enabled=false"]
-    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL)
-    deadline = time.monotonic() + 120
+            random_teacher, "--out", str(out), f"executor={executor}", "batch_size=3", "tracking.enabled=false"]
+    # Its own process group, killed whole as a lost node is: Ray Data's actors die with it.
+    ray_workers_before = orphaned_ray_workers()
+    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL,
+                            start_new_session=True)
+    deadline = time.monotonic() + 180
     while time.monotonic() < deadline and proc.poll() is None and not list(out.glob("*.tar.info.json")):
         time.sleep(0.02)
-    proc.send_signal(signal.SIGKILL)
+    os.killpg(proc.pid, signal.SIGKILL)
     proc.wait(timeout=30)
+    orphans = orphaned_ray_workers() - ray_workers_before  # Ray puts its workers in sessions of their own
+    for pid in orphans:
+        os.kill(pid, signal.SIGKILL)
     assert proc.returncode == -signal.SIGKILL, proc.stderr.read().decode()[-2000:]
     assert not (out / "manifest.json").exists()  # a killed job never looks complete
     complete = {p.name.removesuffix(".info.json") for p in out.glob("*.tar.info.json")}
@@ -142,11 +167,14 @@ def test_killed_teacher_job_rerun_writes_only_the_missing_shards(random_teacher,
     (out / "train-day-000999.tar.info.json").write_text("{}")
 
     again = run_teacher(TeacherConfig(windows_url=str(windows), checkpoint=random_teacher, out_url=str(out),
-                                      executor="local", batch_size=3, tracking={"enabled": False}))
+                                      executor=executor, batch_size=3, tracking={"enabled": False}))
     assert again["shards_skipped"] == len(complete) and again["shards_written"] == len(day) - len(complete)
     assert {name: (out / name).stat().st_mtime_ns for name in complete} == kept
     priors = read_manifest(str(out))
     assert [s.name for s in priors.shards] == [s.name for s in day]
+    assert [s.num_samples for s in priors.shards] == [s.num_samples for s in day]
+    assert [sum(1 for _ in iter_tar_samples(storage.join(str(out), s.name))) for s in priors.shards] \
+        == [s.num_samples for s in day]  # the tars themselves, not only the manifest
     assert not [p.name for p in out.iterdir() if ".tmp-" in p.name]  # no half-written file left
     assert not list(out.glob("train-day-000999*"))  # the commit removed the orphan and its sidecar
     assert datetime.fromisoformat(priors.created).tzinfo is not None  # the one `created` format
