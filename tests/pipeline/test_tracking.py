@@ -130,7 +130,9 @@ def test_disabled_run_logs_nothing(mlflow_store, tmp_path):
         logger.text("t", "a.txt")
         logger.finish()
     assert logger.run_id is None
-    assert not list(tmp_path.iterdir())  # no store, no artifact folder: nothing was created
+    assert [p.name for p in tmp_path.iterdir()] == ["mlflow.db"]  # the empty store; no artifact folder
+    client = mlflow.MlflowClient(mlflow_store)
+    assert client.get_experiment_by_name("off") is None and client.search_runs(["0"]) == []
 
 
 def test_mlflow_server_down_mid_run_loses_no_point(tmp_path, monkeypatch, capsys):
