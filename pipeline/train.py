@@ -496,14 +496,14 @@ def _finalise(job: JobConfig, run_id: str | None, final) -> str | None:
     """Copy the final checkpoint next to the run, and log it (and the MLflow model)."""
     if final is None:
         return None
-    local_dir = Path(tempfile.mkdtemp(prefix="dasp-final-"))
     if isinstance(final, tuple):
         path, fs = final
         import pyarrow.fs as pafs
 
         if fs is None or isinstance(fs, pafs.LocalFileSystem):
             local_file = Path(path) / ckpt_io.FILENAME
-        else:
+        else:  # the caller gets a local file: the copy is theirs to keep or remove
+            local_dir = Path(tempfile.mkdtemp(prefix="dasp-final-"))
             pafs.copy_files(f"{path}/{ckpt_io.FILENAME}", str(local_dir / ckpt_io.FILENAME),
                             source_filesystem=fs, destination_filesystem=pafs.LocalFileSystem())
             local_file = local_dir / ckpt_io.FILENAME

@@ -6,7 +6,7 @@ import time
 
 import pytest
 
-from pipeline.shards import eval_loader, read_manifest
+from pipeline.shards import eval_loader, read_manifest, train_loader
 from pipeline.shards.schema import ShardError
 from tests.fixtures.s3 import FlakyProxy
 from tests.pipeline.conftest import tiny_synthetic_config
@@ -100,6 +100,35 @@ def test_long_outage_fails_naming_the_shard(s3_windows, s3_server, monkeypatch):
         assert time.monotonic() - t0 < 60
     finally:
         proxy.close()
+
+
+def _train_keys(url, steps=6):
+    loader = train_loader(url, split="train", domain="night", batch_size=2, steps_per_epoch=steps, seed=3,
+                          num_workers=0)
+    return [key for batch in loader for key in batch["key"]]
+
+
+def test_503_burst_mid_stream_loses_no_training_sample(s3_windows, s3_server, monkeypatch):
+    """The training reader through S3 throttling: every open connection drops mid-body, then
+    every request gets 503 Slow Down for 6 s. The epoch's samples are the ones a quiet store
+    gives, in the same order."""
+    expected = _train_keys(s3_windows)
+    assert len(expected) == 12
+    bucket, prefix = s3_windows.removeprefix("s3://").split("/", 1)
+    objs = s3_server.client().list_objects_v2(Bucket=bucket, Prefix=prefix)["Contents"]
+    night_bytes = sum(o["Size"] for o in objs if "/train-night-" in o["Key"])
+    proxy = FlakyProxy(s3_server.port, fail_after_bytes=night_bytes // 3, outage_s=6.0, refuse="503")
+    try:
+        monkeypatch.setenv("AWS_ENDPOINT_URL", proxy.endpoint_url)
+        monkeypatch.setenv("DASP_S3_MAX_ATTEMPTS", "1")  # botocore's own retries end inside the burst
+        monkeypatch.setenv("DASP_S3_CONNECT_TIMEOUT", "1")
+        monkeypatch.setenv("DASP_S3_STREAM_RETRY_S", "30")
+        with pytest.warns(UserWarning, match=r"read failed at byte \d+ .*retrying"):
+            keys = _train_keys(s3_windows)
+    finally:
+        proxy.close()
+    assert proxy.outages == 1 and proxy.refused >= 1  # the 503s were served, and ridden out
+    assert keys == expected
 
 
 def test_proxy_keeps_an_idle_connection(s3_server):
