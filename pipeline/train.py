@@ -12,7 +12,6 @@ checkpoint if any, streams shards, steps, logs, evaluates and checkpoints.
 from __future__ import annotations
 
 import contextlib
-import json
 import os
 import signal
 import tempfile
@@ -24,7 +23,7 @@ import numpy as np
 import torch
 
 from dasp.augment import augment_windows, flip_priors
-from dasp.config import MethodConfig, monodepth2_loss
+from dasp.config import MethodConfig
 from dasp.game import Game
 from dasp.losses import SelfSupervisedLoss
 from dasp.schedule import make_discriminator_scheduler, make_scheduler
@@ -33,66 +32,18 @@ from pipeline import checkpoint as ckpt_io
 from pipeline import runtime, storage, tracking
 from pipeline.config import VAL_METRIC, ConfigError, JobConfig, dump_yaml, flatten
 from pipeline.evaluate import evaluate_depth_net
+from pipeline.final_checkpoint import finalise
 from pipeline.session import LocalSession, RaySession, Session
-from pipeline.shards import manifest_sha256, prior_train_loader, read_manifest, train_loader
+from pipeline.shards import manifest_sha256, prior_train_loader, train_loader
 from pipeline.shards.loaders import SEED_PRIME
+from pipeline.stages import (
+    method_for_stage,
+    per_worker_batch,
+    stage_settings,
+    steps_per_epoch,
+    total_steps,
+)
 from pipeline.storage import register_s3_gopen
-
-
-def stage_settings(job: JobConfig) -> tuple[str, bool]:
-    """(training domain, adversarial branch on) for the job's stage."""
-    if job.stage == "day":
-        return "day", False
-    if job.stage == "night_baseline":
-        return "night", False
-    if not job.data.prior_url:
-        raise ValueError("stage dasp needs data.prior_url (run the teacher job first)")
-    return "night", True
-
-
-def method_for_stage(job: JobConfig) -> MethodConfig:
-    """The method a stage trains: the discriminator on for ``dasp`` only; the stages without it
-    (the day teacher, "another Monodepth2", and the "Monodepth2" night row) get Monodepth2's own
-    L_self unless ``method.loss.baseline_loss`` is ``dasp``."""
-    _, adversarial = stage_settings(job)
-    method = job.method.model_copy(deep=True)
-    method.discriminator.enabled = adversarial
-    if not adversarial and method.loss.baseline_loss == "monodepth2":
-        method.loss = monodepth2_loss(method.loss)
-    return method
-
-
-def per_worker_batch(job: JobConfig, world_size: int) -> int:
-    """``optim.batch_size`` is the global batch; each of ``world_size`` workers takes its share."""
-    bs, world = job.method.optim.batch_size, max(1, world_size)
-    if bs % world:
-        raise ValueError(
-            f"method.optim.batch_size={bs} (the global batch) must be divisible by "
-            f"train.num_workers={world}"
-        )
-    return bs // world
-
-
-def steps_per_epoch(job: JobConfig, world_size: int) -> int:
-    if job.train.steps_per_epoch:
-        return job.train.steps_per_epoch
-
-    domain, _ = stage_settings(job)
-    manifest = read_manifest(job.data.windows_url)
-    count = sum(
-        s.num_samples for s in manifest.shards if s.split == job.data.train_split and s.domain == domain
-    )
-    if count == 0:
-        raise ValueError(
-            f"{job.data.windows_url} has no {job.data.train_split}/{domain} windows for stage {job.stage}"
-        )
-    per_worker_batch(job, world_size)
-    return max(1, count // job.method.optim.batch_size)
-
-
-def total_steps(job: JobConfig, per_epoch: int) -> int:
-    return job.train.max_steps or job.method.optim.epochs * per_epoch
-
 
 # ---------------------------------------------------------------------------------------------
 # The loop that runs on every rank.
@@ -444,7 +395,7 @@ def train(job: JobConfig, ray_address: str | None = None, parent_run_id: str | N
             worker_started = metrics.pop(WORKER_STARTED, None)
         startup = max(0.0, worker_started - ray_started) if worker_started and job.train.num_workers else 0.0
         logger.note(describe(job, steps, metrics))
-    local_ckpt = _finalise(job, run_id, final_dir)
+    local_ckpt = finalise(job, run_id, final_dir)
     best_ckpt = ckpt_io.fetch(best_url) if storage.exists(best_url) else None
     return TrainResult(local_ckpt, run_id, metrics, run_dir, startup, best_ckpt)
 
@@ -459,7 +410,8 @@ def _fault_marker(job: JobConfig, run_dir: str) -> str | None:
 def _run_in_process(job: JobConfig, loop_config: dict, run_dir: str, session: Session | None = None):
     session = session or LocalSession(run_dir, keep=job.train.num_checkpoints_kept)
     train_loop_per_worker({**loop_config, "_session": session})
-    return session.latest_checkpoint(), session.last_metrics
+    latest = session.latest_checkpoint()
+    return ((latest, None) if latest else None), session.last_metrics
 
 
 def _run_on_ray(job: JobConfig, loop_config: dict, ray_address: str | None, callbacks=None):
@@ -489,71 +441,4 @@ def _run_on_ray(job: JobConfig, loop_config: dict, ray_address: str | None, call
     if result.error:
         raise result.error
     final = result.checkpoint
-    return (final.path if final else None, final.filesystem if final else None), dict(result.metrics or {})
-
-
-def _finalise(job: JobConfig, run_id: str | None, final) -> str | None:
-    """Copy the final checkpoint next to the run, and log it (and the MLflow model)."""
-    if final is None:
-        return None
-    if isinstance(final, tuple):
-        path, fs = final
-        import pyarrow.fs as pafs
-
-        if fs is None or isinstance(fs, pafs.LocalFileSystem):
-            local_file = Path(path) / ckpt_io.FILENAME
-        else:  # the caller gets a local file: the copy is theirs to keep or remove
-            local_dir = Path(tempfile.mkdtemp(prefix="dasp-final-"))
-            pafs.copy_files(f"{path}/{ckpt_io.FILENAME}", str(local_dir / ckpt_io.FILENAME),
-                            source_filesystem=fs, destination_filesystem=pafs.LocalFileSystem())
-            local_file = local_dir / ckpt_io.FILENAME
-    else:
-        local_file = Path(final) / ckpt_io.FILENAME
-    if run_id and job.tracking.enabled:
-        logger = tracking.RunLogger(job.tracking.tracking_uri, run_id)
-        if job.tracking.log_checkpoints:
-            logger.artifact(str(local_file), "checkpoints/final")
-        state = ckpt_io.load(local_file)
-        summary = {"step": state["step"], "best_" + VAL_METRIC: state["extra"].get("best")}
-        logger.text(json.dumps(summary, indent=2), "checkpoints/final/summary.json")
-        if job.tracking.log_model:
-            _log_mlflow_model(job, run_id, state)
-    return str(local_file)
-
-
-# What MLflow 3.18's requirement inference finds for the logged depth model (a pt2 graph),
-# listed so that logging skips that inference: it loads the model in a subprocess, 9.4-10.5 s
-# per model against 1.2-1.3 s with the list (64x96, this 2-core CPU, 2026-12-15).
-MODEL_REQUIREMENTS = ("mlflow", "cloudpickle", "numpy", "pandas", "torch", "tqdm")
-
-
-def model_requirements() -> list[str]:
-    """MODEL_REQUIREMENTS pinned to the versions installed here (local labels such as +cu dropped)."""
-    from importlib.metadata import version
-
-    return [f"{name}=={version(name).split('+')[0]}" for name in MODEL_REQUIREMENTS]
-
-
-def _log_mlflow_model(job: JobConfig, run_id: str, state: dict) -> None:
-    import mlflow
-    import torch
-    from mlflow.models import infer_signature
-
-    from dasp.inference import DepthPredictor
-
-    method = MethodConfig.model_validate(state["method_config"])
-    predictor = DepthPredictor.from_state(state, device="cpu")
-    example = np.random.default_rng(0).random(
-        (1, 3, method.model.height, method.model.width), dtype=np.float32)
-    with torch.no_grad():
-        output = predictor.as_module()(torch.from_numpy(example)).numpy()
-    # The depth net alone (no optimiser, pose net or D), for DepthPredictor.load: what a
-    # models:/ URI resolves to wherever a checkpoint is accepted (pipeline.checkpoint.fetch).
-    mlflow.set_tracking_uri(job.tracking.tracking_uri)
-    with tempfile.TemporaryDirectory(prefix="dasp-model-") as tmp, mlflow.start_run(run_id=run_id):
-        slim = Path(tmp) / ckpt_io.FILENAME
-        torch.save({k: state[k] for k in ("format", "step", "stage", "method_config", "depth_net")}, slim)
-        mlflow.pytorch.log_model(predictor.as_module(), name="model", input_example=example,
-                                 signature=infer_signature(example, output), extra_files=[str(slim)],
-                                 registered_model_name=job.tracking.registered_model,
-                                 pip_requirements=model_requirements())
+    return ((final.path, final.filesystem) if final else None), dict(result.metrics or {})

@@ -19,7 +19,8 @@ from pathlib import Path
 from pipeline import runtime, tracking
 from pipeline.config import VAL_METRIC, ConfigError, JobConfig, dump_yaml
 from pipeline.session import TuneSession
-from pipeline.train import steps_per_epoch, total_steps, train
+from pipeline.stages import steps_per_epoch, total_steps
+from pipeline.train import train
 from pipeline.tune_config import TuneConfig, check_against_job, trial_job
 from pipeline.tune_report import TuneOutcome, summarise
 

@@ -324,7 +324,7 @@ def base_job(cfg: TuneConfig) -> JobConfig:
 
 def check_against_job(cfg: TuneConfig, source: str = "the search") -> JobConfig:
     """The base job, after checking that every bound of the space gives a valid job."""
-    from pipeline.train import stage_settings
+    from pipeline.stages import stage_settings
 
     job = base_job(cfg)
     try:

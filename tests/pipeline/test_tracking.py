@@ -88,7 +88,7 @@ def test_registered_model_has_a_signature_and_loads_by_models_uri(tiny_local_dat
     info = mlflow.models.get_model_info(f"models:/dasp-test/{version['version']}")
     assert info.signature is not None and tuple(info.signature.inputs.to_dict()[0]["tensor-spec"]["shape"]) == (-1, 3, 64, 96)
     assert tuple(info.signature.outputs.to_dict()[0]["tensor-spec"]["shape"]) == (-1, 1, 64, 96)
-    from pipeline.train import model_requirements
+    from pipeline.final_checkpoint import model_requirements
 
     requirements = mlflow.pyfunc.get_model_dependencies(f"models:/dasp-test/{version['version']}")
     assert Path(requirements).read_text().split() == model_requirements()  # listed, not inferred

@@ -180,7 +180,7 @@ def test_config_errors_name_the_field_before_ray_starts():
 
 
 def test_batch_size_is_global_and_split_across_workers():
-    from pipeline.train import per_worker_batch
+    from pipeline.stages import per_worker_batch
 
     job = load_job_config(None, ["method.optim.batch_size=8", "train.num_workers=4"])
     assert per_worker_batch(job, 4) == 2 and per_worker_batch(job, 1) == 8
@@ -189,7 +189,7 @@ def test_batch_size_is_global_and_split_across_workers():
 
 
 def test_teacher_and_baseline_train_monodepth2_loss_unless_asked_otherwise():
-    from pipeline.train import method_for_stage
+    from pipeline.stages import method_for_stage
 
     for stage in ("day", "night_baseline"):
         method = method_for_stage(load_job_config(None, [f"stage={stage}"]))
