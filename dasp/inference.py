@@ -12,9 +12,9 @@ import torch.nn.functional as F
 
 from dasp.config import MethodConfig
 from dasp.geometry import disp_to_depth
-from dasp.monodepth2 import check_state_dict, load_monodepth2
+from dasp.monodepth2 import load_monodepth2
 from dasp.nets.depth_net import DepthNet
-from dasp.torch_file import CheckpointError, load_torch_file
+from dasp.torch_file import CheckpointError, check_state_dict, load_torch_file
 
 CHECKPOINT_FORMAT = "dasp-checkpoint-v1"
 

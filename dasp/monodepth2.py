@@ -17,38 +17,11 @@ from dasp.nets.depth_decoder import DepthDecoder
 from dasp.nets.depth_net import DepthNet, PoseNet
 from dasp.nets.encoder import ResnetEncoder
 from dasp.nets.pose_decoder import PoseDecoder
-from dasp.torch_file import CheckpointError, load_torch_file
+from dasp.torch_file import CheckpointError, check_state_dict, load_torch_file
 
 FILES = ("encoder.pth", "depth.pth", "pose_encoder.pth", "pose.pth")
 # Entries of encoder.pth that are not tensors of the encoder.
 ENCODER_EXTRAS = ("height", "width", "use_stereo")
-
-
-def check_state_dict(module: nn.Module, state_dict: dict, source_name: str) -> None:
-    """Raise CheckpointError listing the missing, unexpected and wrong-shape keys of ``state_dict``.
-
-    A missing BatchNorm ``num_batches_tracked`` is accepted: files saved before that buffer
-    existed lack it, and ``load_state_dict`` fills it in.
-    """
-    expected = module.state_dict()
-    missing = [k for k in expected if k not in state_dict and not k.endswith("num_batches_tracked")]
-    unexpected = [k for k in state_dict if k not in expected]
-    wrong_shape = [
-        f"{k}: file {tuple(v.shape)} vs model {tuple(expected[k].shape)}"
-        for k, v in state_dict.items()
-        if k in expected and torch.is_tensor(v) and v.shape != expected[k].shape
-    ]
-    if missing or unexpected or wrong_shape:
-        parts = []
-        if missing:
-            parts.append(f"missing keys {missing}")
-        if unexpected:
-            parts.append(f"unexpected keys {unexpected}")
-        if wrong_shape:
-            parts.append(f"wrong shapes {wrong_shape}")
-        raise CheckpointError(
-            f"{source_name} does not match {type(module).__name__}: " + "; ".join(parts)
-        )
 
 
 def _load_file(folder: str, name: str) -> dict:

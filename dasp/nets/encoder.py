@@ -10,7 +10,7 @@ import torch
 import torch.nn as nn
 from torchvision import models
 
-from dasp.torch_file import load_torch_file
+from dasp.torch_file import check_state_dict, load_torch_file
 
 _RESNETS = {18: models.resnet18, 50: models.resnet50}
 _SETTING = "method.model.imagenet_weights"
@@ -96,8 +96,6 @@ class ResnetEncoder(nn.Module):
         if n > 1:
             state = dict(state)
             state["conv1.weight"] = torch.cat([state["conv1.weight"]] * n, 1) / n
-        from dasp.monodepth2 import check_state_dict
-
         check_state_dict(self.encoder, state, weights_path)
         self.encoder.load_state_dict(state)
 

@@ -10,8 +10,8 @@ import pytest
 import torch
 from torchvision import models
 
-from dasp.monodepth2 import check_state_dict, load_monodepth2, save_monodepth2
-from dasp.torch_file import CheckpointError
+from dasp.monodepth2 import load_monodepth2, save_monodepth2
+from dasp.torch_file import CheckpointError, check_state_dict
 
 H, W = 64, 96
 ENC = [64, 64, 128, 256, 512]  # ResNet-18 num_ch_enc
