@@ -5,8 +5,11 @@
 - ``night_baseline``: L_self on night windows only (the paper's "Monodepth2" row).
 
 Read top to bottom: ``train`` (driver) builds a ``TorchTrainer`` that runs
-``train_loop_per_worker`` on every rank; the loop builds the nets, restores the latest
-checkpoint if any, streams shards, steps, logs, evaluates and checkpoints.
+``train_loop_per_worker`` on every rank, which is ``run_loop`` on Ray Train's session (an
+in-process run calls ``run_loop`` on a local one); the loop builds the nets, restores the
+latest checkpoint if any, streams shards, steps, logs, evaluates and checkpoints. The stage
+policy is in :mod:`pipeline.stages`, the final checkpoint's logging in
+:mod:`pipeline.final_checkpoint`.
 """
 
 from __future__ import annotations
@@ -105,9 +108,13 @@ WORKER_STARTED = "worker_started_unix"
 
 
 def train_loop_per_worker(loop_config: dict) -> None:
-    """Entry point of every Ray Train worker (and of the in-process run)."""
+    """Entry point of every Ray Train worker: :func:`run_loop` on Ray Train's session."""
+    run_loop(loop_config, RaySession())
+
+
+def run_loop(loop_config: dict, session: Session) -> None:
+    """The loop of one rank (or of the in-process run), reporting through ``session``."""
     started_at = time.time()  # wall clock, to compare with the driver's: see train()
-    session: Session = loop_config.get("_session") or RaySession()
     job = JobConfig.model_validate(loop_config["job"])
     run_id = loop_config.get("run_id")
     torch.set_num_threads(job.train.torch_threads)
@@ -409,7 +416,7 @@ def _fault_marker(job: JobConfig, run_dir: str) -> str | None:
 
 def _run_in_process(job: JobConfig, loop_config: dict, run_dir: str, session: Session | None = None):
     session = session or LocalSession(run_dir, keep=job.train.num_checkpoints_kept)
-    train_loop_per_worker({**loop_config, "_session": session})
+    run_loop(loop_config, session)
     latest = session.latest_checkpoint()
     return ((latest, None) if latest else None), session.last_metrics
 
