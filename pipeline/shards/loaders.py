@@ -388,9 +388,10 @@ def train_loader(
     """Endless, resampled, shuffled window batches; exactly ``steps_per_epoch`` per epoch
     on every rank (see the module docstring for rank discovery)."""
     cfg = reader_cfg or ReaderConfig()
-    return _train_loader(dataset_url, "windows", split, domain, functools.partial(decode_window, cfg=cfg),
-                         collate_windows, _identity, batch_size, steps_per_epoch, cfg, seed, num_workers,
-                         rank, world_size)
+    return _train_loader(dataset_url, kind="windows", split=split, domain=domain,
+                         decode=functools.partial(decode_window, cfg=cfg), collate=collate_windows,
+                         output=_identity, batch_size=batch_size, steps_per_epoch=steps_per_epoch, cfg=cfg,
+                         seed=seed, num_workers=num_workers, rank=rank, world_size=world_size)
 
 
 def prior_train_loader(
@@ -409,14 +410,20 @@ def prior_train_loader(
     """Endless batches of teacher priors, ``B x T x 1 x H x W`` float32 (T = num_frames,
     a centred sub-window of the stored frames; None = all stored frames)."""
     cfg = reader_cfg or ReaderConfig()
-    return _train_loader(prior_url, "priors", split, domain,
-                         functools.partial(decode_prior, cfg=cfg, num_frames=num_frames), collate_priors,
-                         _prior_output, batch_size, steps_per_epoch, cfg, seed, num_workers, rank, world_size)
+    return _train_loader(prior_url, kind="priors", split=split, domain=domain,
+                         decode=functools.partial(decode_prior, cfg=cfg, num_frames=num_frames),
+                         collate=collate_priors, output=_prior_output, batch_size=batch_size,
+                         steps_per_epoch=steps_per_epoch, cfg=cfg, seed=seed, num_workers=num_workers,
+                         rank=rank, world_size=world_size)
 
 
-def _train_loader(dataset_url, kind, split, domain, decode, collate, output, batch_size, steps_per_epoch,
-                  cfg, seed, num_workers, rank, world_size) -> TrainLoader:
-    """The endless, rank-balanced loader shared by windows and priors."""
+def _train_loader(dataset_url: str, *, kind: str, split: Optional[str], domain: Optional[str],
+                  decode: Callable, collate: Callable, output: Callable, batch_size: int, steps_per_epoch: int,
+                  cfg: ReaderConfig, seed: int, num_workers: Optional[int], rank: Optional[int],
+                  world_size: Optional[int]) -> TrainLoader:
+    """The endless, rank-balanced loader shared by windows and priors: ``kind`` is the
+    manifest kind it reads, ``decode``/``collate`` turn samples into a batch, ``output`` picks
+    what the loader yields of it."""
     if batch_size < 1 or steps_per_epoch < 1:
         raise ValueError("batch_size and steps_per_epoch must be >= 1")
     storage.register_s3_gopen()
