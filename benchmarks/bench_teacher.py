@@ -58,7 +58,8 @@ def main() -> None:
     from pipeline import checkpoint as ckpt_io
     from pipeline.config import JobConfig
     from pipeline.sources.synthetic import SyntheticConfig, generate_dataset
-    from pipeline.teacher import TeacherConfig, run_teacher
+    from pipeline.teacher import run_teacher
+    from pipeline.teacher_config import TeacherConfig
 
     root = Path(tempfile.mkdtemp(prefix="bench-teacher-"))
     windows = str(root / "synthetic")

@@ -37,7 +37,8 @@ def _priors(root: Path, windows: str) -> str:
     from dasp.step import build_models
     from pipeline import checkpoint as ckpt_io
     from pipeline.config import JobConfig
-    from pipeline.teacher import TeacherConfig, run_teacher
+    from pipeline.teacher import run_teacher
+    from pipeline.teacher_config import TeacherConfig
 
     job = JobConfig.model_validate({"stage": "day", "method": {"model": {"height": H, "width": W}}})
     torch.manual_seed(0)

@@ -15,7 +15,8 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from pipeline.teacher import load_teacher_config, run_teacher
+    from pipeline.teacher import run_teacher
+    from pipeline.teacher_config import load_teacher_config
 
     extra = {k: getattr(args, k) for k in ("windows_url", "checkpoint", "out_url") if getattr(args, k)}
     cfg = load_teacher_config(args.config, args.overrides, extra=extra)

@@ -10,7 +10,8 @@ import torch
 
 from pipeline import storage
 from pipeline.shards import ReaderConfig, decode_window, iter_tar_samples, read_manifest
-from pipeline.teacher import TeacherConfig, load_teacher, run_teacher, teacher_sha256
+from pipeline.teacher import load_teacher, run_teacher, teacher_sha256
+from pipeline.teacher_config import TeacherConfig
 from tests.pipeline.conftest import tiny_synthetic_config
 
 pytestmark = pytest.mark.timeout(600)

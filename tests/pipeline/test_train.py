@@ -22,7 +22,8 @@ pytestmark = pytest.mark.timeout(900)
 def s3_data(s3_server, ray_local, random_teacher):
     """Tiny windows and their priors (teacher job on Ray Data), both on moto S3."""
     from pipeline.sources.synthetic import generate_dataset
-    from pipeline.teacher import TeacherConfig, run_teacher
+    from pipeline.teacher import run_teacher
+    from pipeline.teacher_config import TeacherConfig
 
     bucket = "train-tests"
     s3_server.client().create_bucket(Bucket=bucket)
