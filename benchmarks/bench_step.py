@@ -95,13 +95,8 @@ class Step:
 
 
 def median_step_s(step: Step, repeats: int) -> float:
-    step()  # warm-up: allocator, oneDNN primitives, compilation
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        step()
-        times.append(time.perf_counter() - t0)
-    return common.median(times)
+    """After one untimed step: the allocator, oneDNN's primitives, compilation."""
+    return common.median_seconds(step, repeats)
 
 
 def step_flops(step: Step) -> int:
@@ -162,13 +157,7 @@ def peak_gflops(threads: int, height: int, width: int, repeats: int) -> dict:
     x = torch.rand(GLOBAL_BATCH, 64, height // 2, width // 2)
 
     def rate(fn, flops):
-        fn()
-        times = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            fn()
-            times.append(time.perf_counter() - t0)
-        return flops / common.median(times) / 1e9
+        return flops / common.median_seconds(fn, repeats) / 1e9
 
     with torch.no_grad():
         conv_flops = 2 * x.shape[0] * 64 * x.shape[2] * x.shape[3] * 64 * 9
