@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from benchmarks.common import proc_stat
 from pipeline import storage
 from pipeline.shards import ReaderConfig, decode_window, iter_tar_samples, read_manifest
 from pipeline.teacher import load_teacher, run_teacher, teacher_sha256
@@ -112,12 +113,13 @@ def orphaned_ray_workers() -> set[int]:
     outlive a SIGKILLed driver and its raylet, burning CPU, so the test reaps those it caused."""
     pids = set()
     for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
         try:
             with open(f"/proc/{entry}/cmdline", "rb") as f:
                 cmd = f.read()
-            with open(f"/proc/{entry}/stat") as f:
-                ppid = int(f.read().rsplit(")", 1)[1].split()[1])
-        except (OSError, ValueError, IndexError):
+            ppid = int(proc_stat(int(entry))[1])
+        except OSError:  # the process ended meanwhile
             continue
         if cmd.startswith(b"ray::") and ppid == 1:
             pids.add(int(entry))
