@@ -6,6 +6,10 @@ STAMP  := $(VENV)/.installed
 # Headless Chromium for the MLflow UI test (tests/pipeline/test_mlflow_server.py), from Debian.
 CHROMIUM_STAMP := $(VENV)/.chromium
 APT := DEBIAN_FRONTEND=noninteractive timeout 300 apt-get
+# pytest-xdist workers for `make test` / `make test-fast`: one runs every Ray test (the group
+# tests/conftest.py forms), the other the rest; 0 runs everything in one process.
+TEST_WORKERS ?= 2
+PYTEST := $(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup
 
 .PHONY: demo test test-fast lint bench clean-demo
 
@@ -37,10 +41,10 @@ demo: $(STAMP)
 	$(VENV)/bin/dasp quickstart
 
 test: $(STAMP) $(CHROMIUM_STAMP)
-	$(PY) -m pytest -q
+	$(PYTEST)
 
 test-fast: $(STAMP)
-	$(PY) -m pytest -q -m "not slow"
+	$(PYTEST) -m "not slow"
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check dasp pipeline jobs tests benchmarks

@@ -11,7 +11,7 @@ import mlflow
 import pytest
 import torch
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
+pytestmark = [pytest.mark.ray, pytest.mark.timeout(900)]  # DASP on 2 Ray workers
 
 
 def test_quickstart_tiny_end_to_end(tmp_path):

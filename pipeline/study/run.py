@@ -9,7 +9,8 @@
    ablation switches, ``T``, stage ``night_baseline``), trained for the same step budget, then
    evaluated on the night *test* split. A row of ``kind: teacher`` evaluates the day teacher on
    night instead (it is trained once, so it has one "seed"). Validation metrics are logged
-   during training; nothing is selected on the test split (the tables report the final step).
+   during training; nothing is selected on the test split (the tables report each run's best
+   checkpoint on validation, the final one beside it).
    A row x seed is finished when its result JSON exists (written atomically after the
    evaluation) with the same config fingerprint; a re-run reuses it (``--rerun`` redoes all).
 3. **Report** in the output folder: ``tables.md`` / ``tables.json`` (Tables I, II and III,

@@ -54,6 +54,7 @@ def bucket_keys(s3_server, prefix: str) -> list[str]:
     return [o["Key"] for page in pages for o in page.get("Contents", [])]
 
 
+@pytest.mark.ray  # `dasp tune` starts a local Ray
 def test_a_train_run_and_a_search_log_through_auth_into_postgres_and_the_bucket(
         mlflow_auth_server, s3_server, tiny_local_dataset, tmp_path, monkeypatch):
     server = mlflow_auth_server

@@ -19,7 +19,7 @@ import pytest
 from pipeline import checkpoint as ckpt_io
 from tests.fixtures.services import free_port
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
+pytestmark = [pytest.mark.ray, pytest.mark.timeout(600)]
 
 RAY = str(Path(sys.executable).with_name("ray"))
 

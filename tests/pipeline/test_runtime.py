@@ -32,7 +32,7 @@ def test_worker_env_carries_endpoints_and_never_a_secret(monkeypatch):
 
 
 @pytest.mark.timeout(240)
-@pytest.mark.slow  # starts a Ray and a TorchTrainer in a subprocess
+@pytest.mark.ray  # starts a Ray and a TorchTrainer in a subprocess
 def test_a_train_worker_prints_once_and_gets_its_secret_from_the_node_not_ray(tmp_path, s3_bucket):
     """A fresh Ray started by start_ray; a 1-worker TorchTrainer reads from S3 and prints a marker.
     Ray 2.61's print patch printed it twice (without WORKER_ENV_DEFAULTS this test sees 2). The

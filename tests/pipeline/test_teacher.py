@@ -126,7 +126,7 @@ def orphaned_ray_workers() -> set[int]:
     return pids
 
 
-@pytest.mark.parametrize("executor", ["local", pytest.param("ray", marks=pytest.mark.slow)])
+@pytest.mark.parametrize("executor", ["local", pytest.param("ray", marks=pytest.mark.ray)])
 def test_killed_teacher_job_rerun_writes_only_the_missing_shards(random_teacher, tmp_path, executor):
     """`dasp teacher` SIGKILLed once its first prior shard is complete, on either executor
     (Ray Data, the default, and the per-shard loop): no manifest is left, and a re-run keeps
