@@ -20,10 +20,21 @@ def redact_text(text: str) -> str:
     MLFLOW_TRACKING_PASSWORD, ...) wherever it appears. Everything that leaves for MLflow
     (params, tags, the note, dataset sources, texts) or a log line passes through here."""
     text = URL_CREDENTIALS.sub("://" + REDACTED + "@", str(text))
-    for name, value in os.environ.items():
-        if SECRET_PATTERN.search(name) and len(value) >= 6 and value in text:
+    for value in secret_values():
+        if value in text:
             text = text.replace(value, REDACTED)
     return text
+
+
+def secret_values() -> list[str]:
+    """The values (6 characters or more) of the environment variables named like credentials.
+
+    The names are copied at once (``os.environ``'s iterator lists its keys atomically) and each
+    value is read with ``get``: other threads change the environment meanwhile (MLflow's
+    telemetry sets and removes ``_MLFLOW_TELEMETRY_SESSION_ID``), and ``os.environ.items()``
+    then raised KeyError, which killed a demo's DASP run at its first checkpoint (2026-12-22)."""
+    values = (os.environ.get(name) for name in list(os.environ) if SECRET_PATTERN.search(name))
+    return [value for value in values if value is not None and len(value) >= 6]
 
 
 def quiet_credential_urls(tracking_uri: str) -> None:

@@ -3,6 +3,8 @@ as inputs and system metrics, checked through a real `mlflow server`'s REST API.
 
 import contextlib
 import json
+import os
+import threading
 import time
 import urllib.request
 from pathlib import Path
@@ -26,6 +28,28 @@ def _rest(server: str, path: str) -> dict:
 def test_redact_hides_credentials_in_keys_and_urls():
     out = redact.redact({"aws_secret_access_key": "x", "url": "s3://user:pw@host/b", "lr": 1e-4})
     assert out == {"aws_secret_access_key": "***", "url": "s3://***@host/b", "lr": 1e-4}
+
+
+def test_redact_text_survives_another_thread_changing_the_environment(monkeypatch):
+    """MLflow's telemetry thread sets and removes a variable while texts are redacted: on
+    os.environ.items() that raised KeyError about 60 times in these 20000 calls."""
+    monkeypatch.setenv("DASP_TEST_TOKEN", "tok-123456")
+    stop = threading.Event()
+
+    def churn():
+        while not stop.is_set():
+            os.environ["_DASP_CHURN"] = os.environ["DASP_CHURN_PASSWORD"] = "pw-654321"
+            os.environ.pop("_DASP_CHURN", None)
+            os.environ.pop("DASP_CHURN_PASSWORD", None)
+
+    thread = threading.Thread(target=churn, daemon=True)
+    thread.start()
+    try:
+        outs = {redact.redact_text("key tok-123456 in a line") for _ in range(20000)}
+    finally:
+        stop.set()
+        thread.join()
+    assert outs == {"key *** in a line"}
 
 
 def test_source_tags_name_the_entry_point_and_commit(monkeypatch):
