@@ -10,9 +10,6 @@
 #   dasp study --config benchmarks/studies/small_beta1d.yaml
 name: small
 description: >-
-  Lever screen round 2: D's Adam beta1 0.5 on #1, #5, #8 and T=1, beside small.yaml's rows at
-  beta1 0.9, on small.yaml's day teacher.
-description: >-
   Lever screen round 2: D's Adam beta1 0.5 on #1, #5, #8 and T=1, beside #8 at beta1 0.9, the
   night-only baseline and the two controls, on one day teacher.
 base: ../../jobs/configs/demo.yaml
