@@ -17,7 +17,7 @@ import psutil
 import pytest
 
 from pipeline import checkpoint as ckpt_io
-from tests.fixtures.services import free_port
+from tests.fixtures.s3 import free_port
 
 pytestmark = [pytest.mark.ray, pytest.mark.timeout(600)]
 
