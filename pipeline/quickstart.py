@@ -59,6 +59,7 @@ class _Run:
 
     qs: QuickstartConfig
     root: Path
+    started: float = field(default_factory=time.perf_counter)  # wall clock of the whole run starts here
     timings: dict[str, float] = field(default_factory=dict)
     ray_startup: dict[str, float] = field(default_factory=dict)  # of each stage run on Ray: start-up before its work
 
@@ -163,11 +164,13 @@ def _report(run: _Run, rows: dict, final_rows: dict) -> None:
     print("\n" + summary_table(rows))
     print("DASP and the baseline are their best checkpoints on validation; their final ones on the test split: "
           + ", ".join(f"{label} {ratio_at_60(row):.2f}x" for label, row in final_rows.items()))
+    total = time.perf_counter() - run.started
     results.write_text(json.dumps(
         {"rows": rows, "final_rows": final_rows, "reported_checkpoint": "best on validation (abs_rel@60)",
-         "timings_s": timings, "ray_startup_s": ray_startup}, indent=2))
+         "timings_s": timings, "ray_startup_s": ray_startup, "total_s": total}, indent=2))
     print("\nstage times: " + ", ".join(f"{k} {v:.0f}s" for k, v in timings.items()))
-    print(ray_startup_line(ray_startup, sum(timings.values())))
+    print(f"total: {total:.0f}s ({total / 60:.1f} min)")
+    print(ray_startup_line(ray_startup, total))
     print(f"results: {results}")
     print("browse the runs, metrics, depth pictures and checkpoints:\n  " + tracking.mlflow_ui_hint(run.tracking_uri))
 

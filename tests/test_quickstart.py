@@ -42,6 +42,8 @@ def test_quickstart_tiny_end_to_end(tmp_path):
     assert "their final ones on the test split: DASP " in out.stdout
     startup = results["ray_startup_s"]  # DASP trains on 2 Ray workers: a start-up, shorter than the stage
     assert 0 < startup["dasp"] < results["timings_s"]["dasp"]
+    assert results["total_s"] >= sum(results["timings_s"].values())  # the whole run, stages included
+    assert f"total: {results['total_s']:.0f}s" in out.stdout
     assert "Ray start-up: " in out.stdout and f"dasp {startup['dasp']:.0f}s" in out.stdout
 
     client = mlflow.MlflowClient(f"sqlite:///{root / 'mlflow.db'}")

@@ -1,4 +1,4 @@
-# Lever screen (docs/learning.md "The make-demo screen"): demo_beta1d05.yaml with the game-health guard off.
+# Lever screen (docs/learning.md "The make-demo screen"): beta1d05.yaml with the game-health guard off.
 # The synthetic demo on a CPU laptop, and the small protocol's recipe: `dasp quickstart`
 # (`make demo`) and the study's small protocol train every stage with this method tree.
 # Every key is optional: omitted keys take the defaults documented in pipeline/config.py
@@ -54,7 +54,7 @@ method:
     decay_factor: 0.5
     lr_d: 1.0e-4           # D's peak learning rate
     lr_d_schedule: generator  # D follows G's warm-up and decay | constant
-    beta1_d: 0.5           # D's own Adam beta1 (the lever screen's choice; demo.yaml: null = beta1)
+    beta1_d: 0.5           # D's own Adam beta1 (beta09.yaml: null = beta1)
     ema_decay: 0.98        # small protocol: validation and the checkpoint use an EMA of the depth net's
                            # weights (a 50-step horizon); the paper: none (docs/learning.md)
     ema_warmup: true       # small protocol: the horizon grows as (1+n)/(10+n) up to ema_decay, so a
@@ -64,7 +64,7 @@ method:
     r1_gamma: 0.0          # R1 penalty on the priors; 0: off
     r1_every: 4            # lazy R1 every this many D steps
     instance_noise: 0.0    # Gaussian std on the maps D sees; 0: off
-    guard_gap: null        # the lever: the guard off (demo_beta1d05.yaml: 0.5)
+    guard_gap: null        # the lever: the guard off (beta1d05.yaml: 0.5)
     guard_release: 0.2     # ... until it falls below this
     guard_window: 20       # steps in the guard's window
   augment:

@@ -22,6 +22,9 @@ description: >-
 base: ../../jobs/configs/demo.yaml
 base_overrides:
   method:
+    # demo.yaml's weight_g 0.03 let L_proj flatten #8's depth here (round 3, small_wg003.yaml:
+    # 0.90, 0.94, 0.73 of a constant on test, against 0.48, 0.44, 0.38 at 0.1; docs/study/results.md)
+    loss: {weight_g: 0.1}
     optim: {batch_size: 4, warmup_steps: 20, decay_epochs: []}
   eval: {max_val_samples: 32, num_pictures: 3}
   tracking: {log_model: false, system_metrics: false}  # 2 processes share one sqlite store

@@ -15,7 +15,9 @@ description: >-
 base: ../../jobs/configs/demo.yaml
 base_overrides:
   method:
-    optim: {batch_size: 4, warmup_steps: 20, decay_epochs: []}
+    # The recipe this round ran on, demo.yaml before 2026-12-22 (benchmarks/demo_screen/beta09.yaml):
+    loss: {weight_g: 0.1}
+    optim: {batch_size: 4, warmup_steps: 20, decay_epochs: [], beta1_d: null}
   eval: {max_val_samples: 32, num_pictures: 3}
   tracking: {log_model: false, system_metrics: false}  # 2 processes share one sqlite store
 height: 64

@@ -32,7 +32,10 @@ method:
     baseline_loss: monodepth2  # the teacher and the night baseline train Monodepth2's own loss (the paper's)
     lambda_velocity: 0.1   # small protocol: weak scale supervision from GT ego-motion (packnet-sfm's weight)
     velocity_target: vector  # small protocol: the translation vector; its length alone left seed 0 in a bad basin
-    weight_g: 0.1          # small protocol: L_G weight in the G step (the paper: 1); at 1 night depth went flat
+    weight_g: 0.03         # small protocol: L_G weight in the G step (the paper: 1). At 1 night depth went
+                           # flat; at 0.1 make demo's game left seed 0 at 1.10x a constant by step 160 and,
+                           # with beta1_d 0.5, seed 1 at min_depth; at 0.03 no seed of 3 went flat
+                           # (docs/learning.md, "The make-demo screen")
     weight_d: 1.0          # L_D weight in the D step
     source_frame_ids: null # frames L_self warps from; null: every frame_id but 0
   discriminator:
@@ -53,7 +56,8 @@ method:
     decay_factor: 0.5
     lr_d: 1.0e-4           # D's peak learning rate
     lr_d_schedule: generator  # D follows G's warm-up and decay | constant
-    beta1_d: null          # D's own Adam beta1; null: beta1
+    beta1_d: 0.5           # D's own Adam beta1 (CycleGAN's; null: beta1, 0.9): the study's lever screen
+                           # (docs/study/results.md)
     ema_decay: 0.98        # small protocol: validation and the checkpoint use an EMA of the depth net's
                            # weights (a 50-step horizon); the paper: none (docs/learning.md)
     ema_warmup: true       # small protocol: the horizon grows as (1+n)/(10+n) up to ema_decay, so a

@@ -1,4 +1,4 @@
-# demo.yaml with D's Adam beta1 0.5 (optim.beta1_d), the lever screen's choice, for `dasp quickstart base=jobs/configs/demo_beta1d05.yaml`.
+# Lever screen (docs/learning.md "The make-demo screen"): demo.yaml as it was before 2026-12-22 (D's beta1 = G's 0.9, weight_g 0.1).
 # The synthetic demo on a CPU laptop, and the small protocol's recipe: `dasp quickstart`
 # (`make demo`) and the study's small protocol train every stage with this method tree.
 # Every key is optional: omitted keys take the defaults documented in pipeline/config.py
@@ -54,7 +54,7 @@ method:
     decay_factor: 0.5
     lr_d: 1.0e-4           # D's peak learning rate
     lr_d_schedule: generator  # D follows G's warm-up and decay | constant
-    beta1_d: 0.5           # D's own Adam beta1 (the lever screen's choice; demo.yaml: null = beta1)
+    beta1_d: null          # D's own Adam beta1; null: beta1
     ema_decay: 0.98        # small protocol: validation and the checkpoint use an EMA of the depth net's
                            # weights (a 50-step horizon); the paper: none (docs/learning.md)
     ema_warmup: true       # small protocol: the horizon grows as (1+n)/(10+n) up to ema_decay, so a

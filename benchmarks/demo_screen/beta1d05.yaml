@@ -1,4 +1,4 @@
-# Lever screen (docs/learning.md "The make-demo screen"): demo_beta1d05.yaml with weight_g 0.03.
+# Lever screen (docs/learning.md "The make-demo screen"): the earlier demo.yaml with D's Adam beta1 0.5.
 # The synthetic demo on a CPU laptop, and the small protocol's recipe: `dasp quickstart`
 # (`make demo`) and the study's small protocol train every stage with this method tree.
 # Every key is optional: omitted keys take the defaults documented in pipeline/config.py
@@ -33,7 +33,7 @@ method:
     baseline_loss: monodepth2  # the teacher and the night baseline train Monodepth2's own loss (the paper's)
     lambda_velocity: 0.1   # small protocol: weak scale supervision from GT ego-motion (packnet-sfm's weight)
     velocity_target: vector  # small protocol: the translation vector; its length alone left seed 0 in a bad basin
-    weight_g: 0.03         # the lever (demo_beta1d05.yaml: 0.1)
+    weight_g: 0.1          # small protocol: L_G weight in the G step (the paper: 1); at 1 night depth went flat
     weight_d: 1.0          # L_D weight in the D step
     source_frame_ids: null # frames L_self warps from; null: every frame_id but 0
   discriminator:
@@ -54,7 +54,7 @@ method:
     decay_factor: 0.5
     lr_d: 1.0e-4           # D's peak learning rate
     lr_d_schedule: generator  # D follows G's warm-up and decay | constant
-    beta1_d: 0.5           # D's own Adam beta1 (the lever screen's choice; demo.yaml: null = beta1)
+    beta1_d: 0.5           # the lever: D's own Adam beta1 (beta09.yaml: null = beta1)
     ema_decay: 0.98        # small protocol: validation and the checkpoint use an EMA of the depth net's
                            # weights (a 50-step horizon); the paper: none (docs/learning.md)
     ema_warmup: true       # small protocol: the horizon grows as (1+n)/(10+n) up to ema_decay, so a
