@@ -1,7 +1,8 @@
 # The "small" protocol, sized for the 2-core CPU dev machine: 64x160, batch 4, ResNet-18 from
 # random weights, 300 steps per row, in-process runs with 1 torch thread each, 2 at a time
 # (about 2 h of wall time for every row x 3 seeds). The recipe is jobs/configs/demo.yaml's,
-# chosen on validation by benchmarks/bench_learning.py at this size (docs/learning.md).
+# chosen on validation by benchmarks/bench_learning.py at this size (docs/learning.md), except
+# weight_g, pinned to 0.1 below. The committed tables predate demo.yaml's beta1_d 0.5.
 # L_proj (rows #2, #8, T=1) is the raw 3D distance that trains depth only here
 # (loss.proj_normalize: false, loss.proj_trains_pose: false). With the velocity term the pose is
 # metric: the mean-normalised L_proj then favours infinite depth (its residual stays ~|t| while

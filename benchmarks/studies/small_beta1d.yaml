@@ -3,7 +3,8 @@
 # small.yaml, so that #8's gains and T=3 over T=1 are judged on one recipe and one teacher.
 # Round 1 ran on a re-trained teacher that was not bit-identical (step-10 velocity 0.1953); this
 # run's teacher logs small.log's losses and validations exactly, so small.yaml's finished rows
-# (beta1 0.9) are reused by fingerprint (same name, base, sizes, steps, seeds and output folder):
+# as they were then (beta1 0.9, weight_g 0.1, pinned below since demo.yaml moved on) were reused
+# by fingerprint (same name, base, sizes, steps, seeds and output folder):
 #   night_baseline, p1_patch, p2_proj_only, p5_splb_only, p8_full, t1, and the two controls.
 # New here: p8_beta1d05, p5_beta1d05, p1_beta1d05, t1_beta1d05, then seed 2 of t1 and the controls.
 # ctl_no_gan needs no beta1 0.5 twin: with weight_g 0 no gradient reaches G from D.
