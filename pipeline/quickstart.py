@@ -35,22 +35,20 @@ def _data_url(qs: QuickstartConfig, root: Path) -> str:
     return storage.join(qs.data_root or str(root / "data"), "synthetic")
 
 
-def _job(qs: QuickstartConfig, root: Path, name: str, stage: str, steps: int, workers: int, prior=None,
-         overrides: dict | None = None) -> JobConfig:
-    """A stage's job: ``qs.base``'s method (the small-protocol recipe) at the quickstart's sizes,
-    then ``overrides``."""
+def _job(qs: QuickstartConfig, root: Path, name: str, stage: str, workers: int, prior=None,
+         steps: int | None = None, overrides: dict | None = None) -> JobConfig:
+    """A stage's job: ``qs.base`` (the small-protocol recipe at the demo's sizes and budget) with
+    this run's data, storage and tracking, then ``qs.job``, then ``steps`` (the teacher's budget)
+    and ``overrides``."""
     return derive_job(REPO / qs.base, {
         "name": name, "stage": stage, "seed": qs.seed,
-        "method": {"model": {"height": qs.height, "width": qs.width},
-                   "optim": {"batch_size": qs.batch_size, "warmup_steps": qs.warmup_steps, "decay_epochs": []}},
         "data": {"windows_url": _data_url(qs, root), "prior_url": prior,
                  "reader": {"num_workers": 0}},
-        "train": {"num_workers": workers, "max_steps": steps, "eval_every": qs.eval_every,
-                  "checkpoint_every": qs.eval_every, "log_every": max(1, qs.eval_every // 5),
-                  "storage_path": str(root / "ray")},
+        "train": {"num_workers": workers, "storage_path": str(root / "ray")},
         "eval": {"max_val_samples": 32, "num_pictures": 3},
         "tracking": {"tracking_uri": f"sqlite:///{root / 'mlflow.db'}", "experiment": qs.experiment},
-    }, overrides or {}, where=f"quickstart stage {name} ({qs.base})")
+    }, qs.job, {"train": {"max_steps": steps}} if steps else {}, overrides or {},
+        where=f"quickstart stage {name} ({qs.base})")
 
 
 @dataclass
@@ -91,7 +89,8 @@ def _stage_data(run: _Run) -> None:
     if storage.exists(storage.join(data_url, "manifest.json")):
         print(f"reusing {data_url}")
     else:
-        syn = SyntheticConfig(height=qs.height, width=qs.width, frames_per_sequence=qs.frames_per_sequence,
+        size = _job(qs, run.root, "data", "night_baseline", 0).method.model  # render at the training size
+        syn = SyntheticConfig(height=size.height, width=size.width, frames_per_sequence=qs.frames_per_sequence,
                               num_train_day_sequences=qs.day_sequences, num_train_night_sequences=qs.night_sequences,
                               num_val_sequences=1, num_test_sequences=qs.test_sequences,
                               num_val_day_sequences=1, num_test_day_sequences=qs.test_sequences)
@@ -105,7 +104,7 @@ def _stage_teacher(run: _Run) -> None:
     if teacher_ckpt.exists():
         print(f"reusing {teacher_ckpt}")
     else:
-        result = train(_job(qs, run.root, "teacher-day", "day", qs.teacher_steps, qs.teacher_workers,
+        result = train(_job(qs, run.root, "teacher-day", "day", qs.teacher_workers, steps=qs.teacher_steps,
                             overrides=qs.teacher_overrides))
         run.ray_startup["teacher_training"] = result.startup_s
         teacher_ckpt.parent.mkdir(parents=True, exist_ok=True)
@@ -133,7 +132,7 @@ def _stage_student(run: _Run, label: str, name: str, stage_name: str, prior: str
     if final.exists():
         print(f"reusing {final}")
     else:
-        result = train(_job(qs, run.root, name, stage_name, qs.steps, qs.num_workers, prior))
+        result = train(_job(qs, run.root, name, stage_name, qs.num_workers, prior))
         run.ray_startup[name] = result.startup_s
         final.parent.mkdir(parents=True, exist_ok=True)
         shutil.copy(result.best_checkpoint_path or result.checkpoint_path, best)
@@ -147,7 +146,7 @@ def _stage_student(run: _Run, label: str, name: str, stage_name: str, prior: str
 def _stage_evaluation(run: _Run, checkpoints: dict[str, tuple[str, str]], finals: dict[str, str]) -> tuple[dict, dict]:
     """Stage 6: a test row per reported checkpoint, and one per student's final checkpoint."""
     t = _stage("6/6 evaluation on the test split (the teacher on day and night)")
-    eval_job = _job(run.qs, run.root, "eval", "night_baseline", 1, 0)
+    eval_job = _job(run.qs, run.root, "eval", "night_baseline", 0, steps=1)
     rows, final_rows = {}, {}
     for label, (ckpt, domain) in checkpoints.items():
         rows[label] = _test_row(eval_job, ckpt, str(run.data_url), label, domain)

@@ -13,7 +13,7 @@ method:
     num_layers: 18         # ResNet-18 encoders (Monodepth2)
     imagenet_weights: null # random init here; IMAGENET1K_V1 (torchvision) on a cluster, as the paper
     height: 64             # training size (multiple of 32); the paper uses 320x576 on RobotCar
-    width: 192
+    width: 160             # the synthetic demo renders at 64x160 (dasp quickstart)
     min_depth: 0.1
     max_depth: 100.0
     frame_ids: [-1, 0, 1]
@@ -78,10 +78,10 @@ data:
 train:
   num_workers: 2           # Ray Train workers (DDP, gloo on CPU)
   use_gpu: false
-  max_steps: 150
-  eval_every: 50
-  checkpoint_every: 50
-  log_every: 10
+  max_steps: 160           # DASP and the baseline (equal budget); the teacher: the quickstart's teacher_steps
+  eval_every: 40
+  checkpoint_every: 40
+  log_every: 8
   storage_path: demo_runs/ray
 tracking:
   tracking_uri: sqlite:///demo_runs/mlflow.db

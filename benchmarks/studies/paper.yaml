@@ -15,14 +15,12 @@ description: Paper protocol (320x576, batch 8, 50 epochs) on a GPU Ray cluster v
 base: ../../jobs/configs/robotcar_night.yaml
 base_overrides:
   method:
+    model: {height: 320, width: 576}  # the rows' size, and the synthetic data's
     optim: {batch_size: 8, epochs: 50, lr_start: 3.0e-5, lr_peak: 1.0e-4, warmup_steps: 500,
             decay_epochs: [15], decay_factor: 0.5}
-  train: {num_workers: 1, use_gpu: true, amp: bf16, checkpoint_every: 1000}
+  train: {num_workers: 1, use_gpu: true, amp: bf16,
+          max_steps: null, eval_every: 1000, checkpoint_every: 1000, log_every: 10}  # max_steps null: the epochs
   eval: {max_val_samples: 256, num_pictures: 4}
-height: 320
-width: 576
-steps: null
-eval_every: 1000
 seeds: [0, 1, 2]
 output: benchmarks/results/study/paper
 tracking_uri: http://mlflow:5000

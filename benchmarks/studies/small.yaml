@@ -15,7 +15,7 @@
 # (discriminator.stlm_temporal: axial) collapsed on both seeds of the 2026-12-15 run and is left
 # out of the 3-seed run for its 27 min (docs/study/results.md).
 #   dasp study --config benchmarks/studies/small.yaml            # reuses finished rows
-#   dasp study --config benchmarks/studies/small.yaml steps=40   # any StudyConfig key
+#   dasp study --config benchmarks/studies/small.yaml base_overrides.train.max_steps=40   # any StudyConfig key
 name: small
 description: >-
   Small protocol: synthetic day/night benchmark at 64x160, ResNet-18 from scratch, batch 4,
@@ -23,16 +23,14 @@ description: >-
 base: ../../jobs/configs/demo.yaml
 base_overrides:
   method:
+    model: {height: 64, width: 160}  # the rows' size, and the synthetic data's
     # demo.yaml's weight_g 0.03 let L_proj flatten #8's depth here (round 3, small_wg003.yaml:
     # 0.90, 0.94, 0.73 of a constant on test, against 0.48, 0.44, 0.38 at 0.1; docs/study/results.md)
     loss: {weight_g: 0.1}
     optim: {batch_size: 4, warmup_steps: 20, decay_epochs: []}
+  train: {max_steps: 300, eval_every: 50, checkpoint_every: 300, log_every: 10}  # every row's budget
   eval: {max_val_samples: 32, num_pictures: 3}
   tracking: {log_model: false, system_metrics: false}  # 2 processes share one sqlite store
-height: 64
-width: 160
-steps: 300
-eval_every: 50
 seeds: [0, 1, 2]
 output: benchmarks/results/study/small
 data:

@@ -16,15 +16,13 @@ description: >-
 base: ../../jobs/configs/demo.yaml
 base_overrides:
   method:
+    model: {height: 64, width: 160}  # the rows' size, and the synthetic data's
     # The recipe this round ran on, demo.yaml before 2026-12-22 (benchmarks/demo_screen/beta09.yaml):
     loss: {weight_g: 0.1}
     optim: {batch_size: 4, warmup_steps: 20, decay_epochs: [], beta1_d: null}
+  train: {max_steps: 300, eval_every: 50, checkpoint_every: 300, log_every: 10}  # every row's budget
   eval: {max_val_samples: 32, num_pictures: 3}
   tracking: {log_model: false, system_metrics: false}  # 2 processes share one sqlite store
-height: 64
-width: 160
-steps: 300
-eval_every: 50
 seeds: [0, 1, 2]
 output: benchmarks/results/study/small
 data:

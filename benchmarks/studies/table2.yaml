@@ -8,16 +8,13 @@ base: ../../jobs/configs/demo.yaml
 base_overrides:
   stage: dasp
   method:
-    model: {frame_ids: [-2, -1, 0, 1, 2]}
+    model: {height: 64, width: 192, frame_ids: [-2, -1, 0, 1, 2]}
     optim: {batch_size: 4, warmup_steps: 20, decay_epochs: []}
     loss: {use_proj: true, source_frame_ids: [-1, 1]}
     discriminator: {use_stlm: true, use_aslm: true}
+  train: {max_steps: 300, eval_every: 50, checkpoint_every: 300, log_every: 10}  # every row's budget
   eval: {max_val_samples: 32, num_pictures: 3}
   tracking: {log_model: false}
-height: 64
-width: 192
-steps: 300
-eval_every: 50
 seeds: [0, 1]
 output: benchmarks/results/study/table2
 data:

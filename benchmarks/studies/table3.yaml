@@ -4,21 +4,20 @@
 # next to RNW (0.185, a PatchGAN-style discriminator) and far from Monodepth2 (0.580).
 # Rows #3-#8 use SPLB. The night-only row without any discriminator is its own row (none).
 # Sizes are the small CPU protocol's; for a GPU cluster combine with paper.yaml's keys, e.g.
-#   dasp study --config benchmarks/studies/table3.yaml height=320 width=576 steps=null \
+#   dasp study --config benchmarks/studies/table3.yaml base_overrides.method.model.height=320 \
+#     base_overrides.method.model.width=576 base_overrides.train.max_steps=null \
 #     runner.kind=submit 'base=../../jobs/configs/robotcar_night.yaml'
 name: table3
 description: Table III ablation (Proj, STLM, ASLM) on the synthetic benchmark, small CPU sizes.
 base: ../../jobs/configs/demo.yaml
 base_overrides:
   method:
+    model: {height: 64, width: 192}  # the rows' size, and the synthetic data's
     optim: {batch_size: 4, warmup_steps: 20, decay_epochs: []}
     discriminator: {num_frames: 3}
+  train: {max_steps: 300, eval_every: 50, checkpoint_every: 300, log_every: 10}  # every row's budget
   eval: {max_val_samples: 32, num_pictures: 3}
   tracking: {log_model: false}
-height: 64
-width: 192
-steps: 300
-eval_every: 50
 seeds: [0, 1]
 output: benchmarks/results/study/table3
 data:

@@ -8,7 +8,7 @@ def register(sub) -> None:
     p.add_argument("--tiny", action="store_true", help="The same chain at toy sizes (a few minutes, mostly Ray start-up).")
     p.add_argument("--fresh", action="store_true", help="Delete the root folder first; reuse nothing.")
     p.add_argument("--config", help="YAML of QuickstartConfig keys.")
-    p.add_argument("overrides", nargs="*", help="key=value, e.g. root=/tmp/demo steps=300")
+    p.add_argument("overrides", nargs="*", help="key=value, e.g. root=/tmp/demo seed=1 job.train.max_steps=300")
     p.set_defaults(func=run)
 
 

@@ -10,7 +10,7 @@ def register(sub) -> None:
     p.add_argument("--config", required=True, help="Study YAML (benchmarks/studies/*.yaml).")
     p.add_argument("--rerun", action="store_true", help="Redo every row x seed, even finished ones.")
     p.add_argument("--report-only", action="store_true", help="Only rebuild tables, plot and grid.")
-    p.add_argument("overrides", nargs="*", metavar="key=value", help="StudyConfig overrides, e.g. steps=50.")
+    p.add_argument("overrides", nargs="*", metavar="key=value", help="StudyConfig overrides, e.g. base_overrides.train.max_steps=50 seeds=[0].")
     p.set_defaults(func=run)
 
 

@@ -86,12 +86,10 @@ class StudyConfig(StrictModel):
     name: str = Field("study", description="Study id: run names and the MLflow experiment default.")
     description: str = Field("", description="Free text shown in tables.md (protocol, hardware).")
     base: str | None = Field(None, description="Base JobConfig YAML (relative to the study YAML).")
-    base_overrides: dict[str, Any] = Field(default_factory=dict, description="Inline JobConfig overrides.")
-    height: int = Field(64, description="Training (and synthetic rendering) height.")
-    width: int = Field(192, description="Training (and synthetic rendering) width.")
-    steps: int | None = Field(
-        100, ge=1, description="Training budget of every row (steps); None: method.optim.epochs epochs.")
-    eval_every: int = Field(25, ge=1, description="Validation cadence (the curve's resolution).")
+    base_overrides: dict[str, Any] = Field(
+        default_factory=dict, description="Inline JobConfig overrides of every row: the study's size "
+        "(method.model.height/width, also the synthetic data's) and budget (train.max_steps, None: "
+        "method.optim.epochs epochs; train.eval_every, the validation curve's resolution).")
     seeds: list[int] = Field([0], min_length=1, description="Seeds; every row runs once per seed.")
     rows: list[RowConfig] = Field(min_length=1)
     data: DataPrepConfig = Field(default_factory=DataPrepConfig)
@@ -144,18 +142,26 @@ class Study:
         return self._base
 
     def common(self) -> dict:
+        """What every job of the study shares beyond the base: its data, tracking and, for the
+        local runner, in-process training with storage next to the report."""
         c = self.cfg
-        local = c.runner.kind == "local"
-        train = {"max_steps": c.steps, "eval_every": c.eval_every, "checkpoint_every": c.steps or 1000,
-                 "log_every": max(1, min(10, c.eval_every))}
-        if local:  # in-process, storage next to the report; a cluster keeps the base's storage_path
-            train.update(num_workers=0, torch_threads=c.runner.torch_threads, storage_path=str(self.out / "runs"))
+        train = {}
+        if c.runner.kind == "local":  # a cluster keeps the base's storage_path
+            train = {"num_workers": 0, "torch_threads": c.runner.torch_threads, "storage_path": str(self.out / "runs")}
         return {
-            "method": {"model": {"height": c.height, "width": c.width}},
             "data": {"windows_url": self.windows_url, "prior_url": self.prior_url},
             "train": train,
             "tracking": {"tracking_uri": self.tracking_uri, "experiment": self.experiment},
         }
+
+    def size(self) -> tuple[int, int]:
+        """(height, width) the rows train at (and the synthetic data is rendered at): the base's."""
+        model = self.eval_job().method.model
+        return model.height, model.width
+
+    def steps(self) -> int | None:
+        """The rows' training budget, as the base sets it (None: ``method.optim.epochs`` epochs)."""
+        return self.eval_job().train.max_steps
 
     def row(self, name: str) -> RowConfig:
         for r in self.cfg.rows:

@@ -102,7 +102,8 @@ def tables_markdown(study: Study, tabs: dict, summary: dict) -> str:
     out = [f"# Study `{c.name}`", ""]
     if c.description:
         out += [c.description.strip(), ""]
-    out += [f"Budget {c.steps} steps per row at {c.height}x{c.width}; seeds {c.seeds}; "
+    (height, width), steps = study.size(), study.steps()
+    out += [f"Budget {steps} steps per row at {height}x{width}; seeds {c.seeds}; "
             f"mean ± std (sample std, ddof=1) over seeds; metrics on the night **test** split "
             f"of each run's best checkpoint on validation (nothing selected on test).", ""]
     tick = lambda b: "✓" if b else "×"  # noqa: E731
@@ -173,7 +174,8 @@ def plot_val_curves(study: Study, summary: dict, path: Path) -> bool:
         return False
     ax.set_xlabel("training step")
     ax.set_ylabel("validation abs_rel @ 60 m (night)")
-    ax.set_title(f"study {study.cfg.name}: {study.cfg.height}x{study.cfg.width}, mean over seeds (band: min-max)",
+    height, width = study.size()
+    ax.set_title(f"study {study.cfg.name}: {height}x{width}, mean over seeds (band: min-max)",
                  fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
@@ -296,7 +298,8 @@ def diagnostics(study: Study, summary: dict, results: dict[str, list[dict]], fil
     adversarial_rows = {n: r for n, r in rows.items() if summary[n]["stage"] == "dasp"}
     out["adversarial"] = diag.adversarial_curves(client, adversarial_rows)
     md = diag.domain_gap_markdown(out["domain_gap"]) + "\n" + diag.adversarial_markdown(out["adversarial"])
-    title = f"study {study.cfg.name}: {study.cfg.height}x{study.cfg.width}, {study.cfg.steps} steps, seeds {study.cfg.seeds}"
+    (height, width), steps = study.size(), study.steps()
+    title = f"study {study.cfg.name}: {height}x{width}, {steps} steps, seeds {study.cfg.seeds}"
     if diag.plot_domain_gap(out["domain_gap"], study.out / "domain_gap.png", title):
         files["domain_gap"] = str(study.out / "domain_gap.png")
     if diag.plot_adversarial(out["adversarial"], study.out / "adversarial.png", title):
@@ -336,8 +339,9 @@ def write_report(study: Study) -> dict:
         md += "\n" + _sanity_markdown(checks)
     except Exception as err:  # noqa: BLE001 - references are a help, not the result
         print(f"[study] sanity checks failed: {err!r}", file=sys.stderr)
-    payload = {"study": study.cfg.name, "height": study.cfg.height, "width": study.cfg.width,
-               "steps": study.cfg.steps, "seeds": study.cfg.seeds, "experiment": study.experiment,
+    (height, width), steps = study.size(), study.steps()
+    payload = {"study": study.cfg.name, "height": height, "width": width,
+               "steps": steps, "seeds": study.cfg.seeds, "experiment": study.experiment,
                "tracking_uri": study.tracking_uri, **tabs, "rows": summary, **diagnosed, "sanity": checks,
                "written": time.strftime("%Y-%m-%dT%H:%M:%S")}
     storage.atomic_write_bytes(str(study.out / "tables.json"), json.dumps(payload, indent=2).encode())

@@ -65,7 +65,8 @@ def prepare(study: Study) -> None:
     needs_priors = any(r.kind == "train" and study.job(r, s).stage == "dasp"
                        for r in c.rows for s in study.seeds_for(r))
     if not c.data.windows_url:
-        syn = SyntheticConfig.model_validate({"height": c.height, "width": c.width, **c.data.synthetic})
+        height, width = study.size()
+        syn = SyntheticConfig.model_validate({"height": height, "width": width, **c.data.synthetic})
         manifest = Path(study.windows_url) / "manifest.json"
         if manifest.exists():
             made_by = json.loads(manifest.read_text()).get("config") or {}
@@ -282,7 +283,7 @@ def collect_from_mlflow(study: Study, row: RowConfig, seed: int) -> dict:
     test = {cap: {k: m.get(f"test/{k}_{cap}") for k in METRICS} for cap in ("40", "60")}
     return {"study": study.cfg.name, "row": row.name, "seed": seed, "kind": row.kind,
             "fingerprint": study.fingerprint(row, seed), "run_id": run_id, "checkpoint": None,
-            "steps": study.cfg.steps, "test": test, "val": {}, "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
+            "steps": study.steps(), "test": test, "val": {}, "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
 
 
 # ---------------------------------------------------------------------------------------------

@@ -12,11 +12,13 @@ def _study(tmp_path, data_url, teacher):
 
     return StudyConfig.model_validate({
         "name": "t",
-        "base_overrides": {"method": {"optim": {"batch_size": 2, "warmup_steps": 1, "decay_epochs": []}},
+        "base_overrides": {"method": {"model": {"height": 64, "width": 96},
+                                      "optim": {"batch_size": 2, "warmup_steps": 1, "decay_epochs": []}},
+                           "train": {"max_steps": 4, "eval_every": 2, "checkpoint_every": 4, "log_every": 2},
                            "data": {"reader": {"num_workers": 0}, "loader_workers": 0},
                            "eval": {"max_val_samples": 4, "num_pictures": 1},
                            "tracking": {"log_model": False}},
-        "height": 64, "width": 96, "steps": 4, "eval_every": 2, "seeds": [0],
+        "seeds": [0],
         "output": str(tmp_path / "study"),
         "data": {"windows_url": data_url, "teacher_checkpoint": teacher},
         "grid": {"num_frames": 2, "stride": 1},
@@ -144,7 +146,7 @@ def test_shipped_study_yamls_validate():
     assert any(st.job(r, 0).stage == "night_baseline" for r in cfg.rows)  # no-discriminator row kept
     cfg, d = load_study_config(root / "paper.yaml")
     st = Study(cfg, d)
-    assert (cfg.height, cfg.width, cfg.runner.kind) == (320, 576, "submit")
+    assert (st.size(), st.steps(), cfg.runner.kind) == ((320, 576), None, "submit")
     job = st.job(cfg.rows[-2], 0)
     assert job.method.optim.batch_size == 8 and job.method.optim.epochs == 50 and job.train.max_steps is None
     cmds = submit_commands(st, cfg.rows[-2], 0, "jobs/x.yaml")

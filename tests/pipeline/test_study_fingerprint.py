@@ -8,7 +8,9 @@ from pipeline.study.config import Study, StudyConfig
 
 def _study(output: Path) -> Study:
     return Study(StudyConfig.model_validate({
-        "name": "t", "height": 64, "width": 96, "steps": 4, "eval_every": 2, "seeds": [0],
+        "name": "t", "seeds": [0],
+        "base_overrides": {"method": {"model": {"height": 64, "width": 96}},
+                           "train": {"max_steps": 4, "eval_every": 2, "checkpoint_every": 4, "log_every": 2}},
         "output": str(output),
         "rows": [
             {"name": "teacher", "kind": "teacher"},
