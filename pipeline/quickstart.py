@@ -45,7 +45,6 @@ def _job(qs: QuickstartConfig, root: Path, name: str, stage: str, workers: int, 
         "data": {"windows_url": _data_url(qs, root), "prior_url": prior,
                  "reader": {"num_workers": 0}},
         "train": {"num_workers": workers, "storage_path": str(root / "ray")},
-        "eval": {"max_val_samples": 32, "num_pictures": 3},
         "tracking": {"tracking_uri": f"sqlite:///{root / 'mlflow.db'}", "experiment": qs.experiment},
     }, qs.job, {"train": {"max_steps": steps}} if steps else {}, overrides or {},
         where=f"quickstart stage {name} ({qs.base})")

@@ -76,7 +76,7 @@ data:
   windows_url: demo_runs/data/synthetic
   prior_url: demo_runs/data/priors
   reader:
-    num_workers: 0         # DataLoader workers per rank (0: decode in the training process)
+    num_workers: 0         # DataLoader workers of a loader not given its own; training's are data.loader_workers (1)
     on_error: fail         # fail | skip
 train:
   num_workers: 2           # Ray Train workers (DDP, gloo on CPU)
@@ -86,6 +86,9 @@ train:
   checkpoint_every: 40
   log_every: 8
   storage_path: demo_runs/ray
+eval:
+  max_val_samples: 32      # validation windows scored at each evaluation (the demo's one night sequence)
+  num_pictures: 3          # depth pictures logged per evaluation
 tracking:
   tracking_uri: sqlite:///demo_runs/mlflow.db
   experiment: dasp-demo
