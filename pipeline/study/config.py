@@ -92,6 +92,9 @@ class StudyConfig(StrictModel):
         "method.optim.epochs epochs; train.eval_every, the validation curve's resolution).")
     seeds: list[int] = Field([0], min_length=1, description="Seeds; every row runs once per seed.")
     rows: list[RowConfig] = Field(min_length=1)
+    baseline_row: str | None = Field(
+        None, description="Row the report's per-seed ratios and paired differences are taken "
+        "against; None: the first row of stage night_baseline.")
     data: DataPrepConfig = Field(default_factory=DataPrepConfig)
     runner: RunnerConfig = Field(default_factory=RunnerConfig)
     grid: GridConfig = Field(default_factory=GridConfig)
@@ -105,6 +108,8 @@ class StudyConfig(StrictModel):
         dup = {n for n in names if names.count(n) > 1}
         if dup:
             raise ValueError(f"duplicate row names: {sorted(dup)}")
+        if self.baseline_row is not None and self.baseline_row not in names:
+            raise ValueError(f"baseline_row {self.baseline_row!r} is not a row (rows: {', '.join(names)})")
         t3 = [r.table3 for r in self.rows if r.table3 is not None]
         if len(t3) != len(set(t3)):
             raise ValueError(f"duplicate Table III row numbers: {t3}")
@@ -162,6 +167,14 @@ class Study:
     def steps(self) -> int | None:
         """The rows' training budget, as the base sets it (None: ``method.optim.epochs`` epochs)."""
         return self.eval_job().train.max_steps
+
+    def baseline_row(self) -> str | None:
+        """The row others are compared with seed by seed (``baseline_row``, or the first
+        night-only row)."""
+        if self.cfg.baseline_row:
+            return self.cfg.baseline_row
+        return next((r.name for r in self.cfg.rows
+                     if r.kind == "train" and self.job(r, self.cfg.seeds[0]).stage == "night_baseline"), None)
 
     def row(self, name: str) -> RowConfig:
         for r in self.cfg.rows:

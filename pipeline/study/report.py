@@ -90,13 +90,51 @@ def tables(study: Study, summary: dict) -> dict:
     return {"table1": t1, "table2": t2, "table3": t3}
 
 
+def per_seed(study: Study, results: dict[str, list[dict]]) -> dict:
+    """Each row's night test abs_rel@60 per seed as a ratio to a constant-depth predictor on the
+    same frames (1 = learned nothing), and against the baseline row of the same seed: the ratio
+    of the two and their paired difference (rows share a seed, so seed noise cancels)."""
+    const = next((r["test_health"]["const_abs_rel_60"] for rs in results.values() for r in rs
+                  if (r.get("test_health") or {}).get("const_abs_rel_60")), None)
+    if not const:
+        return {}
+    ratios = {name: {r["seed"]: r["test"]["60"]["abs_rel"] / const for r in rs
+                     if r["test"].get("60", {}).get("abs_rel") is not None} for name, rs in results.items()}
+    base = study.baseline_row()
+    base_ratios = ratios.get(base, {}) if base else {}
+    rows = {}
+    for name, by_seed in ratios.items():
+        paired = sorted(set(by_seed) & set(base_ratios)) if name != base else []
+        rows[name] = {"ratio": {str(s): v for s, v in by_seed.items()}, **mean_std(list(by_seed.values())),
+                      "over_baseline": {str(s): by_seed[s] / base_ratios[s] for s in paired},
+                      "minus_baseline": {str(s): by_seed[s] - base_ratios[s] for s in paired}}
+    return {"constant_abs_rel_60": const, "baseline": base, "rows": rows}
+
+
+def per_seed_markdown(study: Study, seeds: dict, summary: dict) -> list[str]:
+    if not seeds:
+        return []
+    cols = [str(s) for s in study.cfg.seeds]
+    fmt = lambda d: ", ".join(f"{d[s]:+.3f}" if s in d else "–" for s in cols)  # noqa: E731
+    lines = []
+    for name, r in seeds["rows"].items():
+        lines.append([summary[name]["label"], *(f"{r['ratio'][s]:.3f}" if s in r["ratio"] else "–" for s in cols),
+                      format_mean_std(r), ", ".join(f"{r['over_baseline'][s]:.2f}" if s in r["over_baseline"] else "–"
+                                                    for s in cols) if r["over_baseline"] else "",
+                      fmt(r["minus_baseline"]) if r["minus_baseline"] else ""])
+    base = summary[seeds["baseline"]]["label"] if seeds.get("baseline") in summary else "the baseline"
+    return [f"## Per seed (night test, abs_rel@60 over a constant's {seeds['constant_abs_rel_60']:.4f})", "",
+            f"Against {base} of the same seed: the ratio of the two, and the paired difference.", ""] + markdown_table(
+        ["Row", *(f"seed {s}" for s in cols), "mean ± std", "/ baseline, per seed", "− baseline, per seed"], lines)
+
+
 def markdown_table(header: list, rows: list[list]) -> list[str]:
     """The lines of a Markdown table, and a blank line after it."""
     return ["| " + " | ".join(map(str, header)) + " |", "|" + "---|" * len(header),
             *("| " + " | ".join(map(str, row)) + " |" for row in rows), ""]
 
 
-def tables_markdown(study: Study, tabs: dict, summary: dict) -> str:
+def tables_markdown(study: Study, tabs: dict, summary: dict, seeds: dict | None = None) -> str:
     c = study.cfg
     n_seeds = len(c.seeds)
     out = [f"# Study `{c.name}`", ""]
@@ -131,6 +169,7 @@ def tables_markdown(study: Study, tabs: dict, summary: dict) -> str:
                      "–" if sec["mean"] is None else format(sec["mean"], ".0f")])
     out += ["## Every row (abs_rel @ 60 m)", ""] + markdown_table(
         ["Row", "Stage", "D", "Proj", "STLM", "ASLM", "T", "seeds", "test abs_rel@60", "val abs_rel@60", "s/run"], rows)
+    out += per_seed_markdown(study, seeds or {}, summary)
     return "\n".join(out)
 
 
@@ -325,7 +364,8 @@ def write_report(study: Study) -> dict:
     results = collect(study)
     summary = summarise(study, results)
     tabs = tables(study, summary)
-    md = tables_markdown(study, tabs, summary)
+    seeds = per_seed(study, results)
+    md = tables_markdown(study, tabs, summary, seeds)
     files = {"tables_md": str(study.out / "tables.md"), "tables_json": str(study.out / "tables.json")}
     diagnosed: dict = {}
     try:
@@ -342,7 +382,7 @@ def write_report(study: Study) -> dict:
     (height, width), steps = study.size(), study.steps()
     payload = {"study": study.cfg.name, "height": height, "width": width,
                "steps": steps, "seeds": study.cfg.seeds, "experiment": study.experiment,
-               "tracking_uri": study.tracking_uri, **tabs, "rows": summary, **diagnosed, "sanity": checks,
+               "tracking_uri": study.tracking_uri, **tabs, "rows": summary, "per_seed": seeds, **diagnosed, "sanity": checks,
                "written": time.strftime("%Y-%m-%dT%H:%M:%S")}
     storage.atomic_write_bytes(str(study.out / "tables.json"), json.dumps(payload, indent=2).encode())
     storage.atomic_write_bytes(str(study.out / "tables.md"), md.encode())

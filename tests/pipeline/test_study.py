@@ -79,6 +79,17 @@ def test_study_runs_reports_and_reuses(tmp_path, tiny_local_dataset, random_teac
         assert (st.out / figure).stat().st_size > 0
     assert "## Domain gap" in md and "## Inside the adversarial game" in md
 
+    # Per seed: every row over the constant on the same frames, and paired with the baseline's seed.
+    seeds, const = out["per_seed"], out["sanity"]["constant_depth"]["60"]["abs_rel"]
+    assert seeds["baseline"] == "baseline" and seeds["constant_abs_rel_60"] == pytest.approx(const)
+    ratio = {n: out["rows"][n]["test"]["60"]["abs_rel"]["mean"] / const for n in ("baseline", "full")}
+    assert seeds["rows"]["full"]["ratio"] == {"0": pytest.approx(ratio["full"])}
+    assert seeds["rows"]["full"]["over_baseline"] == {"0": pytest.approx(ratio["full"] / ratio["baseline"])}
+    assert seeds["rows"]["full"]["minus_baseline"] == {"0": pytest.approx(ratio["full"] - ratio["baseline"])}
+    assert seeds["rows"]["baseline"]["over_baseline"] == {}  # not paired with itself
+    assert "## Per seed" in md
+    assert f"| full | {ratio['full']:.3f} | {ratio['full']:.3f} | {ratio['full'] / ratio['baseline']:.2f} |" in md
+
     # One MLflow experiment; every run tagged with its row and seed.
     runs = _runs(st)
     tagged = {(r.data.tags.get("dasp.study_row"), r.data.tags.get("dasp.seed")) for r in runs}
@@ -117,6 +128,8 @@ def test_study_config_errors_name_the_field(tmp_path):
     cfg = StudyConfig.model_validate({"rows": [{"name": "a", "overrides": {"method": {"loss": {"nope": 1}}}}]})
     with pytest.raises(ConfigError, match="method.loss.nope"):
         Study(cfg).job(cfg.rows[0], 0)
+    with pytest.raises(ValueError, match="baseline_row 'nope' is not a row"):
+        StudyConfig.model_validate({"rows": [{"name": "a"}], "baseline_row": "nope"})
 
 
 def test_shipped_study_yamls_validate():
@@ -132,6 +145,9 @@ def test_shipped_study_yamls_validate():
         for row in cfg.rows:
             if row.kind == "train":
                 st.job(row, cfg.seeds[0])
+    cfg, d = load_study_config(root / "small.yaml")
+    assert Study(cfg, d).baseline_row() == "night_baseline"  # the first night-only row, not the control
+    assert Study(cfg, d).size() == (64, 160) and Study(cfg, d).steps() == 300
     cfg, d = load_study_config(root / "table3.yaml")
     assert sorted(r.table3 for r in cfg.rows if r.table3) == list(range(1, 9))
     cfg, d = load_study_config(root / "table2.yaml")
