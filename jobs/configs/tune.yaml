@@ -1,5 +1,5 @@
 # The default search: DASP on the synthetic demo data (run `dasp quickstart` first, for the
-# windows and the teacher's priors). Every key is documented in pipeline/tune.py (TuneConfig);
+# windows and the teacher's priors). Every key is documented in pipeline/tune/config.py (TuneConfig);
 # `dasp tune --config jobs/configs/tune.yaml num_samples=4 job.train.max_steps=30` overrides any.
 # Interrupted? `dasp tune --config jobs/configs/tune.yaml --resume` keeps the finished trials.
 name: demo-tune                 # folder under storage_path, and the MLflow parent run

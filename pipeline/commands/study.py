@@ -1,6 +1,6 @@
 """`dasp study --config benchmarks/studies/X.yaml [--rerun] [--report-only] [key=value ...]`:
 the quality study (rows x seeds of training + evaluation, then Tables I-III, the validation
-curve and the picture grid). See pipeline/study.py."""
+curve and the picture grid). See pipeline/study/run.py."""
 
 from __future__ import annotations
 

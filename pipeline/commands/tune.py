@@ -1,4 +1,4 @@
-"""`dasp tune`: hyperparameter search over distributed trainings (pipeline/tune.py)."""
+"""`dasp tune`: hyperparameter search over distributed trainings (pipeline/tune/)."""
 
 from __future__ import annotations
 
