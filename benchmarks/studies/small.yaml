@@ -2,7 +2,7 @@
 # random weights, 300 steps per row, in-process runs with 1 torch thread each, 2 at a time
 # (about 2 h of wall time for every row x 3 seeds). The recipe is jobs/configs/demo.yaml's,
 # chosen on validation by benchmarks/bench_learning.py at this size (docs/learning.md), except
-# weight_g, pinned to 0.1 below. The committed tables predate demo.yaml's beta1_d 0.5.
+# weight_g, pinned to 0.1 below. The committed report (docs/study/) is this file's 2026-12-22 run.
 # L_proj (rows #2, #8, T=1) is the raw 3D distance that trains depth only here
 # (loss.proj_normalize: false, loss.proj_trains_pose: false). With the velocity term the pose is
 # metric: the mean-normalised L_proj then favours infinite depth (its residual stays ~|t| while
