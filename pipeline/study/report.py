@@ -115,13 +115,16 @@ def per_seed_markdown(study: Study, seeds: dict, summary: dict) -> list[str]:
     if not seeds:
         return []
     cols = [str(s) for s in study.cfg.seeds]
-    fmt = lambda d: ", ".join(f"{d[s]:+.3f}" if s in d else "–" for s in cols)  # noqa: E731
+
+    def by_seed(values: dict, spec: str) -> list[str]:  # one cell per seed, – where it did not run
+        return [format(values[s], spec) if s in values else "–" for s in cols]
+
     lines = []
     for name, r in seeds["rows"].items():
-        lines.append([summary[name]["label"], *(f"{r['ratio'][s]:.3f}" if s in r["ratio"] else "–" for s in cols),
-                      format_mean_std(r), ", ".join(f"{r['over_baseline'][s]:.2f}" if s in r["over_baseline"] else "–"
-                                                    for s in cols) if r["over_baseline"] else "",
-                      fmt(r["minus_baseline"]) if r["minus_baseline"] else ""])
+        paired = r["over_baseline"]  # empty for the baseline itself
+        lines.append([summary[name]["label"], *by_seed(r["ratio"], ".3f"), format_mean_std(r),
+                      ", ".join(by_seed(paired, ".2f")) if paired else "",
+                      ", ".join(by_seed(r["minus_baseline"], "+.3f")) if paired else ""])
     base = summary[seeds["baseline"]]["label"] if seeds.get("baseline") in summary else "the baseline"
     return [f"## Per seed (night test, abs_rel@60 over a constant's {seeds['constant_abs_rel_60']:.4f})", "",
             f"Against {base} of the same seed: the ratio of the two, and the paired difference.", ""] + markdown_table(
