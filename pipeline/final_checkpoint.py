@@ -15,7 +15,7 @@ import torch
 from dasp.config import MethodConfig
 from dasp.inference import DepthPredictor
 from pipeline import checkpoint as ckpt_io
-from pipeline import tracking
+from pipeline import storage, tracking
 from pipeline.config import VAL_METRIC, JobConfig
 
 
@@ -33,7 +33,8 @@ def finalise(job: JobConfig, run_id: str | None, final) -> str | None:
     else:  # the caller gets a local file: the copy is theirs to keep or remove
         local_dir = Path(tempfile.mkdtemp(prefix="dasp-final-"))
         pafs.copy_files(f"{path}/{ckpt_io.FILENAME}", str(local_dir / ckpt_io.FILENAME),
-                        source_filesystem=fs, destination_filesystem=pafs.LocalFileSystem())
+                        source_filesystem=fs, destination_filesystem=pafs.LocalFileSystem(),
+                        chunk_size=storage.COPY_CHUNK_SIZE)
         local_file = local_dir / ckpt_io.FILENAME
     if run_id and job.tracking.enabled:
         logger = tracking.RunLogger(job.tracking.tracking_uri, run_id)

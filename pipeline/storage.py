@@ -47,6 +47,11 @@ _OBJECT_STORES = {"s3", "s3a", "gs", "gcs", "az", "abfs", "abfss", "adl"}
 # headers, so a large read-ahead block turns them into few ranged GETs.
 STREAM_BLOCK_SIZE = 8 * 2**20
 
+# Chunk of a whole-file copy through pyarrow (a checkpoint of ~360 MB, DASP at 64x96), the
+# size Ray Train's own checkpoint transfers use. pyarrow's default of 1 MiB makes one ranged GET
+# per MiB: a DASP checkpoint took 94 s to copy off moto against 2.8 s at 64 MiB (2026-12-22).
+COPY_CHUNK_SIZE = 64 * 2**20
+
 
 class StorageError(OSError):
     """A storage operation failed; the message names the URL."""
