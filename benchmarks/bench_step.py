@@ -15,7 +15,11 @@ For the night-baseline and the DASP step of ``jobs/configs/demo.yaml`` (global b
 - **layouts side by side**: 1 process x 2 threads at batch 8, against 2 DDP ranks (gloo) x 1
   thread at batch 4 each, the demo's; and the all-reduce of G's gradients between 2 ranks;
 - **levers side by side** in one process: eager, ``channels_last`` nets, and with
-  ``--compile`` ``torch.compile`` (inductor) of the depth and pose nets.
+  ``--compile`` ``torch.compile`` (inductor) of the depth and pose nets;
+- **a summary per step and size** (``baseline_64x160``, ``dasp_64x160``, ...): the samples/s of
+  every layout and lever, the best one's ``speedup`` over today's (the demo's 2 DDP ranks, eager),
+  and ``fraction_of_peak``, the eager step's GFLOP/s over the higher measured peak
+  (``best_fraction_of_peak``: the best layout's).
 
 Every time is a median of ``--repeats`` after a warm-up step. An absolute time holds only for
 this machine; the ratios are the result.
@@ -237,6 +241,30 @@ def bench_size(stage: str, height: int, width: int, threads: int, repeats: int, 
     return out
 
 
+# Top-level summary keys: ``baseline_64x160``, ``dasp_64x160``, ...
+SHORT_NAMES = {"night_baseline": "baseline"}
+# The demo's layout today (jobs/configs/demo.yaml: 2 Ray Train ranks of 1 thread, eager): the
+# denominator of every speedup.
+TODAY = "2_ddp_ranks_x_1_thread_batch_4"
+
+
+def summary(row: dict, peak: dict) -> dict:
+    """One step's headline figures: every layout's samples/s (a lever timed in one process of
+    ``threads`` threads counts as a layout of its own), the best one and its speedup over today's,
+    and the eager step's achieved GFLOP/s as a fraction of the higher of the two measured peaks."""
+    layouts = {name: layout["samples_per_s"] for name, layout in row["layouts"].items()}
+    one_process = next(name for name in layouts if name.startswith("1_process"))
+    for lever, seconds in row["levers_s"].items():
+        if lever != "eager":
+            layouts[f"{one_process}_{lever}"] = GLOBAL_BATCH / seconds
+    best = max(layouts, key=layouts.get)
+    top = max(peak.values())
+    return {"samples_per_s": layouts, "today": TODAY, "best_layout": best,
+            "speedup": layouts[best] / layouts[TODAY],
+            "fraction_of_peak": row["achieved_gflops"] / top,
+            "best_fraction_of_peak": row["flops_per_step"] * layouts[best] / GLOBAL_BATCH / 1e9 / top}
+
+
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3)
@@ -266,6 +294,8 @@ def main(argv=None) -> dict:
                   + "; layouts " + ", ".join(f"{k} {v['samples_per_s']:.2f} samples/s"
                                              for k, v in row["layouts"].items()), flush=True)
         results["sizes"][f"{height}x{width}"] = entry
+        for stage in args.stages.split(","):
+            results[f"{SHORT_NAMES.get(stage, stage)}_{height}x{width}"] = summary(entry[stage], entry["peak"])
     common.write(args.name, results)
     return results
 

@@ -20,6 +20,19 @@ def test_channels_last_step_matches_the_eager_step(stage):
             assert last[key] == pytest.approx(eager[key], rel=1e-3, abs=1e-5), key
 
 
+def test_summary_names_the_best_layout_and_its_speedup_over_todays():
+    """Hand-made figures: 8 samples per step, 80 GFLOP a step, peaks 40 and 100 GFLOP/s."""
+    row = {"flops_per_step": 80e9, "achieved_gflops": 40.0, "levers_s": {"eager": 2.0, "channels_last": 1.0},
+           "layouts": {"1_process_x_2_threads_batch_8": {"samples_per_s": 4.0},
+                       bench_step.TODAY: {"samples_per_s": 2.0}}}
+    headline = bench_step.summary(row, {"matmul_2048_gflops": 40.0, "conv3x3_64_gflops": 100.0})
+    assert headline["best_layout"] == "1_process_x_2_threads_batch_8_channels_last"
+    assert headline["samples_per_s"]["1_process_x_2_threads_batch_8_channels_last"] == 8.0
+    assert headline["speedup"] == 4.0  # 8 samples/s against today's 2
+    assert headline["fraction_of_peak"] == 0.4  # 40 GFLOP/s of the higher peak, 100
+    assert headline["best_fraction_of_peak"] == pytest.approx(0.8)  # 80 GFLOP x 1 step/s
+
+
 @pytest.mark.slow  # spawns 2 DDP ranks
 def test_bench_step_figures_hold_together(tmp_path, monkeypatch):
     monkeypatch.setattr(bench_step.common, "RESULTS", tmp_path)
@@ -37,3 +50,8 @@ def test_bench_step_figures_hold_together(tmp_path, monkeypatch):
         assert {"eager", "channels_last"} <= row["levers_s"].keys()
         assert row["grad_mib"] > 0 and row["allreduce_g_s"] > 0
     assert "discriminator_forward" in dasp["phases_s"] and "discriminator_forward" not in baseline["phases_s"]
+    for key, row in (("baseline_64x96", baseline), ("dasp_64x96", dasp)):
+        headline = results[key]
+        assert headline["speedup"] == pytest.approx(max(headline["samples_per_s"].values())
+                                                    / row["layouts"][bench_step.TODAY]["samples_per_s"])
+        assert headline["speedup"] >= 1 and 0 < headline["fraction_of_peak"] <= headline["best_fraction_of_peak"]
