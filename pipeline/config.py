@@ -62,8 +62,9 @@ class TrainConfig(StrictModel):
     amp: Literal["off", "bf16", "fp16"] = Field("off", description="Mixed precision on GPU only.")
     memory_format: Literal["contiguous", "channels_last"] = Field(
         "contiguous", description="Layout of the nets' weights, which their convolutions follow. "
-        "channels_last: the DASP step 1.26x, the night step 1.05x on a 2-core AMD EPYC at 64x160 "
-        "(benchmarks/results/bench_step.json); the default stays until the learning benchmark judges it.")
+        "channels_last, in one process at 64x160: the DASP step 1.26x and the night step 1.05x on one "
+        "2-core AMD EPYC VM, 0.96x and 1.01x on another (benchmarks/results/bench_step*.json); the "
+        "default stays until the learning benchmark judges it.")
     checkpoint_every: int = Field(200, ge=1, description="Steps between checkpoints.")
     num_checkpoints_kept: int = Field(2, ge=1, description="Checkpoints kept in storage.")
     eval_every: int = Field(200, ge=1, description="Steps between validation evaluations.")
