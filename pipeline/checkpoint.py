@@ -8,9 +8,10 @@ step, the configs and rank 0's RNG states. It loads with
 
 from __future__ import annotations
 
+import contextlib
 import random
 import tempfile
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -157,6 +158,23 @@ def restore_ema(state: dict, ema) -> None:
     ema.n_averaged.fill_(state.get("ema_n_averaged") or 1)
 
 
+def is_remote(uri: str) -> bool:
+    """Whether :func:`fetch` copies ``uri`` (an object store URL or a registered model)."""
+    return "://" in uri or uri.startswith("models:/")
+
+
+@contextlib.contextmanager
+def fetched(uri: str, tracking_uri: str | None = None) -> Iterator[str]:
+    """:func:`fetch` for a caller that loads the checkpoint and lets the file go: a remote one
+    is copied into a temporary folder removed on exit (a ~400 MB copy a call was otherwise left
+    in the temp folder); a local path is yielded as it is."""
+    if not is_remote(uri):
+        yield uri
+        return
+    with tempfile.TemporaryDirectory(prefix="dasp-ckpt-") as tmp:
+        yield fetch(uri, cache_dir=tmp, tracking_uri=tracking_uri)
+
+
 def fetch(uri: str, cache_dir: str | Path | None = None, tracking_uri: str | None = None) -> str:
     """A local path for a checkpoint URI: a local path, an s3://... file or folder, or a
     registered model (``models:/NAME/VERSION``, ``models:/NAME@ALIAS``) of ``tracking_uri``
@@ -165,7 +183,7 @@ def fetch(uri: str, cache_dir: str | Path | None = None, tracking_uri: str | Non
     Remote files are copied once into ``cache_dir`` (default: a temp folder): a training
     checkpoint (``checkpoint.pt``, or a folder holding it) or Monodepth2 release files.
     """
-    if "://" not in uri and not uri.startswith("models:/"):
+    if not is_remote(uri):
         return uri
 
     target = Path(cache_dir or tempfile.mkdtemp(prefix="dasp-ckpt-"))

@@ -26,7 +26,7 @@ from dasp.metrics import (
     compute_depth_metrics,
     format_metrics_table,
 )
-from pipeline.checkpoint import fetch
+from pipeline.checkpoint import fetched
 from pipeline.config import EvalConfig
 from pipeline.shards import eval_loader
 from pipeline.viz import colorize_depth, contact_sheet
@@ -158,7 +158,8 @@ def evaluate_checkpoint(checkpoint: str, dataset_url: str, split: str = "test",
     """``dasp eval``: a training checkpoint file/dir or a Monodepth2 folder, on one process,
     on the ``domain`` windows of ``split`` (None: every domain)."""
     eval_cfg = eval_cfg or EvalConfig()
-    predictor = DepthPredictor.load(fetch(checkpoint, tracking_uri=tracking_uri), device=device)
+    with fetched(checkpoint, tracking_uri=tracking_uri) as local:
+        predictor = DepthPredictor.load(local, device=device)
     loader = eval_loader(dataset_url, split=split, rank=0, world_size=1, batch_size=eval_cfg.batch_size,
                          domain=domain)
     return evaluate_predictions(lambda x: predictor(x)[0], loader, eval_cfg,

@@ -25,7 +25,7 @@ import torch
 from dasp.inference import DepthPredictor
 from dasp.torch_file import CheckpointError
 from pipeline import runtime, storage
-from pipeline.checkpoint import fetch
+from pipeline.checkpoint import fetched
 from pipeline.shards.decode import decode_window, iter_tar_samples
 from pipeline.shards.manifest import manifest_sha256, manifest_url, read_manifest
 from pipeline.shards.reader_config import ReaderConfig
@@ -87,7 +87,8 @@ class PriorShardActor:
         self.teacher_hash = teacher_hash
         torch.set_num_threads(self.cfg.torch_threads)
         device = "cuda" if self.cfg.num_gpus_per_actor > 0 and torch.cuda.is_available() else "cpu"
-        self.predictor = load_teacher(fetch(self.cfg.checkpoint, tracking_uri=self.cfg.tracking.tracking_uri), device=device)
+        with fetched(self.cfg.checkpoint, tracking_uri=self.cfg.tracking.tracking_uri) as local:
+            self.predictor = load_teacher(local, device=device)
 
     def __call__(self, batch: dict) -> dict:
         rows = [shard_row(self.cfg, self.predictor, str(name), int(expected), str(source_sha), self.teacher_hash)
@@ -178,9 +179,9 @@ def run_teacher(cfg: TeacherConfig, ray_address: str | None = None, executor=Non
     in this process (:func:`run_in_process`), with the same shards, sidecars, manifest and checks."""
     cfg = cfg.resolved()
     # Everything that can be wrong is checked before any work starts.
-    local_checkpoint = fetch(cfg.checkpoint, tracking_uri=cfg.tracking.tracking_uri)
-    load_teacher(local_checkpoint, device="cpu")  # a bad file is named here, in one line
-    teacher_hash = teacher_sha256(local_checkpoint)
+    with fetched(cfg.checkpoint, tracking_uri=cfg.tracking.tracking_uri) as local_checkpoint:
+        load_teacher(local_checkpoint, device="cpu")  # a bad file is named here, in one line
+        teacher_hash = teacher_sha256(local_checkpoint)
     source = read_manifest(cfg.windows_url)
     source_hash = manifest_sha256(cfg.windows_url)
     shards = source.select(cfg.split, cfg.domain)
@@ -261,7 +262,8 @@ def run_actors(cfg: TeacherConfig, todo: list[ShardInfo], teacher_hash: str, ray
 def run_in_process(cfg: TeacherConfig, todo: list[ShardInfo], teacher_hash: str, _address=None) -> list[dict]:
     """The rows :func:`run_actors` returns, from a loop in this process (``executor: local``)."""
     torch.set_num_threads(cfg.torch_threads)
-    predictor = load_teacher(fetch(cfg.checkpoint, tracking_uri=cfg.tracking.tracking_uri), device="cpu")
+    with fetched(cfg.checkpoint, tracking_uri=cfg.tracking.tracking_uri) as local:
+        predictor = load_teacher(local, device="cpu")
     return [shard_row(cfg, predictor, s.name, s.num_samples, s.sha256, teacher_hash) for s in todo]
 
 

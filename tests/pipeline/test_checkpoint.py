@@ -91,6 +91,16 @@ def test_fetch_from_s3_file_and_folder(s3_bucket, random_teacher, tmp_path):
         ckpt_io.fetch(f"{s3_bucket}/runs/nothing", tmp_path / "c")
 
 
+def test_fetched_removes_its_copy_of_a_remote_checkpoint_and_passes_a_local_one(s3_bucket, random_teacher):
+    storage.atomic_write_bytes(f"{s3_bucket}/runs/kept/checkpoint.pt", Path(random_teacher).read_bytes())
+    with ckpt_io.fetched(f"{s3_bucket}/runs/kept/checkpoint.pt") as local:
+        assert ckpt_io.load(local)["step"] == 0 and local != random_teacher
+    assert not Path(local).exists() and not Path(local).parent.exists()
+    with ckpt_io.fetched(random_teacher) as same:
+        assert same == random_teacher
+    assert Path(random_teacher).exists()  # a local file is the caller's: never removed
+
+
 def test_an_ema_checkpoint_predicts_with_the_average_and_resumes_the_trained_weights(tmp_path):
     from dasp.inference import DepthPredictor
     from dasp.step import build_ema

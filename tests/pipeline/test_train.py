@@ -2,6 +2,8 @@
 real MLflow store. These are the slowest tests: each TorchTrainer costs ~20 s of start-up."""
 
 import math
+import tempfile
+from pathlib import Path
 
 import mlflow
 import numpy as np
@@ -42,9 +44,13 @@ def _job(name, overrides):
 
 
 @pytest.mark.slow  # 2 Ray Train workers
-def test_two_worker_dasp_run_on_s3_logs_everything(s3_data, mlflow_store, s3_server):
+def test_two_worker_dasp_run_on_s3_logs_everything(s3_data, mlflow_store, s3_server, tmp_path, monkeypatch):
     windows, priors, bucket = s3_data
     from pipeline.train import train
+
+    # The local copies of the final and best checkpoints (the caller's, ~400 MB each) go in
+    # this test's folder, removed with it, not in the machine's temp folder.
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
 
     job = _job("dasp-s3", [
         "stage=dasp", f"data.windows_url={windows}", f"data.prior_url={priors}",
@@ -60,6 +66,7 @@ def test_two_worker_dasp_run_on_s3_logs_everything(s3_data, mlflow_store, s3_ser
     ])
     result = train(job)
     assert result.checkpoint_path is not None
+    assert Path(result.checkpoint_path).is_relative_to(tmp_path) and Path(result.best_checkpoint_path).is_relative_to(tmp_path)
     state = ckpt_io.load(result.checkpoint_path)
     assert state["step"] == 8 and state["discriminator"] is not None and state["opt_d"] is not None
     assert len(state["game"]["pool"]) == 4 and len(state["game"]["guard"]["gaps"]) == 1
