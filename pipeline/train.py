@@ -343,12 +343,12 @@ def _validate(job: JobConfig, depth_net, method: MethodConfig, session: Session,
 
 @dataclass
 class TrainResult:
-    checkpoint_path: str | None  # local path of the final checkpoint.pt
+    checkpoint_path: str | None  # local path of the final checkpoint.pt (remote storage: the caller's copy)
     run_id: str | None
     metrics: dict
     run_dir: str
     startup_s: float = 0.0  # Ray's share: from starting Ray and the worker group to rank 0's loop
-    best_checkpoint_path: str | None = None  # local path of the best-on-validation checkpoint.pt
+    best_checkpoint_path: str | None = None  # the best-on-validation checkpoint.pt, local as checkpoint_path
 
 
 def _manifest_hashes(job: JobConfig) -> dict[str, str]:
