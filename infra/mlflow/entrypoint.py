@@ -13,6 +13,10 @@ Environment (defaults in brackets):
   MLFLOW_AUTH_ADMIN_USERNAME [admin], MLFLOW_AUTH_ADMIN_PASSWORD (read by MLflow itself)
   MLFLOW_FLASK_SERVER_SECRET_KEY  the auth app's CSRF key (same on every replica)
   MLFLOW_AUTH_DEFAULT_PERMISSION [READ]
+  MLFLOW_AUTH_CACHE_TTL_SECONDS [60]  how long a worker trusts a checked password; 0 checks
+      every request. Each check is a scrypt hash (0.11 s of CPU here), and a training run
+      makes one request per logged batch; a password change or deleted user takes effect on
+      the other workers within this time
   MLFLOW_ARTIFACTS_DESTINATION  e.g. s3://dasp-mlflow/artifacts (proxied: clients need no S3 keys)
 Arguments are passed on to `mlflow server`.
 """
@@ -33,6 +37,13 @@ def pg_uri(database: str) -> str:
     return f"postgresql://{user}:{quote(password, safe='')}@{host}:{port}/{database}"
 
 
+def auth_cache_ttl_seconds(env) -> int:
+    raw = env.get("MLFLOW_AUTH_CACHE_TTL_SECONDS", "60")
+    if not raw.isdigit():
+        sys.exit(f"mlflow-entrypoint: MLFLOW_AUTH_CACHE_TTL_SECONDS={raw!r} is not a whole number of seconds")
+    return int(raw)
+
+
 def main() -> None:
     env = os.environ
     if not env.get("MLFLOW_BACKEND_STORE_URI"):
@@ -43,6 +54,7 @@ def main() -> None:
         sys.exit("mlflow-entrypoint: MLFLOW_AUTH_ADMIN_PASSWORD is not set (mount it from a Secret)")
     if not env.get("MLFLOW_FLASK_SERVER_SECRET_KEY"):
         sys.exit("mlflow-entrypoint: MLFLOW_FLASK_SERVER_SECRET_KEY is not set (mount it from a Secret)")
+    cache_ttl = auth_cache_ttl_seconds(env)
     fd, ini = tempfile.mkstemp(prefix="basic_auth_", suffix=".ini")  # mode 0600
     with os.fdopen(fd, "w") as f:
         f.write(
@@ -50,6 +62,7 @@ def main() -> None:
             f"default_permission = {env.get('MLFLOW_AUTH_DEFAULT_PERMISSION', 'READ')}\n"
             f"database_uri = {auth_uri.replace('%', '%%')}\n"
             "authorization_function = mlflow.server.auth:authenticate_request_basic_auth\n"
+            f"auth_cache_ttl_seconds = {cache_ttl}\n"
         )
     env["MLFLOW_AUTH_CONFIG_PATH"] = ini
     env.setdefault("MLFLOW_SERVER_ENABLE_JOB_EXECUTION", "false")  # 0.5 GB instead of 2 GB

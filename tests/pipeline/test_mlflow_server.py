@@ -17,7 +17,7 @@ import pytest
 from mlflow.exceptions import MlflowException
 
 from pipeline import tracking
-from tests.fixtures.mlflow_auth import ARTIFACT_BUCKET, start_entrypoint, stop_entrypoint
+from tests.fixtures.mlflow_auth import ARTIFACT_BUCKET, ENTRYPOINT, start_entrypoint, stop_entrypoint
 from tests.fixtures.mlflow_writer import METRICS
 from tests.pipeline.conftest import tiny_run_overrides, write_search
 
@@ -150,6 +150,48 @@ def test_the_admin_password_is_in_no_file_argument_or_log(mlflow_auth_server):
                 continue
     assert len(args) >= 2  # the server and its workers
     assert not [a for a in args if secret in a]
+
+
+def _group_cpu_s(pid: int) -> float:
+    """CPU seconds used so far by the processes of ``pid``'s process group."""
+    group, ticks = os.getpgid(pid), 0
+    for proc_dir in Path("/proc").iterdir():
+        if proc_dir.name.isdigit():
+            try:
+                if os.getpgid(int(proc_dir.name)) == group:
+                    fields = (proc_dir / "stat").read_text().rsplit(")", 1)[1].split()
+                    ticks += int(fields[11]) + int(fields[12])
+            except (OSError, ProcessLookupError):
+                continue
+    return ticks / os.sysconf("SC_CLK_TCK")
+
+
+def test_a_password_is_hashed_once_per_worker_and_minute_not_per_request(mlflow_auth_server, monkeypatch):
+    """Each check of a basic-auth password is a scrypt hash (about 0.1 s of CPU); a training run
+    makes a request per logged batch. The entrypoint turns on MLflow's credential cache
+    (MLFLOW_AUTH_CACHE_TTL_SECONDS, 60 s), so 40 requests cost the server far less than 40
+    hashes; a bad value is refused by name before the server starts."""
+    from werkzeug.security import check_password_hash, generate_password_hash
+
+    server = mlflow_auth_server
+    (ini,) = [p for p in server.tmp_dir.rglob("basic_auth_*.ini")]
+    assert "auth_cache_ttl_seconds = 60" in ini.read_text().splitlines()
+    stored = generate_password_hash("a-password-of-some-length")
+    started = time.process_time()
+    check_password_hash(stored, "a-password-of-some-length")
+    one_hash_s = time.process_time() - started
+    client = admin_client(server, monkeypatch)
+    client.search_experiments()  # each of the 2 workers may hash once: not counted
+    client.search_experiments()
+    before = _group_cpu_s(server.process.pid)
+    for _ in range(40):
+        client.search_experiments()
+    spent = _group_cpu_s(server.process.pid) - before
+    assert spent < 40 * one_hash_s / 4, (spent, one_hash_s)
+
+    env = dict(server.env, MLFLOW_AUTH_CACHE_TTL_SECONDS="soon")
+    refused = subprocess.run([sys.executable, str(ENTRYPOINT)], env=env, capture_output=True, text=True, timeout=60)
+    assert refused.returncode == 1 and "MLFLOW_AUTH_CACHE_TTL_SECONDS='soon'" in refused.stderr
 
 
 def _writers(uri: str, experiment: str, count: int, steps: int, kib: int, env: dict) -> list[subprocess.Popen]:
