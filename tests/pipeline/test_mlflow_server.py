@@ -17,7 +17,12 @@ import pytest
 from mlflow.exceptions import MlflowException
 
 from pipeline import tracking
-from tests.fixtures.mlflow_auth import ARTIFACT_BUCKET, ENTRYPOINT, start_entrypoint, stop_entrypoint
+from tests.fixtures.mlflow_auth import (
+    ARTIFACT_BUCKET,
+    ENTRYPOINT,
+    start_entrypoint,
+    stop_entrypoint,
+)
 from tests.fixtures.mlflow_writer import METRICS
 from tests.pipeline.conftest import tiny_run_overrides, write_search
 
