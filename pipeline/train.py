@@ -126,9 +126,9 @@ def run_loop(loop_config: dict, session: Session) -> None:
     progress = Progress(steps, bs, world, start_step, t_start=time.perf_counter())
     last_val: dict = {}
 
-    def save(folder: str, at_step: int) -> None:
+    def save(folder: str, at_step: int, resumable: bool = True) -> None:
         ckpt_io.save(folder, step=at_step, job_config=redact.redact_tree(job.model_dump(mode="json")),
-                     depth_net=depth_net, pose_net=pose_net, discriminator=discriminator,
+                     depth_net=depth_net, pose_net=pose_net, discriminator=discriminator, resumable=resumable,
                      opt_g=opt_g, opt_d=opt_d, scheduler=scheduler, scheduler_d=scheduler_d, game=game, ema=ema,
                      extra={"mlflow_run_id": run_id or "", "best": best, "steps_per_epoch": per_epoch,
                             "resumed_from": resumed_from})
@@ -297,9 +297,11 @@ def _report_guard(stage: str, game: Game, step: int, logger) -> None:
 def _keep_best(save, step: int, best_url: str | None, logger, log_checkpoints: bool) -> None:
     """The best checkpoint on validation (abs_rel@60), kept beside the final one: written to
     ``best_url`` (the run folder's best/checkpoint.pt) and logged as MLflow's checkpoints/best,
-    each replaced as validation improves."""
+    each replaced as validation improves. It is for scoring, not resuming (runs resume from
+    their latest checkpoint), so it holds the nets without the optimisers' and schedules'
+    state: a third of the bytes (Adam keeps two tensors per weight), written at every gain."""
     with tempfile.TemporaryDirectory() as tmp:
-        save(tmp, step)
+        save(tmp, step, resumable=False)
         path = Path(tmp) / ckpt_io.FILENAME
         if best_url:
             storage.atomic_write_bytes(best_url, path.read_bytes())

@@ -72,6 +72,23 @@ def test_round_trip_restores_everything(tmp_path):
     assert f_sched_d.last_epoch == sched_d.last_epoch == 7
     assert f_opt_d.param_groups[0]["lr"] == pytest.approx(opt_d.param_groups[0]["lr"])
 
+    # A checkpoint for scoring only (a run's best): the same nets and game, no optimiser or
+    # schedule state, so a third of the bytes; restoring it leaves a fresh optimiser as it was.
+    ckpt_io.save(tmp_path / "best", step=7, job_config={"stage": "dasp", "method": cfg.model_dump()},
+                 depth_net=nets[0], pose_net=nets[1], discriminator=nets[2], opt_g=opt_g, opt_d=opt_d,
+                 scheduler=sched, scheduler_d=sched_d, game=game, resumable=False)
+    scoring = ckpt_io.load(tmp_path / "best")
+    assert [scoring[k] for k in ("opt_g", "opt_d", "scheduler", "scheduler_d")] == [None] * 4
+    assert scoring["game"]["d_steps"] == 5 and scoring["step"] == 7
+    full_bytes, scoring_bytes = ((p / ckpt_io.FILENAME).stat().st_size for p in (tmp_path, tmp_path / "best"))
+    assert scoring_bytes < 0.4 * full_bytes
+    unused_opt_g, unused_opt_d = build_optimizers(*fresh, cfg)
+    assert ckpt_io.restore(scoring, *fresh, unused_opt_g, unused_opt_d, rng=False) == 7
+    assert not unused_opt_g.state_dict()["state"]
+    for net, restored in zip(nets, fresh, strict=True):
+        for a, b in zip(net.state_dict().values(), restored.state_dict().values(), strict=True):
+            assert torch.equal(a, b)
+
 
 def test_not_a_checkpoint_is_refused(tmp_path):
     torch.save({"weights": torch.zeros(1)}, tmp_path / "x.pt")

@@ -73,6 +73,7 @@ def test_two_worker_dasp_run_on_s3_logs_everything(s3_data, mlflow_store, s3_ser
     # The best checkpoint on validation is kept beside the final one, in the run's storage.
     best = ckpt_io.load(result.best_checkpoint_path)
     assert best["step"] in (4, 8) and best["extra"]["best"] == pytest.approx(result.metrics["best_val_abs_rel_60"])
+    assert best["discriminator"] is not None and best["opt_g"] is None and best["opt_d"] is None  # for scoring
     assert 0 < result.startup_s < 300 and "worker_started_unix" not in result.metrics  # Ray's share, told apart
 
     client = mlflow.MlflowClient(mlflow_store)
