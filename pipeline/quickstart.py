@@ -105,7 +105,8 @@ def _stage_teacher(run: _Run) -> None:
     else:
         result = train(_job(qs, run.root, "teacher-day", "day", qs.teacher_workers, steps=qs.teacher_steps,
                             overrides=qs.teacher_overrides))
-        run.ray_startup["teacher_training"] = result.startup_s
+        if qs.teacher_workers:
+            run.ray_startup["teacher_training"] = result.startup_s
         teacher_ckpt.parent.mkdir(parents=True, exist_ok=True)
         shutil.copy(result.checkpoint_path, teacher_ckpt.with_suffix(".partial"))
         teacher_ckpt.with_suffix(".partial").replace(teacher_ckpt)
@@ -113,11 +114,12 @@ def _stage_teacher(run: _Run) -> None:
 
 
 def _stage_priors(run: _Run) -> None:
-    t = _stage("3/6 teacher job (Ray Data) -> prior shards")
+    executor = run.qs.priors_executor
+    t = _stage(f"3/6 teacher job ({'Ray Data' if executor == 'ray' else 'in-process'}) -> prior shards")
     summary = run_teacher(TeacherConfig(windows_url=str(run.data_url), checkpoint=str(run.teacher_ckpt),
-                                        out_url=str(run.prior_url), concurrency=2,
+                                        out_url=str(run.prior_url), concurrency=2, executor=executor,
                                         tracking={"tracking_uri": run.tracking_uri, "experiment": run.qs.experiment}))
-    if summary["shards_written"]:
+    if summary["shards_written"] and executor == "ray":
         run.ray_startup["priors"] = summary["startup_s"]
     run.timings["priors"] = time.perf_counter() - t
 
@@ -126,13 +128,16 @@ def _stage_student(run: _Run, label: str, name: str, stage_name: str, prior: str
     """Train one student (stage 4 DASP, 5 the baseline) unless its final checkpoint exists;
     returns its (reported, final) checkpoints: the reported one is its best on validation."""
     qs = run.qs
-    t = _stage(f"{4 if stage_name == 'dasp' else 5}/6 {label} ({stage_name}) on {qs.num_workers} workers")
+    workers = qs.num_workers if stage_name == "dasp" else qs.baseline_workers
+    where = f"{workers} Ray workers" if workers else "in-process"
+    t = _stage(f"{4 if stage_name == 'dasp' else 5}/6 {label} ({stage_name}) on {where}")
     final, best = run.root / name / "checkpoint.pt", run.root / name / "best.pt"
     if final.exists():
         print(f"reusing {final}")
     else:
-        result = train(_job(qs, run.root, name, stage_name, qs.num_workers, prior))
-        run.ray_startup[name] = result.startup_s
+        result = train(_job(qs, run.root, name, stage_name, workers, prior))
+        if workers:
+            run.ray_startup[name] = result.startup_s
         final.parent.mkdir(parents=True, exist_ok=True)
         shutil.copy(result.best_checkpoint_path or result.checkpoint_path, best)
         shutil.copy(result.checkpoint_path, final)  # last: its presence marks the stage complete

@@ -3,7 +3,7 @@ reason. The students' size, batch and steps are the base job file's (``jobs/conf
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import Field
 
@@ -13,7 +13,8 @@ from pipeline.config import load_config
 
 class QuickstartConfig(StrictModel):
     """The demo chain for a 2-core laptop: 16.4 minutes measured on a Xeon on 2026-12-18 and
-    18.8 on an AMD EPYC on 2026-12-22, quiet (``--tiny``: 2-4 minutes, mostly Ray start-up)."""
+    18.8 on an AMD EPYC on 2026-12-22, quiet. ``--tiny`` (:data:`TINY`) checks the chain in under 2
+    minutes: its test, a run and a rerun that reuses it, took 105 s on the EPYC on 2026-12-23."""
 
     root: str = Field("demo_runs", description="Local folder for runs, checkpoints and the MLflow store.")
     base: str = Field(
@@ -41,13 +42,20 @@ class QuickstartConfig(StrictModel):
         description="JobConfig overrides of the day teacher's job only (as the study's "
         "data.teacher_overrides). Default: no EMA, which lagged the still-improving teacher "
         "(0.55-0.59x a constant on day against 0.44x without, 2026-12-18).")
-    num_workers: int = Field(2, description="Ray Train workers for DASP and the baseline.")
+    num_workers: int = Field(2, description="Ray Train workers for DASP.")
+    baseline_workers: int = Field(2, description="Ray Train workers for the night-only baseline (0: in-process); "
+                                  "the same layout as DASP's by default, so the two rows differ in the method only.")
     teacher_workers: int = Field(2, description="Ray Train workers for the day teacher (0: in-process).")
+    priors_executor: Literal["ray", "local"] = Field(
+        "ray", description="Who writes the prior shards (the teacher job's executor): a Ray Data actor pool, "
+        "or a loop in this process.")
     experiment: str = Field("dasp-quickstart", description="MLflow experiment.")
 
 
+# --tiny checks the chain, not the method: only DASP goes through Ray, as each other stage's Ray
+# start-up (15-19 s here, 2026-12-23) costs more than its work.
 TINY = dict(frames_per_sequence=10, day_sequences=1, night_sequences=1, test_sequences=1, teacher_steps=4,
-            teacher_workers=0,
+            teacher_workers=0, baseline_workers=0, priors_executor="local",
             job={"method": {"model": {"height": 64, "width": 96}, "optim": {"batch_size": 2, "warmup_steps": 2}},
                  "train": {"max_steps": 4, "eval_every": 2, "checkpoint_every": 2, "log_every": 1}})
 

@@ -11,9 +11,21 @@ import mlflow
 import pytest
 import torch
 
-pytestmark = [pytest.mark.ray, pytest.mark.timeout(900)]  # DASP on 2 Ray workers
+
+def test_the_demo_trains_both_students_and_the_priors_on_ray_and_tiny_only_dasp():
+    from pipeline.quickstart_config import load_quickstart_config
+
+    demo, tiny = load_quickstart_config(), load_quickstart_config(tiny=True)
+    assert (demo.num_workers, demo.baseline_workers, demo.priors_executor) == (2, 2, "ray")  # same layout
+    assert (tiny.num_workers, tiny.baseline_workers, tiny.teacher_workers, tiny.priors_executor) == (2, 0, 0, "local")
+    override = load_quickstart_config(overrides=["baseline_workers=1", "priors_executor=local"])
+    assert (override.baseline_workers, override.priors_executor) == (1, "local")
+    with pytest.raises(ValueError, match="priors_executor"):
+        load_quickstart_config(overrides=["priors_executor=dask"])
 
 
+@pytest.mark.ray  # DASP on 2 Ray workers
+@pytest.mark.timeout(900)
 def test_quickstart_tiny_end_to_end(tmp_path):
     root = tmp_path / "qs"
     env = {k: v for k, v in os.environ.items() if not k.startswith(("AWS_", "MLFLOW_"))}
@@ -42,6 +54,8 @@ def test_quickstart_tiny_end_to_end(tmp_path):
     assert "their final ones on the test split: DASP " in out.stdout
     startup = results["ray_startup_s"]  # DASP trains on 2 Ray workers: a start-up, shorter than the stage
     assert 0 < startup["dasp"] < results["timings_s"]["dasp"]
+    assert set(startup) == {"dasp"}  # --tiny: every other stage in-process (quickstart_config.TINY)
+    assert "(night_baseline) on in-process" in out.stdout and "teacher job (in-process)" in out.stdout
     assert results["total_s"] >= sum(results["timings_s"].values())  # the whole run, stages included
     assert f"total: {results['total_s']:.0f}s" in out.stdout
     assert "Ray start-up: " in out.stdout and f"dasp {startup['dasp']:.0f}s" in out.stdout
