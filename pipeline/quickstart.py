@@ -128,9 +128,8 @@ def _stage_student(run: _Run, label: str, name: str, stage_name: str, prior: str
     """Train one student (stage 4 DASP, 5 the baseline) unless its final checkpoint exists;
     returns its (reported, final) checkpoints: the reported one is its best on validation."""
     qs = run.qs
-    workers = qs.num_workers if stage_name == "dasp" else qs.baseline_workers
-    where = f"{workers} Ray workers" if workers else "in-process"
-    t = _stage(f"{4 if stage_name == 'dasp' else 5}/6 {label} ({stage_name}) on {where}")
+    number, workers = (4, qs.num_workers) if stage_name == "dasp" else (5, qs.baseline_workers)
+    t = _stage(f"{number}/6 {label} ({stage_name}) " + (f"on {workers} Ray workers" if workers else "in-process"))
     final, best = run.root / name / "checkpoint.pt", run.root / name / "best.pt"
     if final.exists():
         print(f"reusing {final}")

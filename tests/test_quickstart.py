@@ -55,7 +55,7 @@ def test_quickstart_tiny_end_to_end(tmp_path):
     startup = results["ray_startup_s"]  # DASP trains on 2 Ray workers: a start-up, shorter than the stage
     assert 0 < startup["dasp"] < results["timings_s"]["dasp"]
     assert set(startup) == {"dasp"}  # --tiny: every other stage in-process (quickstart_config.TINY)
-    assert "(night_baseline) on in-process" in out.stdout and "teacher job (in-process)" in out.stdout
+    assert "(night_baseline) in-process" in out.stdout and "(dasp) on 2 Ray workers" in out.stdout and "teacher job (in-process)" in out.stdout
     assert results["total_s"] >= sum(results["timings_s"].values())  # the whole run, stages included
     assert f"total: {results['total_s']:.0f}s" in out.stdout
     assert "Ray start-up: " in out.stdout and f"dasp {startup['dasp']:.0f}s" in out.stdout

@@ -16,6 +16,7 @@ import mlflow
 import pytest
 from mlflow.exceptions import MlflowException
 
+from benchmarks import common
 from pipeline import tracking
 from tests.fixtures.mlflow_auth import (
     ARTIFACT_BUCKET,
@@ -137,6 +138,19 @@ def test_a_reader_reads_runs_but_cannot_write(mlflow_auth_server, monkeypatch):
     assert [m.value for m in admin.get_metric_history(run_id, "x")] == [1.0]
 
 
+def _process_group(pid: int) -> list[int]:
+    """The pids of ``pid``'s process group: the server and its workers."""
+    group, members = os.getpgid(pid), []
+    for proc_dir in Path("/proc").iterdir():
+        if proc_dir.name.isdigit():
+            try:
+                if os.getpgid(int(proc_dir.name)) == group:
+                    members.append(int(proc_dir.name))
+            except ProcessLookupError:
+                continue
+    return members
+
+
 def test_the_admin_password_is_in_no_file_argument_or_log(mlflow_auth_server):
     server = mlflow_auth_server
     secret = server.admin_password
@@ -144,31 +158,25 @@ def test_the_admin_password_is_in_no_file_argument_or_log(mlflow_auth_server):
     assert left, "the entrypoint's auth config is where TMPDIR says"
     assert not [p for p in left if secret in p.read_text(errors="replace")]
     assert secret not in server.log_path.read_text(errors="replace")
-    group = os.getpgid(server.process.pid)
     args = []
-    for proc_dir in Path("/proc").iterdir():
-        if proc_dir.name.isdigit():
-            try:
-                if os.getpgid(int(proc_dir.name)) == group:
-                    args.append((proc_dir / "cmdline").read_bytes().decode(errors="replace"))
-            except (OSError, ProcessLookupError):
-                continue
+    for pid in _process_group(server.process.pid):
+        try:
+            args.append(Path(f"/proc/{pid}/cmdline").read_bytes().decode(errors="replace"))
+        except OSError:
+            continue
     assert len(args) >= 2  # the server and its workers
     assert not [a for a in args if secret in a]
 
 
 def _group_cpu_s(pid: int) -> float:
     """CPU seconds used so far by the processes of ``pid``'s process group."""
-    group, ticks = os.getpgid(pid), 0
-    for proc_dir in Path("/proc").iterdir():
-        if proc_dir.name.isdigit():
-            try:
-                if os.getpgid(int(proc_dir.name)) == group:
-                    fields = (proc_dir / "stat").read_text().rsplit(")", 1)[1].split()
-                    ticks += int(fields[11]) + int(fields[12])
-            except (OSError, ProcessLookupError):
-                continue
-    return ticks / os.sysconf("SC_CLK_TCK")
+    total = 0.0
+    for member in _process_group(pid):
+        try:
+            total += common.process_cpu_s(member)
+        except OSError:
+            continue
+    return total
 
 
 def test_a_password_is_hashed_once_per_worker_and_minute_not_per_request(mlflow_auth_server, monkeypatch):
