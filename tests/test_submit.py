@@ -148,6 +148,18 @@ def dasp(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
                           capture_output=True, text=True, timeout=timeout)
 
 
+def dasp_in_process(capsys, *args: str) -> subprocess.CompletedProcess:
+    """The CLI's `main` in this process, for the cases that end before any job starts: the
+    same exit code and output as `dasp` without a 2 s interpreter start-up each
+    (test_invalid_train_config_creates_no_job keeps the subprocess's exit code checked)."""
+    from pipeline.cli import main
+
+    capsys.readouterr()
+    code = main(list(args))
+    out, err = capsys.readouterr()
+    return subprocess.CompletedProcess(["dasp", *args], code, out, err)
+
+
 @pytest.fixture(scope="module")
 def tiny_config(tmp_path_factory) -> Path:
     path = tmp_path_factory.mktemp("cfg") / "tiny_data.yaml"
@@ -450,9 +462,9 @@ def test_follow_exits_nonzero_when_the_job_fails(ray_head, tiny_config, tmp_path
     assert (out / "manifest.json").read_bytes() == before  # nothing written over
 
 
-def test_jobs_commands_on_an_unknown_job(ray_head):
+def test_jobs_commands_on_an_unknown_job(ray_head, capsys):
     for action in ("status", "logs", "stop"):
-        res = dasp("jobs", action, "no-such-job", "--address", ray_head)
+        res = dasp_in_process(capsys, "jobs", action, "no-such-job", "--address", ray_head)
         assert res.returncode == 1 and "no-such-job" in res.stderr, (action, res.stderr)
 
 
@@ -466,9 +478,9 @@ def test_jobs_commands_on_an_unknown_job(ray_head):
         (["--mlflow-uri", "http://bob:pw@mlflow:5000"], "password"),
     ],
 )
-def test_invalid_submission_creates_no_job(ray_head, tiny_config, tmp_path, args, fragment):
+def test_invalid_submission_creates_no_job(ray_head, tiny_config, tmp_path, capsys, args, fragment):
     before = _job_ids(ray_head)
-    res = dasp("submit", "data", "--address", ray_head, "--config", str(tiny_config),
+    res = dasp_in_process(capsys, "submit", "data", "--address", ray_head, "--config", str(tiny_config),
                "--out", str(tmp_path / "never"), *args)
     assert res.returncode == 2
     assert fragment in res.stderr and "nothing was submitted" in res.stderr

@@ -3,6 +3,7 @@
 exists. With `train.min_workers: 1` the run goes on from that checkpoint on the node that
 remains, and ends at the same step, in one MLflow run, with no step logged twice."""
 
+import os
 import re
 import shutil
 import signal
@@ -22,11 +23,22 @@ from tests.fixtures.s3 import free_port
 pytestmark = [pytest.mark.ray, pytest.mark.timeout(600)]
 
 RAY = str(Path(sys.executable).with_name("ray"))
+# After a node is lost, Ray Train (its TrainController) reads the cluster's CPUs through Ray
+# Data's AutoscalingCoordinator, which refreshes every 20 s and hears of the death only once
+# the GCS has declared it, by default after 5 failed health checks 3 s apart. Until then the
+# controller retries on 2 workers and waits out its 60 s worker-group start timeout: 80 s from
+# the kill to the resumed step, measured. A killed raylet refuses at once, so 3 checks 0.5 s
+# apart find it in about 1.5 s (a live one under load must miss 3 answers of 3 s in a row), and
+# a start timeout of 25 s outlasts the coordinator's refresh. A timed-out start is a
+# controller error, which Ray Train retries without limit (`controller_failure_limit=-1`) and
+# does not charge to `max_failures`, so a slow start costs time, not the run.
+FAST_NODE_LOSS = {"RAY_health_check_period_ms": "500", "RAY_health_check_timeout_ms": "3000",
+                  "RAY_health_check_failure_threshold": "3", "RAY_TRAIN_WORKER_GROUP_START_TIMEOUT_S": "25"}
 
 
 def _ray_start(*args: str) -> None:
     proc = subprocess.run([RAY, "start", "--disable-usage-stats", *args], capture_output=True, text=True,
-                          stdin=subprocess.DEVNULL, timeout=120)
+                          stdin=subprocess.DEVNULL, timeout=120, env={**os.environ, **FAST_NODE_LOSS})
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
 
 
