@@ -28,10 +28,13 @@ RAY = str(Path(sys.executable).with_name("ray"))
 # the GCS has declared it, by default after 5 failed health checks 3 s apart. Until then the
 # controller retries on 2 workers and waits out its 60 s worker-group start timeout: 80 s from
 # the kill to the resumed step, measured. A killed raylet refuses at once, so 3 checks 0.5 s
-# apart find it in about 1.5 s (a live one under load must miss 3 answers of 3 s in a row), and
-# a start timeout of 25 s outlasts the coordinator's refresh. A timed-out start is a
-# controller error, which Ray Train retries without limit (`controller_failure_limit=-1`) and
-# does not charge to `max_failures`, so a slow start costs time, not the run.
+# apart should find it in about 1.5 s (a live one under load must miss 3 answers of 3 s in a
+# row), and a start timeout of 25 s outlasts the coordinator's refresh. The timeout bounds only
+# the placement group's reservation (WorkerGroup._start_impl), not the workers' start-up, and a
+# timed-out start is a controller error, which Ray Train retries without limit
+# (`controller_failure_limit=-1`) and does not charge to `max_failures`: a slow start costs
+# time, not the run. Measured alone, 2026-12-24: the test's call 139 s as it was, 116 s with the
+# health checks only, 90 s with both (41 s from the kill to the resumed step).
 FAST_NODE_LOSS = {"RAY_health_check_period_ms": "500", "RAY_health_check_timeout_ms": "3000",
                   "RAY_health_check_failure_threshold": "3", "RAY_TRAIN_WORKER_GROUP_START_TIMEOUT_S": "25"}
 
