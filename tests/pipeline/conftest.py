@@ -16,6 +16,25 @@ def tiny_synthetic_config(**kw):
     return SyntheticConfig(**base)
 
 
+def s3_dataset(s3_server, bucket: str, config) -> str:
+    """A synthetic dataset in ``bucket`` (created if missing) under a prefix of its own.
+
+    A module-scoped fixture can be built twice on one xdist worker: `--dist loadgroup` hands
+    out ungrouped tests one by one, so a module's tests may come between other modules', and
+    pytest tears the fixture down in between. A fixed prefix then held the first build's
+    manifest, and the second build failed with FileExistsError (seen in a run, 2026-12-24)."""
+    import uuid
+
+    from pipeline.sources.synthetic import generate_dataset
+
+    client = s3_server.client()
+    if bucket not in {b["Name"] for b in client.list_buckets()["Buckets"]}:
+        client.create_bucket(Bucket=bucket)
+    url = f"s3://{bucket}/windows-{uuid.uuid4().hex[:8]}"
+    generate_dataset(config, url, progress=False)
+    return url
+
+
 @pytest.fixture(scope="session")
 def tiny_local_dataset(tmp_path_factory):
     from pipeline.sources.synthetic import generate_dataset

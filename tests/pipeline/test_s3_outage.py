@@ -9,19 +9,14 @@ import pytest
 from pipeline.shards import eval_loader, read_manifest, train_loader
 from pipeline.shards.schema import ShardError
 from tests.fixtures.s3 import FlakyProxy
-from tests.pipeline.conftest import tiny_synthetic_config
+from tests.pipeline.conftest import s3_dataset, tiny_synthetic_config
 
 pytestmark = pytest.mark.timeout(300)
 
 
 @pytest.fixture(scope="module")
 def s3_windows(s3_server):
-    from pipeline.sources.synthetic import generate_dataset
-
-    s3_server.client().create_bucket(Bucket="outage-tests")
-    url = "s3://outage-tests/windows"
-    generate_dataset(tiny_synthetic_config(num_val_sequences=3, max_samples_per_shard=4), url, progress=False)
-    return url
+    return s3_dataset(s3_server, "outage-tests", tiny_synthetic_config(num_val_sequences=3, max_samples_per_shard=4))
 
 
 def _val_keys(url):

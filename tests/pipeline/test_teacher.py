@@ -13,22 +13,17 @@ from pipeline import storage
 from pipeline.shards import ReaderConfig, decode_window, iter_tar_samples, read_manifest
 from pipeline.teacher import load_teacher, run_teacher, teacher_sha256
 from pipeline.teacher_config import TeacherConfig
-from tests.pipeline.conftest import tiny_synthetic_config
+from tests.pipeline.conftest import s3_dataset, tiny_synthetic_config
 
 pytestmark = pytest.mark.timeout(600)
 
 
 @pytest.fixture(scope="module")
 def day_windows(s3_server):
-    from pipeline.sources.synthetic import generate_dataset
-
-    s3_server.client().create_bucket(Bucket="teacher-tests")
-    url = "s3://teacher-tests/windows"
     # Three day shards, so that the 2 actors share work and one shard can be deleted.
-    generate_dataset(tiny_synthetic_config(num_train_night_sequences=0, num_val_sequences=0,
-                                           num_test_sequences=0, num_train_day_sequences=3,
-                                           max_samples_per_shard=8), url, progress=False)
-    return url
+    return s3_dataset(s3_server, "teacher-tests", tiny_synthetic_config(
+        num_train_night_sequences=0, num_val_sequences=0, num_test_sequences=0, num_train_day_sequences=3,
+        max_samples_per_shard=8))
 
 
 def _mtimes(s3_server, prefix):
