@@ -194,8 +194,8 @@ def test_killed_search_resumes_with_every_trial_once(ray_local, mlflow_store, ti
     n = 2
     # On Ray Train (TorchTrainer worker groups), the path of workers_per_trial >= 2. One trial
     # at a time: the first finishes alone (two at once took 42 s each, mostly start-up on the
-    # 2 cores) and the kill comes while the second runs, so the resumed search has one
-    # finished trial to keep and one to run.
+    # 2 cores) and the kill comes before the second has finished (asserted below), so the
+    # resumed search has one finished trial to keep and one to run.
     path = write_search(tmp_path, tiny_night, mlflow_store, "resume", n, trial_in_process=False,
                         max_concurrent_trials=1)
     folder = tmp_path / "searches" / "resume"
