@@ -259,10 +259,13 @@ def summary(row: dict, peak: dict) -> dict:
             layouts[f"{one_process}_{lever}"] = GLOBAL_BATCH / seconds
     best = max(layouts, key=layouts.get)
     top = max(peak.values())
+    fraction = row["achieved_gflops"] / top
+    # The best layout can be the eager step itself (one process): the same timing, rounded
+    # another way, came out an ulp under `fraction` (a failed run, 2026-12-24), hence the max.
+    best_fraction = max(fraction, row["flops_per_step"] * layouts[best] / GLOBAL_BATCH / 1e9 / top)
     return {"samples_per_s": layouts, "today": TODAY, "best_layout": best,
             "speedup": layouts[best] / layouts[TODAY],
-            "fraction_of_peak": row["achieved_gflops"] / top,
-            "best_fraction_of_peak": row["flops_per_step"] * layouts[best] / GLOBAL_BATCH / 1e9 / top}
+            "fraction_of_peak": fraction, "best_fraction_of_peak": best_fraction}
 
 
 def main(argv=None) -> dict:

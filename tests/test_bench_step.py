@@ -33,6 +33,20 @@ def test_summary_names_the_best_layout_and_its_speedup_over_todays():
     assert headline["best_fraction_of_peak"] == pytest.approx(0.8)  # 80 GFLOP x 1 step/s
 
 
+def test_best_fraction_of_peak_is_never_under_the_eager_steps():
+    """When the one-process eager step is the best layout, both fractions come from one timing;
+    rounded two ways they once differed by an ulp the wrong way. 233 of 2000 random rows did
+    before the fix (these are the first two)."""
+    for flops, eager_s, top in ((176168499588.70056, 0.9585593675952564, 98.7806544121085),
+                                (146951011973.79312, 1.0442121275427434, 171.74430627618176)):
+        row = {"flops_per_step": flops, "achieved_gflops": flops / eager_s / 1e9, "levers_s": {"eager": eager_s},
+               "layouts": {"1_process_x_2_threads_batch_8": {"samples_per_s": bench_step.GLOBAL_BATCH / eager_s},
+                           bench_step.TODAY: {"samples_per_s": 1.0}}}
+        headline = bench_step.summary(row, {"matmul_2048_gflops": top})
+        assert headline["best_layout"] == "1_process_x_2_threads_batch_8"
+        assert headline["fraction_of_peak"] <= headline["best_fraction_of_peak"]
+
+
 @pytest.mark.slow  # spawns 2 DDP ranks
 def test_bench_step_figures_hold_together(tmp_path, monkeypatch):
     monkeypatch.setattr(bench_step.common, "RESULTS", tmp_path)
