@@ -481,7 +481,7 @@ def test_jobs_commands_on_an_unknown_job(ray_head, capsys):
 def test_invalid_submission_creates_no_job(ray_head, tiny_config, tmp_path, capsys, args, fragment):
     before = _job_ids(ray_head)
     res = dasp_in_process(capsys, "submit", "data", "--address", ray_head, "--config", str(tiny_config),
-               "--out", str(tmp_path / "never"), *args)
+                          "--out", str(tmp_path / "never"), *args)
     assert res.returncode == 2
     assert fragment in res.stderr and "nothing was submitted" in res.stderr
     assert res.stdout == ""
