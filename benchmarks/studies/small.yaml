@@ -1,8 +1,10 @@
 # The "small" protocol, sized for the 2-core CPU dev machine: 64x160, batch 4, ResNet-18 from
 # random weights, 300 steps per row, in-process runs with 1 torch thread each, 2 at a time
-# (about 2 h of wall time for every row x 3 seeds). The recipe is jobs/configs/demo.yaml's,
-# chosen on validation by benchmarks/bench_learning.py at this size (docs/learning.md), except
-# weight_g, pinned to 0.1 below. The committed report (docs/study/) is this file's 2026-12-22 run.
+# (about 2 h of wall time for every row x 3 seeds). The recipe is recipe_small.yaml: the demo's
+# of 2026-12-22 (chosen on validation by benchmarks/bench_learning.py at this size,
+# docs/learning.md) with weight_g 0.1, frozen there so that the committed rows keep their
+# results when jobs/configs/demo.yaml changes. The committed report (docs/study/) is this file's
+# 2026-12-22 run.
 # L_proj (rows #2, #8, T=1) is the raw 3D distance that trains depth only here
 # (loss.proj_normalize: false, loss.proj_trains_pose: false). With the velocity term the pose is
 # metric: the mean-normalised L_proj then favours infinite depth (its residual stays ~|t| while
@@ -20,13 +22,10 @@ name: small
 description: >-
   Small protocol: synthetic day/night benchmark at 64x160, ResNet-18 from scratch, batch 4,
   300 steps for every trained row, in-process on a 2-core CPU (1 torch thread a run, 2 runs at once).
-base: ../../jobs/configs/demo.yaml
+base: recipe_small.yaml
 base_overrides:
   method:
     model: {height: 64, width: 160}  # the rows' size, and the synthetic data's
-    # demo.yaml's weight_g 0.03 let L_proj flatten #8's depth here (round 3, small_wg003.yaml:
-    # 0.90, 0.94, 0.73 of a constant on test, against 0.48, 0.44, 0.38 at 0.1; docs/study/results.md)
-    loss: {weight_g: 0.1}
     optim: {batch_size: 4, warmup_steps: 20, decay_epochs: []}
   train: {max_steps: 300, eval_every: 50, checkpoint_every: 300, log_every: 10}  # every row's budget
   eval: {max_val_samples: 32, num_pictures: 3}

@@ -13,7 +13,7 @@ name: small
 description: >-
   Lever screen round 2: D's Adam beta1 0.5 on #1, #5, #8 and T=1, beside #8 at beta1 0.9, the
   night-only baseline and the two controls, on one day teacher.
-base: ../../jobs/configs/demo.yaml
+base: recipe_small.yaml
 base_overrides:
   method:
     model: {height: 64, width: 160}  # the rows' size, and the synthetic data's

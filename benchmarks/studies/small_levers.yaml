@@ -12,7 +12,7 @@ name: small
 description: >-
   Lever screen on #8 (D's Adam beta1 0.5, instance noise 0.1) beside #8 re-run, on one day
   teacher; it also completes seed 2 of T=1 and of the two controls.
-base: ../../jobs/configs/demo.yaml
+base: recipe_small.yaml
 base_overrides:
   method:
     model: {height: 64, width: 160}  # the rows' size, and the synthetic data's

@@ -10,7 +10,7 @@
 name: small
 description: >-
   Lever screen round 3: weight_g 0.03 with D's beta1 0.5 on #8, on small.yaml's day teacher.
-base: ../../jobs/configs/demo.yaml
+base: recipe_small.yaml
 base_overrides:
   method:
     model: {height: 64, width: 160}  # the rows' size, and the synthetic data's

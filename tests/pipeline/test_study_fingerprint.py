@@ -46,3 +46,41 @@ def test_a_retrained_teacher_redoes_the_rows_it_feeds_and_a_moved_study_keeps_it
     _teacher(a, b"other weights")  # the teacher itself re-trained
     changed = {r.name for r in a.cfg.rows if a.fingerprint(r, 0) != prints[id(a)][r.name]}
     assert changed == {"teacher", "full"}
+
+
+def test_the_small_studies_keep_their_committed_rows_whatever_demo_yaml_becomes(tmp_path):
+    """The small studies read the frozen recipe (benchmarks/studies/recipe_small.yaml), not the
+    demo's: their rows without priors still match the committed 2026-12-22 row files, and a
+    changed demo.yaml moves no row of any of them."""
+    import json
+    import shutil
+
+    from pipeline.study.config import load_study_config
+    from tests.conftest import REPO_ROOT
+
+    committed = Path(REPO_ROOT, "benchmarks/results/study_logs/small_rows_2026-12-22")
+    cfg, folder = load_study_config(Path(REPO_ROOT, "benchmarks/studies/small.yaml"))
+    study = Study(cfg, folder)
+    checked = 0
+    for row in cfg.rows:
+        if row.kind == "teacher" or study.job(row, 0).stage == "dasp":
+            continue  # a dasp row's fingerprint also holds the priors' teacher hash (no data here)
+        for seed in study.seeds_for(row):
+            stored = json.loads((committed / row.name / f"seed{seed}.json").read_text())["fingerprint"]
+            assert study.fingerprint(row, seed) == stored, (row.name, seed)
+            checked += 1
+    assert checked == 6  # night_baseline and ctl_baseline_all_frames, 3 seeds each
+
+    # Every small study, from a copy of the configs whose demo.yaml is changed: every job equal.
+    shutil.copytree(Path(REPO_ROOT, "benchmarks/studies"), tmp_path / "benchmarks/studies")
+    shutil.copytree(Path(REPO_ROOT, "jobs/configs"), tmp_path / "jobs/configs")
+    demo = tmp_path / "jobs/configs/demo.yaml"
+    demo.write_text(demo.read_text().replace("weight_g: 0.03", "weight_g: 0.5").replace("seed: 0", "seed: 7"))
+    for path in sorted(Path(REPO_ROOT, "benchmarks/studies").glob("small*.yaml")):
+        jobs = []
+        for root in (Path(REPO_ROOT), tmp_path):
+            c, f = load_study_config(root / "benchmarks/studies" / path.name)
+            s = Study(c, f)
+            jobs.append([s.job(r, seed).model_dump(mode="json") for r in c.rows if r.kind != "teacher"
+                         for seed in s.seeds_for(r)])
+        assert jobs[0] == jobs[1], path.name
