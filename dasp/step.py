@@ -61,6 +61,10 @@ def set_memory_format(nets, name: str) -> None:
             net.to(memory_format=layout)
 
 
+def _betas_d(cfg: MethodConfig) -> tuple[float, float]:
+    return (cfg.optim.beta1 if cfg.optim.beta1_d is None else cfg.optim.beta1_d, cfg.optim.beta2)
+
+
 def build_optimizers(depth_net, pose_net, discriminator, cfg: MethodConfig):
     """Two Adam optimisers, G (depth + pose) and D, as docs/DESIGN.md describes."""
     betas = (cfg.optim.beta1, cfg.optim.beta2)
@@ -68,9 +72,27 @@ def build_optimizers(depth_net, pose_net, discriminator, cfg: MethodConfig):
     opt_g = torch.optim.Adam(params_g, lr=cfg.optim.lr_peak, betas=betas)
     opt_d = None
     if discriminator is not None:
-        beta1_d = cfg.optim.beta1 if cfg.optim.beta1_d is None else cfg.optim.beta1_d
-        opt_d = torch.optim.Adam(discriminator.parameters(), lr=cfg.optim.lr_d, betas=(beta1_d, cfg.optim.beta2))
+        opt_d = torch.optim.Adam(discriminator.parameters(), lr=cfg.optim.lr_d, betas=_betas_d(cfg))
     return opt_g, opt_d
+
+
+def apply_optimizer_settings(opt_g, opt_d, scheduler, scheduler_d, cfg: MethodConfig) -> None:
+    """Give restored optimisers and schedules the config's peak rates and betas.
+
+    A loaded Adam ``state_dict`` brings back the rates and betas it was saved with, and a
+    LambdaLR its ``base_lrs``; after a PBT exploit the config holds new ones (Ray's own DCGAN
+    PBT example re-applies them the same way). With the saved values this changes nothing:
+    the rate is recomputed as LambdaLR computes it, ``base_lr * lambda(last_epoch)``."""
+    for opt, sched, peak, betas in ((opt_g, scheduler, cfg.optim.lr_peak, (cfg.optim.beta1, cfg.optim.beta2)),
+                                    (opt_d, scheduler_d, cfg.optim.lr_d, _betas_d(cfg))):
+        if opt is None:
+            continue
+        if sched is not None:
+            sched.base_lrs = [peak] * len(opt.param_groups)
+        for i, group in enumerate(opt.param_groups):
+            group["betas"] = betas
+            group["initial_lr"] = peak
+            group["lr"] = peak * sched.lr_lambdas[i](sched.last_epoch) if sched is not None else peak
 
 
 def build_ema(depth_net: nn.Module, cfg: MethodConfig) -> AveragedModel | None:

@@ -169,11 +169,11 @@ class JobConfig(StrictModel):
 
 
 def format_validation_error(err: ValidationError, source: str) -> str:
-    lines = [f"invalid configuration in {source}:"]
-    for e in err.errors():
-        path = ".".join(str(p) for p in e["loc"]) or "<root>"
-        lines.append(f"  {path}: {e['msg']}")
-    return "\n".join(lines)
+    """One line for one error (the field and what is wrong), one line per field for several."""
+    found = [f"{'.'.join(str(p) for p in e['loc']) or '<root>'}: {e['msg']}" for e in err.errors()]
+    if len(found) == 1:
+        return f"invalid configuration in {source}: {found[0]}"
+    return "\n".join([f"invalid configuration in {source}:", *(f"  {line}" for line in found)])
 
 
 def deep_update(base: dict, update: dict) -> dict:

@@ -31,6 +31,7 @@ from dasp.game import Game
 from dasp.losses import SelfSupervisedLoss
 from dasp.schedule import make_discriminator_scheduler, make_scheduler
 from dasp.step import (
+    apply_optimizer_settings,
     build_ema,
     build_models,
     build_optimizers,
@@ -108,6 +109,8 @@ def run_loop(loop_config: dict, session: Session) -> None:
         job, method, per_epoch, rank, adversarial)
     state, start_step, best, resumed_from = _restore(session, job, depth_net, pose_net, discriminator,
                                                      opt_g, opt_d, scheduler, scheduler_d, game)
+    if state is not None:  # a PBT exploit restores another trial's state under new settings
+        apply_optimizer_settings(opt_g, opt_d, scheduler, scheduler_d, method)
     _seed_rank(job.seed, rank, start_step)
 
     depth_net, pose_net, discriminator = (session.prepare(net) if net is not None else None

@@ -6,6 +6,7 @@ winner's training configs are derived from the base job and a sample (``trial_jo
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 from pathlib import Path
@@ -21,13 +22,13 @@ from pipeline.config import (
     config_relative,
     deep_update,
     derive_job,
+    flatten,
     format_validation_error,
     load_yaml,
 )
 from pipeline.overrides import OverrideError, parse_overrides
 from pipeline.stages import stage_settings
 
-BEST_METRIC = "best_" + VAL_METRIC  # min over a trial's evaluations so far; ranks the trials
 _JSON = "json:"  # prefix of a list/dict choice value, so that Optuna sees a plain string
 
 
@@ -101,20 +102,26 @@ def _log_range(value: float, factor: float = 3.0) -> dict:
     return {"type": "loguniform", "lower": round(value / factor, 6), "upper": round(value * factor, 6)}
 
 
-# The issue's search: lambda_1..4 around the paper's 0.7/0.1/0.5/0.5, the learning-rate schedule
-# (peak, warm-up, decay step and factor) and the adversarial weights, at the paper's scale
-# (50 epochs, warm-up 500, halved at 15). jobs/configs/tune.yaml rescales it for the demo.
+# The search of jobs/configs/tune.yaml at the paper's scale (50 epochs, warm-up 500, halved at
+# epoch 15): lambda_1..4 around the paper's 0.7/0.1/0.5/0.5, the terms' switches, the adversarial
+# weight where depth was measured to learn (a few 1e-3 to 0.3: at 1.0 an untrained D flattened
+# night depth), both learning rates, D's beta1, the schedule and the EMA.
 DEFAULT_SPACE: dict[str, dict] = {
     "method.loss.lambda_photo": _log_range(0.7),
-    "method.loss.lambda_smooth": _log_range(0.1),
+    "method.loss.lambda_smooth": {"type": "loguniform", "lower": 0.0005, "upper": 0.2},
     "method.loss.lambda_geom": _log_range(0.5),
     "method.loss.lambda_proj": _log_range(0.5),
+    "method.loss.use_geom": {"type": "choice", "values": [True, False]},
+    "method.loss.use_proj": {"type": "choice", "values": [True, False]},
+    "method.loss.proj_trains_pose": {"type": "choice", "values": [True, False]},
+    "method.loss.weight_g": {"type": "loguniform", "lower": 0.003, "upper": 0.3},
     "method.optim.lr_peak": {"type": "loguniform", "lower": 3e-5, "upper": 3e-4},
+    "method.optim.lr_d": {"type": "loguniform", "lower": 3e-5, "upper": 3e-4},
+    "method.optim.beta1_d": {"type": "uniform", "lower": 0.3, "upper": 0.9},
     "method.optim.warmup_steps": {"type": "randint", "lower": 100, "upper": 1001},
-    "method.optim.decay_epochs": {"type": "randint", "lower": 10, "upper": 31},
+    "method.optim.decay_epochs": {"type": "choice", "values": [[], [10], [15], [20], [30]]},
     "method.optim.decay_factor": {"type": "uniform", "lower": 0.2, "upper": 0.8},
-    "method.loss.weight_g": _log_range(1.0),
-    "method.loss.weight_d": _log_range(1.0),
+    "method.optim.ema_decay": {"type": "uniform", "lower": 0.99, "upper": 0.9999},
 }
 
 
@@ -127,6 +134,24 @@ class AshaConfig(StrictModel):
     max_t: int | None = Field(
         None, ge=1, description="Evaluations of a full trial; None: total steps / train.eval_every."
     )
+
+
+class PbtConfig(StrictModel):
+    """Population Based Training (``scheduler: pbt``): each trial is a member; at every
+    ``perturbation_interval`` evaluations the bottom ``quantile_fraction`` copy a top member's
+    checkpoint and perturb its values (Ray's ``PopulationBasedTraining``)."""
+
+    perturbation_interval: int = Field(
+        2, ge=1, description="Evaluations between exploits; train.checkpoint_every must be this many "
+        "evaluations (a member's checkpoint is what the others copy).")
+    quantile_fraction: float = Field(0.25, gt=0, le=0.5, description="Bottom share that exploits the top share.")
+    resample_probability: float = Field(
+        0.25, ge=0, le=1, description="Chance a value is drawn afresh from its distribution instead of perturbed.")
+    synch: bool = Field(
+        False, description="Wait for every member at each perturbation (reproducible; idles the early "
+        "members) instead of exploiting as each arrives (Ray's default).")
+    perturbation_factors: tuple[float, float] = Field(
+        (1.2, 0.8), description="Factors a continuous value is multiplied by when perturbed (Ray's default).")
 
 
 class TuneConfig(StrictModel):
@@ -144,7 +169,26 @@ class TuneConfig(StrictModel):
         description="Dotted JobConfig key -> distribution; a scalar sampled for a list field "
         "(e.g. decay_epochs) becomes a one-element list.",
     )
-    search: Literal["optuna", "random"] = Field("optuna", description="optuna: TPE; random: random search.")
+    search: Literal["optuna", "random"] = Field(
+        "optuna", description="optuna: TPE; random: random search (the only one PBT takes: it searches itself).")
+    scheduler: Literal["asha", "pbt"] = Field(
+        "asha", description="asha: stop poor trials early (asha below); pbt: Population Based Training (pbt below).")
+    seeds_per_trial: int = Field(
+        1, ge=1, description="Seeds each sampled config trains on: the base job's seed, seed + 1, ... One "
+        "after another in the trial's process, switching at every evaluation, so Tune sees all K at each "
+        "step. More than 1 needs trials trained in their own process (trial_in_process, one worker).")
+    objective: Literal["mean", "worst", "mean_plus_std"] = Field(
+        "mean", description="What Tune minimises over a trial's seed scores: their mean, the worst, or "
+        "mean + objective_std_weight x their (population) std.")
+    objective_std_weight: float = Field(1.0, ge=0, description="The multiple of the spread mean_plus_std adds.")
+    seed_score: Literal["best", "last", "best_and_last"] = Field(
+        "best_and_last", description="A seed's score at an evaluation, as a ratio to the constant-depth "
+        "predictor on the same validation frames: its best so far, its latest, or the mean of the two (so "
+        "that a run that drifts late counts against its config).")
+    flat_penalty: float = Field(
+        1.0, gt=0, description="A seed's score when its validation is not finite (NaN, inf): the constant "
+        "predictor's ratio, so a collapsed seed counts against its config instead of vanishing.")
+    pbt: PbtConfig = Field(default_factory=PbtConfig, description="Population Based Training (scheduler: pbt).")
     seed: int | None = Field(0, description="Seed of the search algorithm; None: not reproducible.")
     num_samples: int = Field(16, ge=1, description="Trials in all.")
     max_concurrent_trials: int = Field(2, ge=1, description="Trials running at once (see docs/tuning.md).")
@@ -167,6 +211,12 @@ class TuneConfig(StrictModel):
     max_trial_failures: int = Field(0, ge=-1, description="Tune restarts of a failed trial (-1: forever).")
     asha: AshaConfig = Field(default_factory=AshaConfig, description="The ASHA scheduler.")
     storage_path: str = Field("demo_runs/tune", description="Search storage: local path or s3://.")
+    trials_storage_path: str | None = Field(
+        None, description="Where the trials' trainings keep their run folders (best checkpoints); None: "
+        "<storage_path>/<name>/trials. Set apart from a search folder that is committed or copied.")
+    report_dir: str | None = Field(
+        None, description="A folder that also gets the search's report (report.md, trials.json, figures, "
+        "best.yaml), e.g. docs/search; None: the search folder and the MLflow parent run only.")
 
     @field_validator("name")
     @classmethod
@@ -185,6 +235,20 @@ class TuneConfig(StrictModel):
                 check_key_path(str(key))
         return space
 
+    @model_validator(mode="after")
+    def _scheduler_fits(self) -> "TuneConfig":
+        if self.scheduler == "pbt" and self.search != "random":
+            raise ValueError(f"scheduler: pbt cannot be combined with search: {self.search} (PBT searches by "
+                             "itself; Ray refuses a search algorithm beside it): set search: random")
+        if self.seeds_per_trial > 1 and not self.trains_in_trial:
+            raise ValueError(f"seeds_per_trial: {self.seeds_per_trial} needs trials trained in their own process "
+                             f"(trial_in_process: true, workers_per_trial: 1; got {self.workers_per_trial} worker(s))")
+        return self
+
+    def trial_seeds(self, base_seed: int) -> list[int]:
+        """The seeds every trial trains: the base job's and the next ones."""
+        return [base_seed + i for i in range(self.seeds_per_trial)]
+
     @property
     def trains_in_trial(self) -> bool:
         """Whether a trial trains in its own process (see ``trial_in_process``)."""
@@ -200,10 +264,13 @@ class TuneConfig(StrictModel):
     def spec_params(self) -> dict[str, str]:
         """The search spec as flat MLflow params."""
         out = {f"space.{k}": d.describe() for k, d in self.space.items()}
-        for k in ("search", "seed", "num_samples", "max_concurrent_trials", "workers_per_trial",
-                  "use_gpu", "base"):
+        for k in ("search", "scheduler", "seed", "num_samples", "max_concurrent_trials", "workers_per_trial",
+                  "use_gpu", "base", "seeds_per_trial", "objective", "seed_score", "flat_penalty"):
             out[k] = getattr(self, k)
-        out.update({f"asha.{k}": v for k, v in self.asha.model_dump().items()})
+        if self.objective == "mean_plus_std":
+            out["objective_std_weight"] = self.objective_std_weight
+        scheduler = self.asha if self.scheduler == "asha" else self.pbt
+        out.update({f"{self.scheduler}.{k}": v for k, v in scheduler.model_dump().items()})
         return out
 
 
@@ -333,6 +400,11 @@ def check_against_job(cfg: TuneConfig, source: str = "the search") -> JobConfig:
         raise ConfigError(
             f"{source}: base job: train.checkpoint_every ({job.train.checkpoint_every}) must be a multiple of "
             f"train.eval_every ({job.train.eval_every}), so that every report to Tune carries {VAL_METRIC}")
+    if cfg.scheduler == "pbt" and (cfg.pbt.perturbation_interval * job.train.eval_every) % job.train.checkpoint_every:
+        raise ConfigError(
+            f"{source}: scheduler pbt: train.checkpoint_every ({job.train.checkpoint_every}) must divide "
+            f"pbt.perturbation_interval x train.eval_every ({cfg.pbt.perturbation_interval} x {job.train.eval_every}): "
+            "a member is copied from its checkpoint at every perturbation")
     base = job.model_dump(mode="json")
     for key, dist in cfg.space.items():
         for value in dist.extremes():
@@ -342,7 +414,69 @@ def check_against_job(cfg: TuneConfig, source: str = "the search") -> JobConfig:
                 msg = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in err.errors())
                 raise ConfigError(f"invalid search space in {source}: space.{key}: value {value!r} "
                                   f"({dist.describe()}) gives an invalid job: {msg}") from None
+    for key in cfg.space:
+        why = dead_key(cfg, base, key)
+        if why:
+            raise ConfigError(f"dead key in the search space of {source}: space.{key} {why}")
     return job
+
+
+# Searched keys that act only where a switch turns their term on (key -> the switch), and the
+# keys of the adversarial branch, which act in stage dasp only.
+SWITCHED_BY = {
+    "method.loss.lambda_geom": "method.loss.use_geom",
+    "method.loss.lambda_proj": "method.loss.use_proj",
+    "method.loss.proj_normalize": "method.loss.use_proj",
+    "method.loss.proj_trains_pose": "method.loss.use_proj",
+}
+ADVERSARIAL_KEYS = ("method.loss.weight_g", "method.loss.weight_d", "method.loss.adversarial_warmup_steps",
+                    "method.optim.lr_d", "method.optim.beta1_d", "method.optim.lr_d_schedule",
+                    "method.discriminator.", "method.game.")
+
+
+def _effective(job: JobConfig) -> dict:
+    """What a job trains, flat: the job with the stage's method (pipeline.stages.method_for_stage)
+    and the settings of switched-off terms blanked, so that two jobs that train alike compare equal."""
+    from pipeline.stages import method_for_stage
+
+    flat = flatten({**job.model_dump(mode="json"), "method": method_for_stage(job).model_dump(mode="json")})
+    for key, switch in SWITCHED_BY.items():
+        if flat.get(switch) is False:
+            flat[key] = None
+    if not stage_settings(job)[1]:
+        flat = {k: (None if k.startswith(ADVERSARIAL_KEYS) else v) for k, v in flat.items()}
+    return flat
+
+
+def dead_key(cfg: TuneConfig, base: dict, key: str) -> str | None:
+    """Why a searched key changes no trial's training (None when it is live): its term is switched
+    off in every trial (the switch not searched, or searched to off only), or its stage ignores it.
+    Searched switches (choice over true/false) are tried in every combination."""
+    switches = {k: d.values for k, d in cfg.space.items() if d.type == "choice" and k in SWITCHED_BY.values()}
+    combos = [dict(zip(switches, values, strict=True)) for values in itertools.product(*switches.values())] or [{}]
+    values = cfg.space[key].extremes()
+    for combo in combos:
+        jobs = [JobConfig.model_validate(apply_sample(base, {**combo, key: v})) for v in values]
+        if any(_effective(j) != _effective(jobs[0]) for j in jobs[1:]):
+            return None
+    job = JobConfig.model_validate(base)
+    adversarial = stage_settings(job)[1]
+    if key.startswith(ADVERSARIAL_KEYS) and not adversarial:
+        return f"does nothing: stage {job.stage} has no adversarial branch (stage dasp has)"
+    if key.startswith("method.loss.") and not adversarial and job.method.loss.baseline_loss == "monodepth2":
+        return (f"does nothing: stage {job.stage} trains Monodepth2's own loss "
+                "(method.loss.baseline_loss: monodepth2; set it to dasp to search DASP's terms)")
+    switch = SWITCHED_BY.get(key)
+    if switch:
+        return (f"does nothing: {switch} is {json.dumps(_get(base, switch))} in the base job and not searched "
+                f"as on; set {switch}: true in the base, search it too, or drop the key")
+    return f"does nothing: no value in {cfg.space[key].describe()} changes what stage {job.stage} trains"
+
+
+def _get(data: dict, key: str):
+    for part in key.split("."):
+        data = data.get(part, {}) if isinstance(data, dict) else None
+    return data
 
 
 # ---------------------------------------------------------------------------------------------
@@ -350,13 +484,21 @@ def check_against_job(cfg: TuneConfig, source: str = "the search") -> JobConfig:
 # ---------------------------------------------------------------------------------------------
 
 
-def trial_job(cfg: TuneConfig, base: dict, sample: dict, trial_id: str, trials_storage: str) -> JobConfig:
-    """The JobConfig of one trial: the base + the sample, its own name and storage."""
+def trial_run_key(experiment: str, folder: str, trial_id: str) -> str:
+    """The MLflow run key of one trial's run (a child of the search's run)."""
+    return f"{experiment}/tune-trial:{folder}/{trial_id}"
+
+
+def trial_job(cfg: TuneConfig, base: dict, sample: dict, trial_id: str, trials_storage: str,
+              seed: int | None = None) -> JobConfig:
+    """The JobConfig of one seed of a trial: the base + the sample, its seed (default the base's),
+    and its own name (``<search>-<trial>-s<seed>``) and storage."""
+    seed = base.get("seed", 0) if seed is None else seed
     # A trial's checkpoints stay in its Ray storage and best.yaml is the search's product;
     # copying ~330 MB per trial into MLflow (and pickling a model) only lengthens the
     # tear-down, during which Tune may already be reclaiming the trial.
     return derive_job(apply_sample(base, sample), {
-        "name": f"{cfg.name}-{trial_id}",
+        "name": f"{cfg.name}-{trial_id}-s{seed}", "seed": seed,
         "train": {"storage_path": trials_storage, "num_workers": 0 if cfg.trains_in_trial else cfg.workers_per_trial,
                   "use_gpu": cfg.use_gpu,
                   "cpus_per_worker": cfg.cpus_per_worker, "resume": True},

@@ -1,41 +1,42 @@
-"""After a search: the trial table, the parallel-coordinates figure, the child runs' tags, and
-``best.yaml`` (the winner as a complete training config), written beside the search and
-logged to its MLflow parent run.
+"""After a search (or, with ``dasp tune --report-only``, during one): every trial with its
+per-seed scores and history, the parallel-coordinates figure, each key's importance (Optuna's
+fANOVA), the cost (training steps and trial-seconds), and ``best.yaml`` (the winner as a complete
+training config). Written beside the search, into ``report_dir`` when set, and to the MLflow
+parent run.
 """
 
 from __future__ import annotations
 
+import datetime as dt
 import json
 import math
 import os
+import platform
 import sys
 import tempfile
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from pipeline import storage, tracking
-from pipeline.config import VAL_METRIC, dump_yaml
-from pipeline.tune.config import (
-    BEST_METRIC,
-    TuneConfig,
-    best_job,
-    decode_choice,
-    trial_job,
-)
+from pipeline.config import dump_yaml
+from pipeline.tune.config import TuneConfig, best_job, decode_choice, trial_run_key
+from pipeline.tune.objective import OBJECTIVE
 
 
 @dataclass
 class TrialRow:
     trial_id: str
-    status: str  # completed | stopped early | errored
+    status: str  # completed | stopped early | unfinished | errored
     iterations: int
     step: int
-    best: float
-    last: float
+    score: float  # the objective at the trial's last report (what ranks the trials)
     params: dict
-    run_id: str | None = None
+    per_seed: dict = field(default_factory=dict)  # seed -> {score, best_ratio, last_ratio} at the last report
+    history: list = field(default_factory=list)  # every report: {step, objective, seed<N>/score ...}
+    seconds: float = 0.0  # the trial's training time (Tune's time_total_s)
+    run_id: str | None = None  # the trial's MLflow run (its seeds' trainings are its children)
 
 
 @dataclass
@@ -48,144 +49,284 @@ class TuneOutcome:
     rows: list[TrialRow] = field(default_factory=list)
 
 
-def trial_rows(cfg, grid, base, trials_storage, steps, job) -> list[TrialRow]:
+def _finite(value) -> float:
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        return float("nan")
+    return value if math.isfinite(value) else float("nan")
+
+
+def _statuses(folder: str) -> dict[str, str]:
+    """Tune's status of every trial (TERMINATED, RUNNING, ERROR ...), read from the experiment state."""
+    from ray.tune import ExperimentAnalysis
+
+    try:
+        return {t.trial_id: t.status for t in ExperimentAnalysis(folder).trials}
+    except (OSError, ValueError):
+        return {}
+
+
+def trial_rows(cfg: TuneConfig, grid, steps: int, seeds: list[int], folder: str, tracking_uri: str | None,
+               experiment: str) -> list[TrialRow]:
+    statuses = _statuses(folder)
+    exp_id = tracking.setup(tracking_uri, experiment).experiment_id if tracking_uri else None
     rows = []
     for result in grid:
         metrics = result.metrics or {}
         trial_id = metrics.get("trial_id") or Path(result.path).name
         sample = {k: decode_choice(result.config.get(k)) for k in cfg.space}
-        best = metrics.get(BEST_METRIC, float("nan"))
         step = int(metrics.get("step", 0))
-        status = "errored" if result.error else ("completed" if step >= steps else "stopped early")
-        run_id = None
-        if job.tracking.enabled:
-            tj = trial_job(cfg, base, sample, trial_id, trials_storage)
-            exp = tracking.setup(tj.tracking.tracking_uri, tj.tracking.experiment).experiment_id
-            run_key = f"{tj.tracking.experiment}/{tj.train.storage_path.rstrip('/')}/{tj.name}"
-            run_id = tracking.find_run(tj.tracking.tracking_uri, exp, run_key)
+        if result.error:
+            status = "errored"
+        elif statuses.get(trial_id, "TERMINATED") != "TERMINATED":
+            status = "unfinished"
+        else:
+            status = "completed" if step >= steps else "stopped early"
+        per_seed = {s: {k: _finite(metrics.get(f"seed{s}/{k}")) for k in ("score", "best_ratio", "last_ratio")}
+                    for s in seeds}
+        history = []
+        frame = result.metrics_dataframe
+        if frame is not None and OBJECTIVE in frame:
+            keep = ["step", OBJECTIVE] + [c for c in frame.columns if c.startswith("seed") and
+                                          c.rsplit("/", 1)[-1] in ("score", "val_spread")]
+            history = [{k: _finite(v) for k, v in rec.items()} for rec in frame[keep].to_dict("records")]
+        run_id = tracking.find_run(tracking_uri, exp_id, trial_run_key(experiment, folder, trial_id)) \
+            if exp_id else None
         rows.append(TrialRow(trial_id, status, int(metrics.get("training_iteration", 0)), step,
-                             float(best) if best is not None else float("nan"),
-                             float(metrics.get(VAL_METRIC, float("nan"))), sample, run_id))
-    rows.sort(key=lambda r: (math.isnan(r.best), r.best))
+                             _finite(metrics.get(OBJECTIVE)), sample, per_seed, history,
+                             float(metrics.get("time_total_s", 0.0)), run_id))
+    rows.sort(key=lambda r: (math.isnan(r.score), r.score))
     return rows
 
 
 def tag_children(rows: list[TrialRow], uri: str, name: str) -> None:
-    """Tag the child runs; close the runs of trials that ASHA stopped (their train() never returned)."""
+    """Tag the trials' runs; close the runs (the trial's and its seeds') of trials that ASHA
+    stopped or that a kill cut short (their train() never returned)."""
     client = tracking.client(uri)
     for r in rows:
         if not r.run_id:
             continue
-        client.set_tag(r.run_id, "dasp.tune_trial", r.trial_id)
-        client.set_tag(r.run_id, "dasp.tune_search", name)
         client.set_tag(r.run_id, "dasp.tune_status", r.status)
-        # Tune may stop a trial's actor during its tear-down, after the last step was reported;
-        # the stop can then surface in train() as an exception of Ray's, closing the run FAILED
-        # before it could record dasp.error (seen once in 2 runs of test_tune). A run that
-        # recorded no error is closed by its row's status.
-        run = client.get_run(r.run_id)
-        unexplained_failure = run.info.status == "FAILED" and "dasp.error" not in run.data.tags
-        if run.info.status in ("RUNNING", "KILLED") or unexplained_failure:
-            final = {"stopped early": "KILLED", "completed": "FINISHED"}.get(r.status, "FAILED")
-            client.set_terminated(r.run_id, status=final)
+        seed_runs = client.search_runs([client.get_run(r.run_id).info.experiment_id],
+                                       filter_string=f"tags.`mlflow.parentRunId` = '{r.run_id}'")
+        for run in [client.get_run(r.run_id), *seed_runs]:
+            client.set_tag(run.info.run_id, "dasp.tune_trial", r.trial_id)
+            client.set_tag(run.info.run_id, "dasp.tune_search", name)
+            # Tune may stop a trial's actor during its tear-down, after the last step was reported;
+            # the stop can then surface in train() as an exception of Ray's, closing the run FAILED
+            # before it could record dasp.error (seen once in 2 runs of test_tune). A run that
+            # recorded no error is closed by its row's status.
+            unexplained_failure = run.info.status == "FAILED" and "dasp.error" not in run.data.tags
+            if run.info.status in ("RUNNING", "KILLED") or unexplained_failure:
+                final = {"stopped early": "KILLED", "completed": "FINISHED", "unfinished": "KILLED"}.get(
+                    r.status, "FAILED")
+                client.set_terminated(run.info.run_id, status=final)
 
 
-def format_table(rows: list[TrialRow], keys: list[str]) -> str:
+def _value(v) -> str:
+    return f"{v:.4g}" if isinstance(v, float) else json.dumps(v) if isinstance(v, list) else str(v)
+
+
+def format_table(rows: list[TrialRow], keys: list[str], seeds: list[int]) -> str:
     short = [k.rsplit(".", 1)[-1] for k in keys]
-    head = ["trial", "status", "evals", "step", BEST_METRIC, *short]
+    head = ["trial", "status", "evals", "step", OBJECTIVE, *[f"seed{s}" for s in seeds], *short]
     lines = [head]
     for r in rows:
-        vals = []
-        for k in keys:
-            v = r.params.get(k)
-            vals.append(f"{v:.4g}" if isinstance(v, float) else json.dumps(v) if isinstance(v, list) else str(v))
-        lines.append([r.trial_id, r.status, str(r.iterations), str(r.step), f"{r.best:.4f}", *vals])
+        lines.append([r.trial_id, r.status, str(r.iterations), str(r.step), f"{r.score:.4f}",
+                      *[f"{r.per_seed.get(s, {}).get('score', float('nan')):.3f}" for s in seeds],
+                      *[_value(r.params.get(k)) for k in keys]])
     widths = [max(len(row[i]) for row in lines) for i in range(len(head))]
     return "\n".join("  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)) for row in lines)
 
 
+def _axis_position(cfg: TuneConfig, key: str, value) -> float:
+    d = cfg.space[key]
+    if d.type == "choice":
+        enc = [json.dumps(v, sort_keys=True) for v in d.values]
+        mine = json.dumps(value, sort_keys=True)
+        return enc.index(mine) / max(1, len(enc) - 1) if mine in enc else 0.5
+    num, lo, hi = float(value[0] if isinstance(value, list) else value), d.lower, d.upper
+    if d.type == "loguniform":
+        num, lo, hi = math.log(num), math.log(lo), math.log(hi)
+    return (num - lo) / (hi - lo)
+
+
 def plot_trials(rows: list[TrialRow], cfg: TuneConfig, path: str) -> None:
-    """Parallel coordinates of the sampled values (each axis scaled to its range), coloured by the metric."""
+    """Parallel coordinates of the sampled values (each axis scaled to its range), coloured by the objective."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     keys = list(cfg.space)
-    scored = [r for r in rows if not math.isnan(r.best)]
+    scored = [r for r in rows if not math.isnan(r.score)]
     fig, ax = plt.subplots(figsize=(max(6, 1.3 * (len(keys) + 1)), 4.2), dpi=110)
     if scored:
-        vals = np.array([r.best for r in scored])
+        vals = np.array([r.score for r in scored])
         norm = matplotlib.colors.Normalize(vals.min(), vals.max() if vals.max() > vals.min() else vals.min() + 1e-9)
         cmap = matplotlib.colormaps["viridis_r"]
-        cols = []
-        for k in keys:
-            d = cfg.space[k]
-            raw = [r.params.get(k) for r in scored]
-            if d.type == "choice":
-                enc = [json.dumps(v, sort_keys=True) for v in d.values]
-                x = [enc.index(json.dumps(v, sort_keys=True)) / max(1, len(enc) - 1) if json.dumps(v, sort_keys=True) in enc else 0.5 for v in raw]
-            else:
-                num = [float(v[0] if isinstance(v, list) else v) for v in raw]
-                lo, hi = d.lower, d.upper
-                if d.type == "loguniform":
-                    num, lo, hi = np.log(num), math.log(lo), math.log(hi)
-                x = [(v - lo) / (hi - lo) for v in num]
-            cols.append(x)
-        cols.append(list((vals - vals.min()) / max(vals.max() - vals.min(), 1e-12)))
-        data = np.array(cols).T
-        for r, y in sorted(zip(scored, data, strict=True), key=lambda t: -t[0].best):
-            ax.plot(range(len(keys) + 1), y, color=cmap(norm(r.best)),
-                    lw=2.5 if r is scored[0] else 1.2, alpha=0.9, ls="--" if r.status == "stopped early" else "-")
-        fig.colorbar(matplotlib.cm.ScalarMappable(norm=norm, cmap=cmap), ax=ax, label=BEST_METRIC)
+        for r in sorted(scored, key=lambda t: -t.score):
+            y = [_axis_position(cfg, k, r.params.get(k)) for k in keys]
+            y.append((r.score - vals.min()) / max(vals.max() - vals.min(), 1e-12))
+            ax.plot(range(len(keys) + 1), y, color=cmap(norm(r.score)), lw=2.5 if r is scored[0] else 1.2,
+                    alpha=0.9, ls="-" if r.status == "completed" else "--")
+        fig.colorbar(matplotlib.cm.ScalarMappable(norm=norm, cmap=cmap), ax=ax, label=OBJECTIVE)
     ax.set_xticks(range(len(keys) + 1))
     labels = [f"{k.rsplit('.', 1)[-1]}\n{cfg.space[k].describe()}" for k in keys]
-    ax.set_xticklabels(labels + [BEST_METRIC], rotation=25, ha="right", fontsize=7)
+    ax.set_xticklabels(labels + [OBJECTIVE], rotation=25, ha="right", fontsize=7)
     ax.set_yticks([0, 1])
     ax.set_yticklabels(["low", "high"])
-    ax.set_title(f"{cfg.name}: {len(rows)} trials (dashed: stopped early; thick: best)", fontsize=9)
+    ax.set_title(f"{cfg.name}: {len(rows)} trials (dashed: stopped early or unfinished; thick: best)", fontsize=9)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
 
 
-def summarise(cfg, grid, base, trials_storage, steps, folder, parent_run_id, job) -> TuneOutcome:
-    rows = trial_rows(cfg, grid, base, trials_storage, steps, job)
-    uri = job.tracking.tracking_uri
-    if job.tracking.enabled:
+def importance(rows: list[TrialRow], cfg: TuneConfig) -> tuple[dict[str, float], str]:
+    """Each key's share of the objective's variance over the scored trials (Optuna's fANOVA,
+    on every trial's last report, as the scheduler left it), and a note; empty where it
+    cannot be computed (too few trials, or no key varied)."""
+    import optuna
+    from optuna.distributions import CategoricalDistribution, FloatDistribution, IntDistribution
+
+    scored = [r for r in rows if not math.isnan(r.score)]
+    if len(scored) < 3:
+        return {}, f"not computed: {len(scored)} scored trial(s), fANOVA needs 3 or more"
+    dists = {}
+    for key, d in cfg.space.items():
+        if d.type == "choice":
+            dists[key] = CategoricalDistribution([json.dumps(v, sort_keys=True) for v in d.values])
+        elif d.type == "randint":
+            dists[key] = IntDistribution(int(d.lower), int(d.upper) - 1)
+        else:
+            dists[key] = FloatDistribution(d.lower, d.upper, log=d.type == "loguniform")
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study = optuna.create_study(direction="minimize")
+    for r in scored:
+        params = {k: json.dumps(v, sort_keys=True) if cfg.space[k].type == "choice"
+                  else (v[0] if isinstance(v, list) else v) for k, v in r.params.items()}
+        study.add_trial(optuna.trial.create_trial(params=params, distributions=dists, value=r.score))
+    try:
+        values = optuna.importance.get_param_importances(
+            study, evaluator=optuna.importance.FanovaImportanceEvaluator(seed=cfg.seed or 0))
+    except (ValueError, RuntimeError) as err:
+        return {}, f"not computed: {err}"
+    return {k: float(v) for k, v in values.items()}, f"fANOVA over {len(scored)} trials' last objective"
+
+
+def plot_importance(values: dict[str, float], path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = list(values)[::-1]
+    fig, ax = plt.subplots(figsize=(6, 0.35 * len(keys) + 1.2), dpi=110)
+    ax.barh([k.rsplit(".", 1)[-1] for k in keys], [values[k] for k in keys], color="#4477aa")
+    ax.set_xlabel("share of the objective's variance (fANOVA)")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def _machine() -> str:
+    cpu = platform.processor() or "unknown CPU"
+    try:
+        cpu = next(line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    return f"{cpu}, {os.cpu_count()} logical CPUs, {platform.system()}"
+
+
+def cost(rows: list[TrialRow], seeds: list[int], steps: int) -> dict:
+    return {"trials": len(rows), "full_budget_trials": sum(r.step >= steps for r in rows),
+            "training_steps": sum(r.step for r in rows) * len(seeds),
+            "full_run_equivalents": round(sum(r.step for r in rows) * len(seeds) / max(steps, 1), 2),
+            "trial_seconds": round(sum(r.seconds for r in rows), 1)}
+
+
+def report_markdown(cfg: TuneConfig, rows: list[TrialRow], seeds: list[int], steps: int, spent: dict,
+                    imp: dict[str, float], imp_note: str, session_seconds: float) -> str:
+    keys = list(cfg.space)
+    lines = [f"# Search `{cfg.name}`", "",
+             f"Written {dt.datetime.now(dt.timezone.utc):%Y-%m-%d %H:%M} UTC on {_machine()} by `dasp tune`.", "",
+             f"- {cfg.scheduler} with {cfg.search} search, {cfg.num_samples} configs, {steps} steps a full trial; "
+             f"seeds {seeds} per config, objective `{cfg.objective}` of each seed's `{cfg.seed_score}` ratio to a "
+             "constant-depth predictor on validation (1.0 = flat; lower is better).",
+             f"- Cost so far: {spent['trials']} trials ({spent['full_budget_trials']} at the full budget), "
+             f"{spent['training_steps']} training steps ({spent['full_run_equivalents']} full runs), "
+             f"{spent['trial_seconds'] / 3600:.2f} trial-hours; this invocation {session_seconds / 60:.1f} min.", ""]
+    status = {s: sum(r.status == s for r in rows) for s in ("completed", "stopped early", "unfinished", "errored")}
+    lines += ["Trials: " + ", ".join(f"{n} {s}" for s, n in status.items() if n) + ".", "",
+              "| trial | status | step | objective | " + " | ".join(f"seed {s}" for s in seeds) + " | "
+              + " | ".join(k.rsplit(".", 1)[-1] for k in keys) + " |",
+              "|" + "---|" * (4 + len(seeds) + len(keys))]
+    for r in rows:
+        lines.append(f"| {r.trial_id} | {r.status} | {r.step} | {r.score:.3f} | "
+                     + " | ".join(f"{r.per_seed.get(s, {}).get('score', float('nan')):.3f}" for s in seeds) + " | "
+                     + " | ".join(_value(r.params.get(k)) for k in keys) + " |")
+    lines += ["", f"Key importance ({imp_note}):", ""]
+    lines += [f"- `{k}`: {v:.2f}" for k, v in imp.items()] or ["- none"]
+    lines += ["", "![trials](trials.png)", ""] + (["![importance](importance.png)", ""] if imp else [])
+    return "\n".join(lines) + "\n"
+
+
+def summarise(cfg, grid, base, trials_storage, steps, folder, parent_run_id, job,
+              session_seconds: float = 0.0) -> TuneOutcome:
+    seeds = cfg.trial_seeds(base.get("seed", 0))
+    uri = job.tracking.tracking_uri if job.tracking.enabled else None
+    rows = trial_rows(cfg, grid, steps, seeds, folder, uri, job.tracking.experiment)
+    if uri:
         tag_children(rows, uri, cfg.name)
-    print(f"\n[tune] {cfg.name}: {len(rows)} trials, best first\n" + format_table(rows, list(cfg.space)), flush=True)
+    table = format_table(rows, list(cfg.space), seeds)
+    print(f"\n[tune] {cfg.name}: {len(rows)} trials, best first\n" + table, flush=True)
     outcome = TuneOutcome(folder, None, None, None, parent_run_id, rows)
-    scored = [r for r in rows if not math.isnan(r.best)]
-    if not scored:
+    spent = cost(rows, seeds, steps)
+    imp, imp_note = importance(rows, cfg)
+    scored = [r for r in rows if not math.isnan(r.score)]
+    files: dict[str, bytes] = {
+        "trials.json": json.dumps({"search": cfg.name, "seeds": seeds, "steps": steps, "cost": spent,
+                                   "importance": imp, "trials": [asdict(r) for r in rows]}, indent=1).encode(),
+        "report.md": report_markdown(cfg, rows, seeds, steps, spent, imp, imp_note, session_seconds).encode(),
+    }
+    text = None
+    if scored:
+        best = scored[0]
+        winner = best_job(cfg, base, best.params)
+        text = (f"# Best of search {cfg.name!r}: trial {best.trial_id}, {OBJECTIVE} = {best.score:.4f} "
+                f"(seeds {seeds}: " + ", ".join(f"{best.per_seed[s]['score']:.3f}" for s in seeds) + ").\n"
+                "# Train it: dasp train --config best.yaml\n" + dump_yaml(winner))
+        files["best.yaml"] = text.encode()
+        outcome.best_yaml, outcome.best_trial, outcome.best_value = f"{folder}/best.yaml", best.trial_id, best.score
+        print(f"\n[tune] best trial {best.trial_id} ({OBJECTIVE} {best.score:.4f}); best config "
+              f"{outcome.best_yaml}:\n" + text, flush=True)
+    else:
         print("[tune] no trial reported a validation score: no best.yaml", file=sys.stderr)
-        return outcome
-    best = scored[0]
-    winner = best_job(cfg, base, best.params)
-    text = (f"# Best of search {cfg.name!r}: trial {best.trial_id}, {BEST_METRIC} = {best.best:.4f}.\n"
-            f"# Train it: dasp train --config best.yaml\n" + dump_yaml(winner))
-    best_url = f"{folder}/best.yaml"
-    storage.atomic_write_bytes(best_url, text.encode())
-    outcome.best_yaml, outcome.best_trial, outcome.best_value = best_url, best.trial_id, best.best
-    print(f"\n[tune] best trial {best.trial_id} ({BEST_METRIC} {best.best:.4f}); best config {best_url}:\n"
-          + text, flush=True)
     with tempfile.TemporaryDirectory() as tmp:
-        png = os.path.join(tmp, "trials.png")
-        plot_trials(rows, cfg, png)
-        storage.atomic_write_bytes(f"{folder}/trials.png", Path(png).read_bytes())
-        table = format_table(rows, list(cfg.space))
+        plot_trials(rows, cfg, os.path.join(tmp, "trials.png"))
+        if imp:
+            plot_importance(imp, os.path.join(tmp, "importance.png"))
+        for name in ("trials.png", "importance.png"):
+            if os.path.exists(os.path.join(tmp, name)):
+                files[name] = Path(tmp, name).read_bytes()
+        for root in [folder] + ([cfg.report_dir] if cfg.report_dir else []):
+            for name, data in files.items():
+                storage.atomic_write_bytes(storage.join(root, name), data)
         if parent_run_id:
-            logger = tracking.RunLogger(uri, parent_run_id)
-            logger.text(text, "best.yaml")
+            logger = tracking.RunLogger(job.tracking.tracking_uri, parent_run_id)
+            for name, data in files.items():
+                Path(tmp, name).write_bytes(data)
+                logger.artifact(str(Path(tmp, name)), "plots" if name.endswith(".png") else None)
             logger.text(table + "\n", "trials.txt")
-            logger.artifact(png, "plots")
-            logger.client.log_metric(parent_run_id, BEST_METRIC, best.best)
-            logger.client.log_metric(parent_run_id, "num_trials", len(rows))
-            logger.client.log_metric(parent_run_id, "num_stopped_early",
-                                     sum(r.status == "stopped early" for r in rows))
-            logger.tag("dasp.best_trial", best.trial_id)
-            if best.run_id:
-                logger.tag("dasp.best_run_id", best.run_id)
-            for k, v in best.params.items():
-                logger.tag(f"best.{k}", json.dumps(v) if isinstance(v, list) else str(v))
+            for key, value in {"num_trials": len(rows), "num_stopped_early": sum(r.status == "stopped early" for r in rows),
+                               "training_steps": spent["training_steps"], "trial_seconds": spent["trial_seconds"],
+                               **({"best_" + OBJECTIVE: outcome.best_value} if scored else {})}.items():
+                logger.client.log_metric(parent_run_id, key, value)
+            if scored:
+                logger.tag("dasp.best_trial", outcome.best_trial)
+                if scored[0].run_id:
+                    logger.tag("dasp.best_run_id", scored[0].run_id)
+                for k, v in scored[0].params.items():
+                    logger.tag(f"best.{k}", json.dumps(v) if isinstance(v, list) else str(v))
     return outcome

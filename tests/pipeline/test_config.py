@@ -70,7 +70,7 @@ def test_study_and_search_resolve_base_the_same_way(tmp_path):
 
     root = Path(REPO_ROOT)
     study, _ = load_study_config(root / "benchmarks/studies/small.yaml")
-    assert study.base == str(root / "jobs/configs/demo.yaml")
+    assert study.base == str(root / "benchmarks/studies/recipe_small.yaml")  # the frozen recipe
     assert load_tune_config(root / "jobs/configs/tune.yaml").base == str(root / "jobs/configs/demo.yaml")
 
 

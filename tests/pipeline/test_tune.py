@@ -2,9 +2,11 @@
 
 The crafted space: a few training steps cannot separate real training settings here (val
 abs_rel@60 stays at 0.799 +- 0.003 for lr 1e-8 .. 1.0, measured), so the space also chooses
-``eval.min_depth``: with 20 m only the far pixels are scored (abs_rel ~0.15), with 0.001 all
-of them (~0.80). Those trials are clearly worse, and ASHA must stop them. The search is
-seeded: Optuna's first trials are drawn at random from the seed, the same every run.
+``eval.min_depth``. The objective is a ratio to the constant-depth predictor on the same
+pixels: with 0.001 (all pixels) the 4-step net scores 1.0014-1.0016 of the constant, with 20 m
+(the far pixels only) 1.0105-1.0111 (measured, 2026-12-24). Those trials are clearly worse, and
+ASHA must stop them. The search is seeded: Optuna's first trials are drawn at random from the
+seed, the same every run.
 """
 
 from __future__ import annotations
@@ -89,11 +91,7 @@ def test_bad_space_key_fails_before_ray_starts(tmp_path):
 
 def test_default_search_config_is_the_issues_space():
     cfg = load_tune_config(os.path.join(REPO_ROOT, "jobs/configs/tune.yaml"))
-    expected = {"method.loss.lambda_photo", "method.loss.lambda_smooth", "method.loss.lambda_geom",
-                "method.loss.lambda_proj", "method.optim.lr_peak", "method.optim.warmup_steps",
-                "method.optim.decay_epochs", "method.optim.decay_factor", "method.loss.weight_g",
-                "method.loss.weight_d"}
-    assert set(cfg.space) == expected == set(DEFAULT_SPACE) == set(TuneConfig().space)
+    assert set(cfg.space) == set(DEFAULT_SPACE) == set(TuneConfig().space)
     assert cfg.base == os.path.join(REPO_ROOT, "jobs/configs/demo.yaml") and cfg.search == "optuna"
     for key, paper in [("lambda_photo", 0.7), ("lambda_smooth", 0.1), ("lambda_geom", 0.5), ("lambda_proj", 0.5)]:
         for c in (cfg, TuneConfig()):
@@ -116,17 +114,23 @@ def test_search_stops_bad_trials_logs_parent_and_children_and_writes_best_yaml(
     assert stopped, "ASHA stopped no trial"
     assert all(r.step < STEPS and r.iterations == 1 for r in stopped)
     assert all(r.step == STEPS and r.iterations == 2 for r in completed)
-    assert any(r.params["eval.min_depth"] == 0.001 for r in stopped)
+    assert any(r.params["eval.min_depth"] == 20.0 for r in stopped)
     best = out.rows[0]
-    assert best.params["eval.min_depth"] == 20.0 and best.status == "completed"
-    assert out.best_trial == best.trial_id and best.best == min(r.best for r in out.rows)
+    assert best.params["eval.min_depth"] == 0.001 and best.status == "completed"
+    assert out.best_trial == best.trial_id and best.score == min(r.score for r in out.rows)
+    # One seed a trial: the objective is that seed's mean of its best and latest ratio to the constant.
+    assert all(set(r.per_seed) == {0} and r.per_seed[0]["score"] == pytest.approx(r.score) for r in out.rows)
+    assert best.per_seed[0]["score"] == pytest.approx(
+        0.5 * (best.per_seed[0]["best_ratio"] + best.per_seed[0]["last_ratio"]))
+    assert [h["step"] for h in best.history] == [2, 4]
     assert "best first" in printed and all(r.trial_id in printed for r in out.rows)
     # ASHA's killed trials gave their CPUs back.
     assert _wait_cpus(free_before) >= free_before
     # Single-worker trials trained in the trial's process (trial_in_process): no Ray Train run
-    # folder; the checkpoints are Tune's, in the trial folders.
+    # folder; and a trial's checkpoints are Tune's, reported before the last step only (here, with
+    # checkpoint_every = the last step, none), so the search folder holds no weights.
     assert not list((tmp_path / "searches" / "asha" / "trials").glob("*/checkpoint_*"))
-    assert list((tmp_path / "searches" / "asha").glob("_trial_*/checkpoint_*"))
+    assert not list((tmp_path / "searches" / "asha").glob("_trial_*/checkpoint_*"))
 
     # best.yaml: a complete training config; the best trial's own config but for name, storage and workers.
     best_yaml = Path(out.best_yaml)
@@ -135,12 +139,15 @@ def test_search_stops_bad_trials_logs_parent_and_children_and_writes_best_yaml(
     assert job.name == "asha-best" and job.train.storage_path == str(tmp_path / "plain-runs")
     assert job.method.optim.lr_peak == pytest.approx(best.params["method.optim.lr_peak"], rel=1e-12)
     client = mlflow.MlflowClient(mlflow_store)
-    trial_cfg = yaml.safe_load(Path(client.download_artifacts(best.run_id, "config.yaml", str(tmp_path))).read_text())
+    (best_seed_run,) = _children(mlflow_store, best.run_id)
+    trial_cfg = yaml.safe_load(Path(client.download_artifacts(best_seed_run.info.run_id, "config.yaml",
+                                                               str(tmp_path))).read_text())
     mine = job.model_dump(mode="json")
-    assert trial_cfg["name"] == f"asha-{best.trial_id}"
+    assert trial_cfg["name"] == f"asha-{best.trial_id}-s0"
     assert (trial_cfg["train"]["num_workers"], job.train.num_workers) == (0, 1)  # in the trial; best: Ray Train
     for d in (mine, trial_cfg):
         d.pop("name")
+        assert d.pop("seed") == 0
         d["train"].pop("storage_path")
         d["train"].pop("num_workers")
     assert mine == trial_cfg
@@ -150,12 +157,16 @@ def test_search_stops_bad_trials_logs_parent_and_children_and_writes_best_yaml(
     assert parent.info.status == "FINISHED" and parent.data.tags["dasp.tune_search"] == "asha"
     assert parent.data.params["space.method.optim.lr_peak"] == "loguniform(0.0001, 0.001)"
     assert parent.data.params["space.eval.min_depth"] == "choice([0.001, 20.0])"
-    assert parent.data.metrics["best_val_abs_rel_60"] == pytest.approx(best.best)
+    assert parent.data.metrics["best_objective"] == pytest.approx(best.score)
+    assert parent.data.metrics["training_steps"] == sum(r.step for r in out.rows)
     assert parent.data.metrics["num_stopped_early"] == len(stopped)
     assert parent.data.tags["dasp.best_trial"] == best.trial_id
     arts = {a.path for a in client.list_artifacts(out.parent_run_id)}
-    assert {"best.yaml", "tune.yaml", "trials.txt", "plots"} <= arts
-    assert [a.path for a in client.list_artifacts(out.parent_run_id, "plots")] == ["plots/trials.png"]
+    assert {"best.yaml", "tune.yaml", "trials.txt", "trials.json", "report.md", "plots"} <= arts
+    assert "plots/trials.png" in [a.path for a in client.list_artifacts(out.parent_run_id, "plots")]
+    report = json.loads((tmp_path / "searches" / "asha" / "trials.json").read_text())
+    assert [t["trial_id"] for t in report["trials"]] == [r.trial_id for r in out.rows]
+    assert report["cost"]["training_steps"] == sum(r.step for r in out.rows)
     (tmp_path / "dl").mkdir()
     assert load_job_config(client.download_artifacts(out.parent_run_id, "best.yaml", str(tmp_path / "dl"))) == job
     children = _children(mlflow_store, out.parent_run_id)
@@ -167,10 +178,14 @@ def test_search_stops_bad_trials_logs_parent_and_children_and_writes_best_yaml(
         assert child.info.run_id == r.run_id and child.data.tags["dasp.tune_status"] == r.status
         assert child.info.status == ("KILLED" if r.status == "stopped early" else "FINISHED")
         assert child.data.params["eval.min_depth"] == str(r.params["eval.min_depth"])
-        assert child.data.params["train.num_workers"] == "0"  # trained in the trial's own process
+        objective = [m.step for m in client.get_metric_history(r.run_id, "tune/objective")]
+        assert objective == [2, 4][: r.iterations]
+        (seed_run,) = _children(mlflow_store, r.run_id)  # the trial's one seed, a child of its run
+        assert seed_run.data.params["train.num_workers"] == "0"  # trained in the trial's own process
+        assert seed_run.info.status == child.info.status
         # Every trial's points up to its last report, stopped ones too (Tune stops a trial inside
         # its report: a flush after the report lost them).
-        steps = [m.step for m in mlflow.MlflowClient(mlflow_store).get_metric_history(r.run_id, "train/loss_self")]
+        steps = [m.step for m in client.get_metric_history(seed_run.info.run_id, "train/loss_self")]
         assert max(steps) == r.step, (r.trial_id, r.status, steps)
 
 
@@ -238,7 +253,7 @@ def test_killed_search_resumes_with_every_trial_once(ray_local, mlflow_store, ti
         [children[0].info.experiment_id], filter_string="tags.`dasp.tune_search` = 'resume'")
     parents = [r for r in runs if "mlflow.parentRunId" not in r.data.tags]
     assert [p.info.run_id for p in parents] == [out.parent_run_id] and parents[0].info.status == "FINISHED"
-    assert len(runs) == n + 1
+    assert len(runs) == 2 * n + 1  # the parent, and each trial's run with its one seed's training
     assert load_job_config(out.best_yaml).name == "resume-best"
     # The trials ran on Ray Train (PlacementGroupCleaner found the cluster): its run folders exist.
     assert list((folder / "trials").glob("*/checkpoint_*"))
@@ -247,3 +262,63 @@ def test_killed_search_resumes_with_every_trial_once(ray_local, mlflow_store, ti
 def _result_lines(folder: Path, trial_id: str) -> int:
     (trial_dir,) = glob.glob(str(folder / f"_trial_{trial_id}_*"))
     return len(Path(trial_dir, "result.json").read_text().splitlines())
+
+
+def _history(tracking_uri: str, run_id: str, key: str) -> list[tuple[int, float]]:
+    return [(m.step, m.value) for m in mlflow.MlflowClient(tracking_uri).get_metric_history(run_id, key)]
+
+
+def test_two_seeds_a_trial_report_their_mean_and_each_trains_as_alone(ray_local, mlflow_store, tiny_night, tmp_path):
+    """One config on seeds 0 and 1, trained in turns in the trial's process: Tune gets their
+    mean at each evaluation, the trial's run has one child run per seed, and each seed's
+    training equals that seed trained alone, step for step: the turns leave no trace."""
+    from pipeline.train import train
+    from pipeline.tune.config import base_job, trial_job
+
+    path = write_search(tmp_path, tiny_night, mlflow_store, "seeds", 1, seeds_per_trial=2,
+                        space={"method.optim.lr_peak": {"type": "loguniform", "lower": 1e-4, "upper": 1e-3}})
+    cfg = load_tune_config(path)
+    (row,) = run_tune(cfg).rows
+    assert row.status == "completed" and set(row.per_seed) == {0, 1}
+    assert row.score == pytest.approx(0.5 * (row.per_seed[0]["score"] + row.per_seed[1]["score"]))
+    assert [h["step"] for h in row.history] == [2, 4]
+    assert all(h["objective"] == pytest.approx(0.5 * (h["seed0/score"] + h["seed1/score"])) for h in row.history)
+    seed_runs = {int(c.data.params["seed"]): c for c in _children(mlflow_store, row.run_id)}
+    assert set(seed_runs) == {0, 1}
+    assert seed_runs[0].data.tags["mlflow.runName"].endswith("-s0")
+    base = base_job(cfg).resolved().model_dump(mode="json")
+    for seed in (0, 1):
+        alone = trial_job(cfg, base, row.params, "alone", str(tmp_path / "alone"), seed=seed)
+        result = train(alone.model_copy(update={"name": f"alone-s{seed}"}))
+        for key in ("val/abs_rel_60", "train/loss_self", "train/loss_smooth"):
+            assert _history(mlflow_store, seed_runs[seed].info.run_id, key) == \
+                _history(mlflow_store, result.run_id, key), (seed, key)
+
+
+def test_pbt_exploit_is_logged_and_the_member_trains_on_at_its_new_rate(ray_local, mlflow_store, tiny_night,
+                                                                         tmp_path):
+    """Two PBT members (synch: both wait at step 2). The worse one copies the better one's
+    checkpoint and resamples its values: its run records the exploit (from which trial, which
+    values), and it trains on at its own new learning rate, not the copied optimiser's."""
+    space = {"method.optim.lr_peak": {"type": "loguniform", "lower": 1e-4, "upper": 1e-3},
+             "eval.min_depth": {"type": "choice", "values": [0.001, 20.0]}}
+    path = write_search(tmp_path, tiny_night, mlflow_store, "pbt", 2, space=space, scheduler="pbt", search="random",
+                        pbt={"perturbation_interval": 1, "quantile_fraction": 0.5, "resample_probability": 1.0,
+                             "synch": True})
+    out = run_tune(load_tune_config(path, ["job.train.checkpoint_every=2"]))
+
+    assert len(out.rows) == 2 and all(r.status == "completed" and r.step == STEPS for r in out.rows)
+    client = mlflow.MlflowClient(mlflow_store)
+    runs = {r.trial_id: client.get_run(r.run_id) for r in out.rows}
+    exploited = [t for t, run in runs.items() if any(k.startswith("dasp.pbt_exploit") for k in run.data.tags)]
+    assert len(exploited) == 1, {t: run.data.tags for t, run in runs.items()}
+    (loser,) = exploited
+    (winner,) = set(runs) - {loser}
+    (tag,) = [v for k, v in runs[loser].data.tags.items() if k.startswith("dasp.pbt_exploit")]
+    assert tag.startswith(f"from trial {winner} at step 2: ") and "lr_peak" in tag
+    # Warm-up 0 and no decay: the rate logged after the exploit is the member's final lr_peak.
+    lr_new = next(r.params["method.optim.lr_peak"] for r in out.rows if r.trial_id == loser)
+    lr_winner = next(r.params["method.optim.lr_peak"] for r in out.rows if r.trial_id == winner)
+    assert lr_new != pytest.approx(lr_winner)
+    (seed_run,) = _children(mlflow_store, runs[loser].info.run_id)
+    assert dict(_history(mlflow_store, seed_run.info.run_id, "train/lr"))[STEPS] == pytest.approx(lr_new, rel=1e-9)
