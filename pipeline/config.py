@@ -6,6 +6,7 @@ to MLflow with every run. A wrong key or value fails at once, naming the field's
 
 from __future__ import annotations
 
+import difflib
 import json
 import os
 import textwrap
@@ -108,12 +109,22 @@ def absolute_url(url: str | None, base: str | os.PathLike | None = None) -> str 
     return str((Path(base or os.getcwd()) / url).resolve())
 
 
+DEFAULT_TRACKING_URI = "sqlite:///demo_runs/mlflow.db"
+
+
+def default_tracking_uri() -> str:
+    """MLflow's convention: ``$MLFLOW_TRACKING_URI`` where set, else the local demo store."""
+    return os.environ.get("MLFLOW_TRACKING_URI") or DEFAULT_TRACKING_URI
+
+
 class TrackingConfig(StrictModel):
     """MLflow."""
 
     tracking_uri: str = Field(
-        "sqlite:///demo_runs/mlflow.db", description="MLflow tracking URI (sqlite:///, http://...)."
-    )
+        default_factory=default_tracking_uri,
+        description="MLflow tracking URI (sqlite:///, http://...). Unset in every config file: "
+        "$MLFLOW_TRACKING_URI, else sqlite:///demo_runs/mlflow.db (a file under the working folder). "
+        "A key=value override or --mlflow-uri wins over both.")
     experiment: str = Field("dasp", description="MLflow experiment name.")
     artifact_location: str | None = Field(
         None, description="Artifact root of a new experiment (local path or s3://); None: next to the db."
@@ -168,9 +179,23 @@ class JobConfig(StrictModel):
         return JobConfig.model_validate(data)
 
 
-def format_validation_error(err: ValidationError, source: str) -> str:
-    """One line for one error (the field and what is wrong), one line per field for several."""
-    found = [f"{'.'.join(str(p) for p in e['loc']) or '<root>'}: {e['msg']}" for e in err.errors()]
+def _did_you_mean(model: type[BaseModel] | None, loc: tuple) -> str:
+    """For a key the model does not have: the closest known key at that place, if one is close."""
+    node = model
+    for part in loc[:-1]:
+        field = (getattr(node, "model_fields", None) or {}).get(part)
+        node = field.annotation if field is not None else None
+    known = list(getattr(node, "model_fields", None) or {})
+    close = difflib.get_close_matches(str(loc[-1]), known, n=1, cutoff=0.6)
+    return f" (did you mean {'.'.join(map(str, (*loc[:-1], close[0])))}?)" if close else ""
+
+
+def format_validation_error(err: ValidationError, source: str, model: type[BaseModel] | None = None) -> str:
+    """One line for one error (the field and what is wrong), one line per field for several; an
+    unknown key of ``model`` gets the closest known key."""
+    found = [f"{'.'.join(str(p) for p in e['loc']) or '<root>'}: {e['msg']}"
+             + (_did_you_mean(model, e["loc"]) if e["type"] == "extra_forbidden" and model else "")
+             for e in err.errors()]
     if len(found) == 1:
         return f"invalid configuration in {source}: {found[0]}"
     return "\n".join([f"invalid configuration in {source}:", *(f"  {line}" for line in found)])
@@ -217,7 +242,7 @@ def load_config(
     try:
         return model.model_validate(data)
     except ValidationError as err:
-        raise ConfigError(format_validation_error(err, source)) from None
+        raise ConfigError(format_validation_error(err, source, model)) from None
 
 
 def config_relative(path: str | None, folder: str | os.PathLike) -> str | None:
@@ -238,7 +263,7 @@ def derive_job(base: str | os.PathLike | dict | None, *layers: dict, where: str)
     try:
         return JobConfig.model_validate(data)
     except ValidationError as err:
-        raise ConfigError(format_validation_error(err, where)) from None
+        raise ConfigError(format_validation_error(err, where, JobConfig)) from None
 
 
 def load_job_config(path=None, overrides=None, extra=None) -> JobConfig:

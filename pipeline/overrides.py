@@ -41,7 +41,7 @@ def parse_overrides(items: Iterable[str] | None) -> dict[str, Any]:
     result: dict[str, Any] = {}
     for item in items or []:
         if "=" not in item:
-            raise OverrideError(f"override {item!r} is not key=value (e.g. optim.lr_peak=1e-4)")
+            raise OverrideError(f"override {item!r} is not key=value (e.g. method.optim.lr_peak=1e-4)")
         key, _, raw = item.partition("=")
         key = key.strip()
         if not _KEY.match(key):

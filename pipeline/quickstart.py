@@ -13,6 +13,7 @@ exists) unless ``--fresh`` is given.
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import time
 from dataclasses import dataclass, field
@@ -35,6 +36,11 @@ def _data_url(qs: QuickstartConfig, root: Path) -> str:
     return storage.join(qs.data_root or str(root / "data"), "synthetic")
 
 
+def _tracking_uri(root: Path) -> str:
+    """$MLFLOW_TRACKING_URI where set (MLflow's convention), else a sqlite store in the run's root."""
+    return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{root / 'mlflow.db'}"
+
+
 def _job(qs: QuickstartConfig, root: Path, name: str, stage: str, workers: int, prior=None,
          steps: int | None = None, overrides: dict | None = None) -> JobConfig:
     """A stage's job: ``qs.base`` (the small-protocol recipe at the demo's sizes and budget) with
@@ -45,7 +51,7 @@ def _job(qs: QuickstartConfig, root: Path, name: str, stage: str, workers: int, 
         "data": {"windows_url": _data_url(qs, root), "prior_url": prior,
                  "reader": {"num_workers": 0}},
         "train": {"num_workers": workers, "storage_path": str(root / "ray")},
-        "tracking": {"tracking_uri": f"sqlite:///{root / 'mlflow.db'}", "experiment": qs.experiment},
+        "tracking": {"tracking_uri": _tracking_uri(root), "experiment": qs.experiment},
     }, qs.job, {"train": {"max_steps": steps}} if steps else {}, overrides or {},
         where=f"quickstart stage {name} ({qs.base})")
 
@@ -70,7 +76,7 @@ class _Run:
 
     @property
     def tracking_uri(self) -> str:
-        return f"sqlite:///{self.root / 'mlflow.db'}"
+        return _tracking_uri(self.root)
 
     @property
     def teacher_ckpt(self) -> Path:

@@ -131,6 +131,20 @@ def validate_config(kind: str, config_path: str | os.PathLike, overrides: list[s
     return result
 
 
+def with_tracking_uri(kind: str, config_path: str | os.PathLike, overrides: list[str], uri: str) -> list[str]:
+    """``overrides`` plus the one that sets the job's MLflow tracking URI to ``uri`` (``dasp submit
+    --mlflow-uri``), whatever its config file says: ``tracking.tracking_uri`` of a job config,
+    ``job.tracking.tracking_uri`` of a search's. A kind without MLflow gets none."""
+    config = validate_config(kind, config_path, overrides).config
+    if hasattr(config, "tracking"):
+        key = "tracking.tracking_uri"
+    elif isinstance(getattr(config, "job", None), dict):
+        key = "job.tracking.tracking_uri"
+    else:
+        return list(overrides)
+    return [*overrides, f"{key}={uri}"]
+
+
 def _iter_strings(node: Any, prefix: str = "") -> Iterable[tuple[str, str]]:
     if isinstance(node, dict):
         for k, v in node.items():

@@ -420,6 +420,14 @@ class RunLogger:
 
 
 def mlflow_ui_hint(tracking_uri: str) -> str:
+    """How to open the runs: the venv's own ``mlflow`` (named by path, so it works outside an
+    activated venv) on a local store, with the line for a remote machine."""
     if tracking_uri.startswith("sqlite:///"):
-        return f"mlflow ui --backend-store-uri {tracking_uri}   # then open http://127.0.0.1:5000"
+        exe = Path(sys.executable).parent / "mlflow"
+        try:
+            exe = exe.relative_to(Path.cwd())
+        except ValueError:
+            pass
+        return (f"{exe if exe.exists() else 'mlflow'} ui --backend-store-uri {tracking_uri}   # then open "
+                "http://127.0.0.1:5000 (on a remote machine: ssh -L 5000:127.0.0.1:5000 HOST first)")
     return f"open {redact_text(tracking_uri)} in a browser"

@@ -353,6 +353,30 @@ def test_runtime_env_carries_only_locations():
         sub.build_runtime_env("wd", pip=["x"], image="dasp:0.1.0")
 
 
+def test_mlflow_uri_flag_sets_the_jobs_tracking_uri_whatever_its_config_says(monkeypatch):
+    from pipeline.config import load_job_config
+    from pipeline.tune.config import load_tune_config
+
+    uri = "http://mlflow.example:5000"
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", "http://from-the-variable:5000")
+    cfg = os.path.join(REPO_ROOT, "jobs/configs")
+    # demo.yaml sets no tracking URI: the variable's, unless the flag names one.
+    assert load_job_config(f"{cfg}/demo.yaml").tracking.tracking_uri == "http://from-the-variable:5000"
+    # robotcar_night.yaml sets one: the config wins over the variable, the flag over both.
+    assert load_job_config(f"{cfg}/robotcar_night.yaml").tracking.tracking_uri == "http://mlflow.mlflow.svc:5000"
+    for kind, path in [("train", "demo.yaml"), ("dasp", "robotcar_night.yaml")]:
+        overrides = sub.with_tracking_uri(kind, f"{cfg}/{path}", ["train.max_steps=5"], uri)
+        assert overrides == ["train.max_steps=5", f"tracking.tracking_uri={uri}"]
+        assert load_job_config(f"{cfg}/{path}", overrides).tracking.tracking_uri == uri
+    overrides = sub.with_tracking_uri("tune", f"{cfg}/tune.yaml", [], uri)
+    assert overrides == [f"job.tracking.tracking_uri={uri}"]
+    from pipeline.tune.config import base_job
+
+    assert base_job(load_tune_config(f"{cfg}/tune.yaml", overrides)).tracking.tracking_uri == uri
+    monkeypatch.delenv("MLFLOW_TRACKING_URI")
+    assert load_job_config(f"{cfg}/demo.yaml").tracking.tracking_uri == "sqlite:///demo_runs/mlflow.db"
+
+
 # ------------------------------------------------------------------------- on the Ray head
 
 

@@ -88,5 +88,5 @@ eval:
   max_val_samples: 32      # validation windows scored at each evaluation (the demo's one night sequence)
   num_pictures: 3          # depth pictures logged per evaluation
 tracking:
-  tracking_uri: sqlite:///demo_runs/mlflow.db
+  # (no tracking_uri: $MLFLOW_TRACKING_URI where set, else sqlite:///demo_runs/mlflow.db)
   experiment: dasp-demo

@@ -10,5 +10,5 @@ concurrency: 2           # Ray Data actors
 num_gpus_per_actor: 0    # 1 on a GPU cluster
 num_cpus_per_actor: 1
 tracking:
-  tracking_uri: sqlite:///demo_runs/mlflow.db
+  # (no tracking_uri: $MLFLOW_TRACKING_URI where set, else sqlite:///demo_runs/mlflow.db)
   experiment: dasp-demo

@@ -1,8 +1,8 @@
 """`dasp submit KIND` and `dasp jobs list|status|logs|stop`: jobs on a Ray cluster.
 
-    dasp submit data  --address http://HEAD:8265 --config jobs/configs/data.yaml \
-        --out s3://bucket/dasp/synthetic --s3-endpoint http://minio:9000 --follow
-    dasp submit train --address http://HEAD:8265 --config jobs/configs/train.yaml \
+    dasp submit teacher --address http://HEAD:8265 --config jobs/configs/teacher.yaml \
+        --s3-endpoint http://minio:9000 --follow
+    dasp submit train --address http://HEAD:8265 --config jobs/configs/robotcar_night.yaml \
         train.num_workers=8 train.use_gpu=true --mlflow-uri http://mlflow:5000
     dasp jobs list   --address http://HEAD:8265
     dasp jobs logs   --address http://HEAD:8265 JOB_ID --follow
@@ -42,7 +42,8 @@ def _common_submit_options(p) -> None:
                       help="Run the job in this container image (Ray image_uri; needs podman "
                       "on the nodes). Default: the cluster image.")
     p.add_argument("--mlflow-uri", default=None,
-                   help="Sets MLFLOW_TRACKING_URI in the job (no credentials in the URL).")
+                   help="The job's MLflow tracking URI, whatever its config says (tracking.tracking_uri, and "
+                        "MLFLOW_TRACKING_URI in the job); no credentials in the URL.")
     p.add_argument("--s3-endpoint", default=None,
                    help="Sets AWS_ENDPOINT_URL and MLFLOW_S3_ENDPOINT_URL (S3-compatible stores).")
     p.add_argument("--env", action="append", default=[], metavar="KEY=VALUE",
@@ -129,11 +130,14 @@ def run_submit(args) -> int:
         if args.s3_endpoint:
             env["AWS_ENDPOINT_URL"] = args.s3_endpoint
             env["MLFLOW_S3_ENDPOINT_URL"] = args.s3_endpoint
+        overrides = args.overrides
+        if args.mlflow_uri:  # the job's tracking URI, whatever its config file says
+            overrides = sub_mod.with_tracking_uri(args.kind, args.config, overrides, args.mlflow_uri)
         result = sub_mod.submit(
             args.kind,
             args.address,
             args.config,
-            args.overrides,
+            overrides,
             entry_options={flag: getattr(args, flag.lstrip("-"), None)
                            for flag in job_kinds.get(args.kind).entry_options},
             env=env,

@@ -379,7 +379,7 @@ def load_tune_config(path: str | os.PathLike | None = None, overrides: list[str]
     try:
         cfg = TuneConfig.model_validate(data)
     except ValidationError as err:
-        raise ConfigError(format_validation_error(err, source)) from None
+        raise ConfigError(format_validation_error(err, source, TuneConfig)) from None
     check_against_job(cfg, source)
     return cfg
 

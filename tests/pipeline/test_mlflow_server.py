@@ -66,11 +66,15 @@ def test_a_train_run_and_a_search_log_through_auth_into_postgres_and_the_bucket(
     server = mlflow_auth_server
     user, password = user_with(server, "EDIT", "auth-jobs")
     env = job_env(user, password)
+    # The training names the server only by MLflow's own variable: no tracking.tracking_uri anywhere.
+    overrides = [o for o in tiny_run_overrides("auth-train", 2, tiny_local_dataset, server.url, tmp_path)
+                 if not o.startswith("tracking.tracking_uri=")]
     train = subprocess.run(
-        [DASP, "train", *tiny_run_overrides("auth-train", 2, tiny_local_dataset, server.url, tmp_path),
+        [DASP, "train", *overrides,
          "stage=night_baseline", "tracking.experiment=auth-jobs", "tracking.log_checkpoints=true",
          "eval.num_pictures=1", "tracking.system_metrics=false"],
-        env=env, capture_output=True, text=True, timeout=600, stdin=subprocess.DEVNULL)
+        env={**env, "MLFLOW_TRACKING_URI": server.url}, capture_output=True, text=True, timeout=600,
+        stdin=subprocess.DEVNULL)
     assert train.returncode == 0, train.stderr[-3000:]
     search = write_search(tmp_path / "search", tiny_local_dataset, server.url, "auth-search", 2,
                           experiment="auth-jobs", workers_per_trial=1,
@@ -82,7 +86,8 @@ def test_a_train_run_and_a_search_log_through_auth_into_postgres_and_the_bucket(
     client = admin_client(server, monkeypatch)
     exp = client.get_experiment_by_name("auth-jobs")
     runs = {r.info.run_name: r for r in client.search_runs([exp.experiment_id])}
-    assert {"auth-train", "auth-search"} <= set(runs) and len(runs) == 4  # the search's parent and 2 trials
+    # the search's parent, its 2 trials and their seeds' trainings
+    assert {"auth-train", "auth-search"} <= set(runs) and len(runs) == 6
     assert {r.info.status for r in runs.values()} == {"FINISHED"}
     # The rows are in PostgreSQL, in the database the entrypoint built its URI for.
     rows = server.postgres.psql(f"SELECT name, status FROM runs WHERE experiment_id = {exp.experiment_id}",
