@@ -39,8 +39,10 @@ class DepthPredictor:
         device=None,
         height: int | None = None,
         width: int | None = None,
+        metric: bool = False,
     ):
         self.device = torch.device(device) if device is not None else default_device()
+        self.metric = metric  # trained with metric supervision (the velocity term): depth in metres
         self.depth_net = depth_net.to(self.device).eval()
         self.min_depth = float(min_depth)
         self.max_depth = float(max_depth)
@@ -86,7 +88,7 @@ class DepthPredictor:
         net = DepthNet.from_config(model_cfg)
         check_state_dict(net, ckpt["depth_net"], path)
         net.load_state_dict(ckpt["depth_net"])
-        return cls(net, cfg.model.min_depth, cfg.model.max_depth, device)
+        return cls(net, cfg.model.min_depth, cfg.model.max_depth, device, metric=cfg.loss.lambda_velocity > 0)
 
     def as_module(self) -> nn.Module:
         """An ``nn.Module`` images B x 3 x H x W -> relative depth B x 1 x H x W (for MLflow)."""
@@ -145,9 +147,11 @@ class _FinestDisparity(nn.Module):
         return self.depth_net(images)[0]
 
 
-def export_onnx(depth_net: DepthNet, path: str, height: int, width: int, opset: int = 17) -> str:
+def export_onnx(depth_net: DepthNet, path: str, height: int, width: int, opset: int = 17,
+                dynamic: bool = True) -> str:
     """Export the finest sigmoid disparity (input ``image`` 1 x 3 x H x W in [0, 1], output
-    ``disp`` 1 x 1 x H x W, batch dynamic) with the TorchScript-based exporter, on the CPU."""
+    ``disp`` 1 x 1 x H x W, batch dynamic unless ``dynamic`` is False) with the TorchScript-based
+    exporter, on the CPU."""
     net = _FinestDisparity(depth_net).cpu().eval()
     dummy = torch.rand(1, 3, height, width)
     with torch.no_grad(), warnings.catch_warnings():
@@ -161,7 +165,7 @@ def export_onnx(depth_net: DepthNet, path: str, height: int, width: int, opset: 
             path,
             input_names=["image"],
             output_names=["disp"],
-            dynamic_axes={"image": {0: "batch"}, "disp": {0: "batch"}},
+            dynamic_axes={"image": {0: "batch"}, "disp": {0: "batch"}} if dynamic else None,
             opset_version=opset,
             dynamo=False,
         )
@@ -185,3 +189,50 @@ def onnx_parity(depth_net: DepthNet, path: str, images: torch.Tensor) -> float:
 
         onnx_out = ReferenceEvaluator(path).run(None, {"image": x.numpy()})[0]
     return float(abs(onnx_out - eager).max())
+
+
+def export_torchscript(depth_net: DepthNet, path: str, height: int, width: int) -> str:
+    """The finest disparity as a traced TorchScript module (``torch.jit.load``; any batch)."""
+    net = _FinestDisparity(depth_net).cpu().eval()
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)  # TorchScript is in maintenance in torch 2.x
+        traced = torch.jit.trace(net, torch.rand(1, 3, height, width))
+    traced.save(path)
+    return path
+
+
+def export_pt2(depth_net: DepthNet, path: str, height: int, width: int, dynamic: bool = True) -> str:
+    """The finest disparity as a ``torch.export`` program (``torch.export.load``), batch dynamic
+    (2 or more: torch.export specialises a size of 1) unless ``dynamic`` is False."""
+    net = _FinestDisparity(depth_net).cpu().eval()
+    example = torch.rand(2 if dynamic else 1, 3, height, width)
+    shapes = {"images": {0: torch.export.Dim("batch", min=1, max=1024)}} if dynamic else None
+    with torch.no_grad():
+        program = torch.export.export(net, (example,), dynamic_shapes=shapes)
+    torch.export.save(program, path)
+    return path
+
+
+def export_depth_net(depth_net: DepthNet, path: str, fmt: str, height: int, width: int,
+                     dynamic: bool = False) -> float:
+    """Write the depth net's finest disparity as ``fmt`` (onnx | torchscript | pt2) and return
+    the max |exported - eager| on random images (two where the batch is dynamic)."""
+    if height % 32 or width % 32:
+        raise ValueError(f"the depth net needs a size divisible by 32, got {height}x{width}")
+    images = torch.rand(2 if dynamic or fmt == "torchscript" else 1, 3, height, width,
+                        generator=torch.Generator().manual_seed(0))
+    if fmt == "onnx":
+        export_onnx(depth_net, path, height, width, dynamic=dynamic)
+        return onnx_parity(depth_net, path, images)
+    net = _FinestDisparity(depth_net).cpu().eval()
+    with torch.no_grad():
+        eager = net(images)
+        if fmt == "torchscript":
+            export_torchscript(depth_net, path, height, width)
+            exported = torch.jit.load(path)(images)
+        elif fmt == "pt2":
+            export_pt2(depth_net, path, height, width, dynamic=dynamic)
+            exported = torch.export.load(path).module()(images)
+        else:
+            raise ValueError(f"export format {fmt!r}: expected onnx, torchscript or pt2")
+    return float((exported - eager).abs().max())

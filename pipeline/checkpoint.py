@@ -162,9 +162,12 @@ def restore_ema(state: dict, ema) -> None:
     ema.n_averaged.fill_(state.get("ema_n_averaged") or 1)
 
 
+MLFLOW_MODEL_SCHEMES = ("models:/", "runs:/")  # a logged model (dasp train logs it with its checkpoint.pt)
+
+
 def is_remote(uri: str) -> bool:
     """Whether :func:`fetch` copies ``uri`` (an object store URL or a registered model)."""
-    return "://" in uri or uri.startswith("models:/")
+    return "://" in uri or uri.startswith(MLFLOW_MODEL_SCHEMES)
 
 
 @contextlib.contextmanager
@@ -192,15 +195,15 @@ def fetch(uri: str, cache_dir: str | Path | None = None, tracking_uri: str | Non
 
     target = Path(cache_dir or tempfile.mkdtemp(prefix="dasp-ckpt-"))
     target.mkdir(parents=True, exist_ok=True)
-    if uri.startswith("models:/"):
+    if uri.startswith(MLFLOW_MODEL_SCHEMES):
         from pipeline import tracking
 
         try:
             local = tracking.download_model(uri, str(target), tracking_uri)
         except tracking.ModelNotFound as err:
             reason = str(err)
-            raise CheckpointError(f"{uri}: cannot resolve the registered model ({reason}); expected "
-                                  f"models:/NAME/VERSION or models:/NAME@ALIAS of {tracking_uri or 'MLflow'}") from None
+            raise CheckpointError(f"{uri}: cannot resolve the model ({reason}); expected models:/NAME/VERSION, "
+                                  f"models:/NAME@ALIAS or runs:/RUN_ID/model of {tracking_uri or 'MLflow'}") from None
         found = sorted(local.rglob(FILENAME))
         if not found:
             raise CheckpointError(f"{uri} holds no {FILENAME}: a model registered by dasp train carries one")

@@ -16,6 +16,7 @@ COMMAND_MODULES = [
     "pipeline.commands.teacher",
     "pipeline.commands.quickstart",
     "pipeline.commands.tune",
+    "pipeline.commands.predict",
     "pipeline.commands.submit",
     "pipeline.commands.study",
     "pipeline.commands.config",

@@ -104,7 +104,7 @@ class EvalConfig(StrictModel):
 def absolute_url(url: str | None, base: str | os.PathLike | None = None) -> str | None:
     """A local path made absolute against ``base`` (default: the working directory); URLs (and
     MLflow's ``models:/`` URIs) as they are."""
-    if url is None or "://" in url or url.startswith("models:/"):
+    if url is None or "://" in url or url.startswith(("models:/", "runs:/")):
         return url
     return str((Path(base or os.getcwd()) / url).resolve())
 

@@ -246,7 +246,7 @@ def run_actors(cfg: TeacherConfig, todo: list[ShardInfo], teacher_hash: str, ray
             PriorShardActor,
             fn_constructor_kwargs={"cfg": cfg.model_dump(), "teacher_hash": teacher_hash},
             batch_size=1,
-            concurrency=min(cfg.concurrency, len(items)),
+            compute=ray.data.ActorPoolStrategy(size=min(cfg.concurrency, len(items))),  # Ray's `concurrency=` is deprecated
             num_gpus=cfg.num_gpus_per_actor or None,
             num_cpus=cfg.num_cpus_per_actor,
         )

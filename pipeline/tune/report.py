@@ -210,7 +210,7 @@ def importance(rows: list[TrialRow], cfg: TuneConfig) -> tuple[dict[str, float],
     try:
         values = optuna.importance.get_param_importances(
             study, evaluator=optuna.importance.FanovaImportanceEvaluator(seed=cfg.seed or 0))
-    except (ValueError, RuntimeError) as err:
+    except (ValueError, RuntimeError, ImportError) as err:  # ImportError: fANOVA's scikit-learn is missing
         return {}, f"not computed: {err}"
     return {k: float(v) for k, v in values.items()}, f"fANOVA over {len(scored)} trials' last objective"
 
