@@ -64,8 +64,10 @@ def log_depth_model(job: JobConfig, run_id: str, state: dict) -> None:
     checkpoint as an extra file), registered as ``tracking.registered_model`` when set."""
     method = MethodConfig.model_validate(state["method_config"])
     predictor = DepthPredictor.from_state(state, device="cpu")
+    # Two images: MLflow exports the module with torch.export, which fixes a batch dimension of
+    # size 1 (`mlflow models serve` then refused 2 images: "Guard failed: images.size()[0] == 1").
     example = np.random.default_rng(0).random(
-        (1, 3, method.model.height, method.model.width), dtype=np.float32)
+        (2, 3, method.model.height, method.model.width), dtype=np.float32)
     with torch.no_grad():
         output = predictor.as_module()(torch.from_numpy(example)).numpy()
     # The depth net alone (no optimiser, pose net or D), for DepthPredictor.load: what a

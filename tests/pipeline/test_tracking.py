@@ -125,6 +125,65 @@ def test_registered_model_has_a_signature_and_loads_by_models_uri(tiny_local_dat
     summary = write_priors_in_process(tiny_local_dataset, f"models:/dasp-test/{version['version']}",
                                       str(tmp_path / "priors"), mlflow_server, "registry")
     assert summary["shards_written"] > 0 and summary["frames"] > 0
+    _serve_and_predict(mlflow_server, result, tmp_path)
+
+
+def _serve_and_predict(tracking_uri: str, result, tmp_path) -> None:
+    """The logged model in users' hands: `dasp predict --model runs:/RUN/model`, and the real
+    `mlflow models serve` on the registered alias answering /invocations (the README's curl)."""
+    import json
+    import subprocess
+    import sys
+    import time
+    import urllib.request
+
+    import numpy as np
+    import torch
+    from PIL import Image
+
+    from dasp.inference import DepthPredictor
+    from pipeline.cli import main
+    from tests.fixtures.s3 import free_port
+
+    predictor = DepthPredictor.load(result.checkpoint_path, device="cpu")
+    x = torch.rand(2, 3, 64, 96, generator=torch.Generator().manual_seed(0))
+    Image.fromarray((x[0].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)).save(tmp_path / "frame.png")
+    assert main(["predict", "--model", f"runs:/{result.run_id}/model", "--tracking-uri", tracking_uri,
+                 "--out", str(tmp_path / "pred"), "--format", "npy", "--quiet", str(tmp_path / "frame.png")]) == 0
+    from pipeline.predict import read_image
+
+    expected = predictor(read_image(str(tmp_path / "frame.png"))[None])[0][0, 0].numpy()
+    np.testing.assert_allclose(np.load(tmp_path / "pred" / "frame_depth.npy"), expected, rtol=1e-5, atol=1e-5)
+
+    port = free_port()
+    bin_dir = str(Path(sys.executable).parent)
+    env = {**os.environ, "MLFLOW_TRACKING_URI": tracking_uri, "PATH": f"{bin_dir}:{os.environ['PATH']}"}
+    serve = subprocess.Popen([f"{bin_dir}/mlflow", "models", "serve", "-m", "models:/dasp-test@champion",
+                              "--env-manager", "local", "--host", "127.0.0.1", "-p", str(port)],
+                             env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+    try:
+        deadline = time.time() + 120
+        while True:
+            try:
+                urllib.request.urlopen(f"http://127.0.0.1:{port}/ping", timeout=2)
+                break
+            except OSError:
+                assert serve.poll() is None, serve.stderr.read().decode()[-2000:]
+                assert time.time() < deadline, "mlflow models serve did not answer /ping in 120 s"
+                time.sleep(1)
+        request = urllib.request.Request(f"http://127.0.0.1:{port}/invocations",
+                                         data=json.dumps({"inputs": x.tolist()}).encode(),
+                                         headers={"Content-Type": "application/json"})
+        try:
+            answer = json.loads(urllib.request.urlopen(request, timeout=60).read())
+        except urllib.error.HTTPError as err:
+            raise AssertionError(err.read().decode()[-1500:]) from None
+    finally:
+        os.killpg(serve.pid, 15)
+        serve.wait(timeout=30)
+    with torch.no_grad():
+        depth = predictor.as_module()(x).numpy()
+    np.testing.assert_allclose(np.asarray(answer["predictions"], dtype=np.float32), depth, rtol=1e-5, atol=1e-5)
 
 
 @pytest.mark.parametrize("error, status", [(None, "FINISHED"), (RuntimeError("boom"), "FAILED"),
