@@ -24,6 +24,8 @@ from pipeline.config import dump_yaml
 from pipeline.tune.config import TuneConfig, best_job, decode_choice, trial_run_key
 from pipeline.tune.objective import OBJECTIVE
 
+MIN_TRIALS_FOR_IMPORTANCE = 6  # fANOVA fits a random forest to the trials' values
+
 
 @dataclass
 class TrialRow:
@@ -191,8 +193,9 @@ def importance(rows: list[TrialRow], cfg: TuneConfig) -> tuple[dict[str, float],
     from optuna.distributions import CategoricalDistribution, FloatDistribution, IntDistribution
 
     scored = [r for r in rows if not math.isnan(r.score)]
-    if len(scored) < 3:
-        return {}, f"not computed: {len(scored)} scored trial(s), fANOVA needs 3 or more"
+    if len(scored) < MIN_TRIALS_FOR_IMPORTANCE:
+        return {}, (f"not computed: {len(scored)} scored trial(s); a forest over fewer than "
+                    f"{MIN_TRIALS_FOR_IMPORTANCE} is noise")
     dists = {}
     for key, d in cfg.space.items():
         if d.type == "choice":
@@ -273,11 +276,13 @@ def report_markdown(cfg: TuneConfig, rows: list[TrialRow], seeds: list[int], ste
 
 
 def summarise(cfg, grid, base, trials_storage, steps, folder, parent_run_id, job,
-              session_seconds: float = 0.0) -> TuneOutcome:
+              session_seconds: float = 0.0, tag_runs: bool = True) -> TuneOutcome:
+    """The report of ``grid``; ``tag_runs``: also tag and close the trials' MLflow runs (not
+    while the search may still be running: ``--report-only``)."""
     seeds = cfg.trial_seeds(base.get("seed", 0))
     uri = job.tracking.tracking_uri if job.tracking.enabled else None
     rows = trial_rows(cfg, grid, steps, seeds, folder, uri, job.tracking.experiment)
-    if uri:
+    if uri and tag_runs:
         tag_children(rows, uri, cfg.name)
     table = format_table(rows, list(cfg.space), seeds)
     print(f"\n[tune] {cfg.name}: {len(rows)} trials, best first\n" + table, flush=True)

@@ -238,12 +238,18 @@ def run_tune(cfg: TuneConfig, resume: bool = False, ray_address: str | None = No
     exists = tune.Tuner.can_restore(folder, storage_filesystem=storage_fs)
     if (resume or report_only) and not exists:
         raise ConfigError(f"nothing to {'report' if report_only else 'resume'}: no Tune experiment in {folder}")
-    if not resume and exists:
+    if not resume and not report_only and exists:
         raise ConfigError(f"{folder} already holds a search: pass --resume, or choose another name")
+
+    if report_only:  # files only: the search may be running, and its MLflow runs are its own
+        grid = tune.ResultGrid(tune.ExperimentAnalysis(folder, storage_filesystem=storage_fs,
+                                                       default_metric=OBJECTIVE, default_mode="min"))
+        return summarise(cfg, grid, base, trials, steps, folder, None, job,
+                         session_seconds=time.time() - started, tag_runs=False)
 
     with tracking.run(job.tracking.tracking_uri, job.tracking.experiment, cfg.name,
                       run_key=f"{job.tracking.experiment}/tune:{folder}", params=cfg.spec_params(),
-                      tags={"dasp.tune_search": cfg.name, "stage": job.stage}, resume=resume or report_only,
+                      tags={"dasp.tune_search": cfg.name, "stage": job.stage}, resume=resume,
                       artifact_location=job.tracking.artifact_location, enabled=job.tracking.enabled,
                       description=f"Ray Tune search {cfg.name}: {cfg.num_samples} trials ({cfg.search}, "
                                   f"{cfg.scheduler}) of {job.stage} over {', '.join(cfg.space)}, "
@@ -259,10 +265,6 @@ def run_tune(cfg: TuneConfig, resume: bool = False, ray_address: str | None = No
               f"{world} worker(s) and {cfg.seeds_per_trial} seed(s) ({cfg.objective} of {cfg.seed_score}) each, "
               f"{steps} steps = {max_t} evaluations per full trial; folder {folder}"
               + (f"; MLflow parent run {parent_run_id}" if parent_run_id else ""), flush=True)
-        if report_only:
-            grid = tune.Tuner.restore(folder, trainable, storage_filesystem=storage_fs).get_results()
-            return summarise(cfg, grid, base, trials, steps, folder, parent_run_id, job,
-                             session_seconds=time.time() - started)
         if resume:
             tuner = tune.Tuner.restore(folder, trainable, resume_unfinished=True, resume_errored=True,
                                        storage_filesystem=storage_fs)
