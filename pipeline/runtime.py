@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import os
+import sys
 
 import pyarrow.fs as pafs
 
@@ -18,6 +19,35 @@ WORKER_ENV_KEYS = ("MLFLOW_TRACKING_URI", "MLFLOW_S3_ENDPOINT_URL", "AWS_ENDPOIN
 # always wraps it (ray._private.utils.Unbuffered). With the patch off, a worker's print
 # reaches the driver and the worker's .out log once. A value set in the environment wins.
 WORKER_ENV_DEFAULTS = {"RAY_TRAIN_ENABLE_PRINT_PATCH": "0"}
+
+
+# Ray Train 2.61's INFO lines that repeat at every report or stage start and say nothing a
+# dasp line does not: "Reporting training result N: TrainingReport(...)" (about 1,000
+# characters, from every rank; its logger is named by its file's path), "Checkpoint successfully
+# created at ...", "Moving model to device" and "Wrapping provided model in DDP". Warnings pass.
+RAY_TRAIN_CHATTER = ("ray.train.v2._internal.execution.context", "ray.train.v2._internal.execution.storage",
+                     "ray.train._internal.storage", "ray.train.v2.torch.train_loop_utils",
+                     "ray.train.torch.train_loop_utils")
+
+
+def quiet_ray_train_logs() -> None:
+    """Raise Ray Train's chatty loggers (:data:`RAY_TRAIN_CHATTER`) to WARNING in this process."""
+    import importlib.util
+    import logging
+
+    for module in RAY_TRAIN_CHATTER:
+        logging.getLogger(module).setLevel(logging.WARNING)
+        spec = importlib.util.find_spec(module)
+        if spec is not None and spec.origin:  # the loggers created as getLogger(__file__)
+            logging.getLogger(spec.origin).setLevel(logging.WARNING)
+
+
+def console_env() -> dict[str, str]:
+    """Settings for a driver whose stdout is not a terminal (a log file, CI): no ANSI colour in
+    Ray's worker prefixes, and Ray Data's progress bars off (they redraw with \r)."""
+    if os.isatty(1):
+        return {}
+    return {"RAY_COLOR_PREFIX": "0", "RAY_DATA_DISABLE_PROGRESS_BARS": "1"}
 
 
 def worker_env() -> dict[str, str]:
@@ -41,6 +71,10 @@ def start_ray(address: str | None = None, *, num_cpus: int | None = None, dashbo
 
     if ray.is_initialized():
         return False
+    for key, value in console_env().items():
+        os.environ.setdefault(key, value)  # read by Ray's log monitor as it starts, and by Ray Data's import
+    if console_env() and "ray.data" in sys.modules:  # imported already: its default is read
+        sys.modules["ray.data"].DataContext.get_current().enable_progress_bars = False
     kwargs: dict = {"runtime_env": {"env_vars": worker_env()}}
     if not address:
         kwargs["include_dashboard"] = dashboard

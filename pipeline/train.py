@@ -88,6 +88,7 @@ WORKER_STARTED = "worker_started_unix"
 
 def train_loop_per_worker(loop_config: dict) -> None:
     """Entry point of every Ray Train worker: :func:`run_loop` on Ray Train's session."""
+    runtime.quiet_ray_train_logs()
     run_loop(loop_config, RaySession())
 
 

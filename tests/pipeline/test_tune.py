@@ -286,6 +286,11 @@ def test_two_seeds_a_trial_report_their_mean_and_each_trains_as_alone(ray_local,
     seed_runs = {int(c.data.params["seed"]): c for c in _children(mlflow_store, row.run_id)}
     assert set(seed_runs) == {0, 1}
     assert seed_runs[0].data.tags["mlflow.runName"].endswith("-s0")
+    # --report-only rebuilds the same report from the folder alone, training nothing.
+    report = tmp_path / "searches" / "seeds" / "report.md"
+    report.unlink()
+    (again,) = run_tune(cfg, report_only=True).rows
+    assert report.exists() and (again.trial_id, again.score, again.per_seed) == (row.trial_id, row.score, row.per_seed)
     base = base_job(cfg).resolved().model_dump(mode="json")
     for seed in (0, 1):
         alone = trial_job(cfg, base, row.params, "alone", str(tmp_path / "alone"), seed=seed)
