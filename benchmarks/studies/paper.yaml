@@ -6,7 +6,8 @@
 # (--follow) and reads each row's test metrics back from MLflow by run name.
 # The data, teacher and priors are made on the cluster beforehand, e.g.
 #   dasp submit data    --config jobs/configs/data.yaml --out s3://dasp/synthetic-320x576
-#   dasp submit train   --config jobs/configs/teacher.yaml ...     # the day teacher
+#   dasp submit day     --config jobs/configs/robotcar_night.yaml data.windows_url=s3://dasp/synthetic-320x576 ...
+#                                                                  # the day teacher (prints "final checkpoint: ...")
 #   dasp submit teacher --config jobs/configs/teacher.yaml ...     # its priors
 # and named below (edit the URLs to your buckets). Issue 9's GPU check runs only the
 # night_baseline and full rows (`rows` can be cut on the command line by editing a copy).
