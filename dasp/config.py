@@ -27,6 +27,13 @@ class ModelConfig(StrictModel):
         "downloaded once into torch.hub's cache), a local .pth file, or an s3:// URL (fetched by the "
         "pipeline); None starts from random weights.",
     )
+    init_from: str | None = Field(
+        None,
+        description="Start the depth and pose nets (whole: encoders and decoders) from this dasp "
+        "checkpoint's trained weights, e.g. the day teacher's (local, s3:// or models:/): the study's "
+        "stand-in for the paper's ImageNet start, which cannot be downloaded here. Loaded after "
+        "imagenet_weights; None: no such start.",
+    )
     height: int = Field(192, description="Training image height (pixels); divisible by 32.")
     width: int = Field(640, description="Training image width (pixels); divisible by 32.")
     min_depth: float = Field(0.1, description="Depth of disparity 1 (metres, Monodepth2).")

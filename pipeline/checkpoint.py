@@ -155,6 +155,19 @@ def restore(state: dict, depth_net, pose_net, discriminator=None, opt_g=None, op
     return int(state["step"])
 
 
+def load_nets(uri: str, depth_net, pose_net, tracking_uri: str | None = None) -> None:
+    """Start ``depth_net`` and ``pose_net`` from a checkpoint's trained weights
+    (``method.model.init_from``); a checkpoint of other shapes is a CheckpointError naming it."""
+    with fetched(uri, tracking_uri=tracking_uri) as local:
+        state = load(local)
+    try:
+        unwrap(depth_net).load_state_dict(state.get("depth_net_train") or state["depth_net"])
+        unwrap(pose_net).load_state_dict(state["pose_net"])
+    except (KeyError, RuntimeError) as err:
+        raise CheckpointError(f"method.model.init_from {uri}: its nets do not fit this model's "
+                              f"({type(err).__name__}: {str(err).splitlines()[0][:300]})") from None
+
+
 def restore_ema(state: dict, ema) -> None:
     """Load the averaged weights of ``state`` into ``ema``; a checkpoint written without an EMA
     starts the average at its weights."""

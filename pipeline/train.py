@@ -183,6 +183,8 @@ def _build(job: JobConfig, method: MethodConfig, per_epoch: int, rank: int, adve
         method.model.imagenet_weights = ckpt_io.fetch(method.model.imagenet_weights)  # s3:// ImageNet file
     torch.manual_seed(job.seed)
     depth_net, pose_net, discriminator = build_models(method)
+    if method.model.init_from:
+        ckpt_io.load_nets(method.model.init_from, depth_net, pose_net, job.tracking.tracking_uri)
     set_memory_format((depth_net, pose_net, discriminator), job.train.memory_format)
     opt_g, opt_d = build_optimizers(depth_net, pose_net, discriminator, method)
     scheduler = make_scheduler(opt_g, per_epoch, method.optim)

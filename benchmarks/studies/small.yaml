@@ -53,6 +53,7 @@ rows:
     table1: Day teacher (Monodepth2-style, day only) on night
   - name: night_baseline
     label: night-only Monodepth2
+    seeds: [0, 1, 2, 3, 4]   # 5 seeds: the rows whose claims hinge on a spread
     overrides:
       stage: night_baseline
       method: {loss: {use_proj: false, use_geom: false}}
@@ -69,6 +70,7 @@ rows:
       method: {loss: {use_proj: false, weight_g: 0.0}}
   - name: p1_patch
     label: "#1 plain D"
+    seeds: [0, 1, 2, 3, 4]
     overrides:
       stage: dasp
       method: {loss: {use_proj: false}, discriminator: {kind: patch}}
@@ -81,12 +83,14 @@ rows:
     table3: 2
   - name: p5_splb_only
     label: "#5 SPLB only"
+    seeds: [0, 1, 2, 3, 4]
     overrides:
       stage: dasp
       method: {loss: {use_proj: false}, discriminator: {use_stlm: true, use_aslm: true}}
     table3: 5
   - name: p8_full
     label: "#8 full DASP (T=3)"
+    seeds: [0, 1, 2, 3, 4]
     overrides:
       stage: dasp
       method: {loss: {use_proj: true, proj_normalize: false, proj_trains_pose: false}, discriminator: {use_stlm: true, use_aslm: true, num_frames: 3}}
@@ -99,3 +103,41 @@ rows:
       stage: dasp
       method: {loss: {use_proj: true, proj_normalize: false, proj_trains_pose: false}, discriminator: {num_frames: 1}}
     table2: true
+  # Table III's rows that had not run (2026-12-24): STLM or ASLM alone, without and with L_proj
+  # (the raw, depth-only L_proj of #2 and #8).
+  - name: p3_stlm_only
+    label: "#3 STLM only"
+    overrides:
+      stage: dasp
+      method: {loss: {use_proj: false}, discriminator: {use_stlm: true, use_aslm: false}}
+    table3: 3
+  - name: p4_aslm_only
+    label: "#4 ASLM only"
+    overrides:
+      stage: dasp
+      method: {loss: {use_proj: false}, discriminator: {use_stlm: false, use_aslm: true}}
+    table3: 4
+  - name: p6_proj_stlm
+    label: "#6 Proj + STLM"
+    overrides:
+      stage: dasp
+      method: {loss: {use_proj: true, proj_normalize: false, proj_trains_pose: false}, discriminator: {use_stlm: true, use_aslm: false}}
+    table3: 6
+  - name: p7_proj_aslm
+    label: "#7 Proj + ASLM"
+    overrides:
+      stage: dasp
+      method: {loss: {use_proj: true, proj_normalize: false, proj_trains_pose: false}, discriminator: {use_stlm: false, use_aslm: true}}
+    table3: 7
+  # The stand-in for the paper's ImageNet start (not downloadable here): the whole depth and
+  # pose nets start from the study's day teacher. Never compared with the random-init rows.
+  - name: init_baseline
+    label: night-only, from the day teacher
+    overrides:
+      stage: night_baseline
+      method: {model: {init_from: teacher}, loss: {use_proj: false, use_geom: false}}
+  - name: init_p8_full
+    label: "#8 full DASP, from the day teacher"
+    overrides:
+      stage: dasp
+      method: {model: {init_from: teacher}, loss: {use_proj: true, proj_normalize: false, proj_trains_pose: false}, discriminator: {use_stlm: true, use_aslm: true, num_frames: 3}}

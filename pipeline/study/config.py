@@ -43,6 +43,12 @@ class DataPrepConfig(StrictModel):
     prior_url: str | None = Field(None, description="Existing prior dataset; None runs the teacher job.")
 
 
+TEACHER = "teacher"  # a row's method.model.init_from naming the study's own day teacher
+# Job keys added after rows were committed; at None (their default) they leave a row's
+# fingerprint as it was, so that adding a knob re-runs no finished row.
+ADDED_SINCE_ROWS = [("method", "model", "init_from")]
+
+
 class RowConfig(StrictModel):
     """One row of the study: a name, JobConfig overrides, and where it appears in the tables."""
 
@@ -54,6 +60,9 @@ class RowConfig(StrictModel):
     table1: str | None = Field(None, description="Method label in Table I (None: not in Table I).")
     table2: bool = Field(False, description="Row of Table II (its T is method.discriminator.num_frames).")
     table3: int | None = Field(None, ge=1, le=8, description="Row number # of Table III.")
+    seeds: list[int] | None = Field(
+        None, min_length=1, description="This row's seeds instead of the study's (more where its seed spread "
+        "is large); a comparison with another row pairs the seeds both ran.")
 
     @model_validator(mode="after")
     def _name_ok(self) -> "RowConfig":
@@ -183,7 +192,11 @@ class Study:
         raise KeyError(f"no row {name!r} in study {self.cfg.name}")
 
     def job(self, row: RowConfig, seed: int) -> JobConfig:
-        return derive_job(self.base_dict(), self.common(), row.overrides,
+        """A row x seed's job. ``method.model.init_from: teacher`` names this study's day teacher."""
+        overrides = row.overrides
+        if ((overrides.get("method") or {}).get("model") or {}).get("init_from") == TEACHER:
+            overrides = deep_update(overrides, {"method": {"model": {"init_from": self.teacher_ckpt}}})
+        return derive_job(self.base_dict(), self.common(), overrides,
                           {"name": f"{self.cfg.name}-{row.name}-s{seed}", "seed": seed},
                           where=f"study {self.cfg.name} row {row.name}")
 
@@ -218,8 +231,17 @@ class Study:
             job = self.job(row, seed)
             payload = job.model_dump(mode="json")
             payload.pop("tracking", None)  # where it is logged does not change the result
+            for path in ADDED_SINCE_ROWS:  # a knob added later, at its default, is the same job
+                *parents, leaf = path
+                node = payload
+                for part in parents:
+                    node = node.get(part, {})
+                if leaf in node and node[leaf] is None:
+                    del node[leaf]
             if STAGES[job.stage].adversarial:
                 payload["teacher_sha256"] = self.prior_teacher()
+            if job.method.model.init_from == self.teacher_ckpt:  # started from the study's own teacher
+                payload["init_from_sha256"] = self.teacher_hash()
         text = json.dumps(payload, sort_keys=True, ensure_ascii=False).replace(str(self.out), "<study>")
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -248,4 +270,10 @@ class Study:
         return res if res.get("fingerprint") == self.fingerprint(row, seed) else None
 
     def seeds_for(self, row: RowConfig) -> list[int]:
-        return self.cfg.seeds[:1] if row.kind == "teacher" else list(self.cfg.seeds)
+        if row.kind == "teacher":
+            return self.cfg.seeds[:1]
+        return list(row.seeds if row.seeds is not None else self.cfg.seeds)
+
+    def all_seeds(self) -> list[int]:
+        """Every seed any row runs, in order."""
+        return sorted({s for row in self.cfg.rows for s in self.seeds_for(row)})

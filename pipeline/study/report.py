@@ -114,7 +114,7 @@ def per_seed(study: Study, results: dict[str, list[dict]]) -> dict:
 def per_seed_markdown(study: Study, seeds: dict, summary: dict) -> list[str]:
     if not seeds:
         return []
-    cols = [str(s) for s in study.cfg.seeds]
+    cols = [str(s) for s in study.all_seeds()]
 
     def by_seed(values: dict, spec: str) -> list[str]:  # one cell per seed, – where it did not run
         return [format(values[s], spec) if s in values else "–" for s in cols]

@@ -304,7 +304,7 @@ def run_study(cfg: StudyConfig, config_dir: str | os.PathLike | None = None, rer
                 study.fingerprint(row, seed)
         prepare(study)
         todo, reused = [], []
-        for seed in cfg.seeds:  # seed-major: a cut-short study has every row for the first seeds
+        for seed in study.all_seeds():  # seed-major: a cut-short study has every row for the first seeds
             for row in cfg.rows:
                 if seed not in study.seeds_for(row):
                     continue

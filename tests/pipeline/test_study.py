@@ -139,7 +139,7 @@ def test_shipped_study_yamls_validate():
     from pipeline.study.run import submit_commands
 
     root = Path(__file__).resolve().parents[2] / "benchmarks" / "studies"
-    for name in ("small", "table2", "table3", "paper"):
+    for name in ("small", "table2", "paper"):
         cfg, d = load_study_config(root / f"{name}.yaml")
         st = Study(cfg, d)
         for row in cfg.rows:
@@ -148,15 +148,15 @@ def test_shipped_study_yamls_validate():
     cfg, d = load_study_config(root / "small.yaml")
     assert Study(cfg, d).baseline_row() == "night_baseline"  # the first night-only row, not the control
     assert Study(cfg, d).size() == (64, 160) and Study(cfg, d).steps() == 300
-    cfg, d = load_study_config(root / "table3.yaml")
-    assert sorted(r.table3 for r in cfg.rows if r.table3) == list(range(1, 9))
+    assert sorted(r.table3 for r in cfg.rows if r.table3) == list(range(1, 9))  # Table III whole, in small.yaml
     cfg, d = load_study_config(root / "table2.yaml")
     st = Study(cfg, d)
     assert sorted(st.job(r, 0).method.discriminator.num_frames for r in cfg.rows) == [1, 2, 3, 5]
     # Only T changes: every row's L_self warps from the same two sources.
     assert {tuple(st.job(r, 0).method.source_frame_ids()) for r in cfg.rows} == {(-1, 1)}
-    cfg, d = load_study_config(root / "table3.yaml")
+    cfg, d = load_study_config(root / "small.yaml")
     st = Study(cfg, d)
+    assert st.seeds_for(st.row("p8_full")) == [0, 1, 2, 3, 4] and st.seeds_for(st.row("p3_stlm_only")) == [0, 1, 2]
     kinds = {r.table3: (st.job(r, 0).stage, st.job(r, 0).method.discriminator.kind) for r in cfg.rows if r.table3}
     assert kinds[1] == kinds[2] == ("dasp", "patch") and all(kinds[i] == ("dasp", "splb") for i in range(3, 9))
     assert any(st.job(r, 0).stage == "night_baseline" for r in cfg.rows)  # no-discriminator row kept

@@ -63,9 +63,11 @@ def test_the_small_studies_keep_their_committed_rows_whatever_demo_yaml_becomes(
     study = Study(cfg, folder)
     checked = 0
     for row in cfg.rows:
-        if row.kind == "teacher" or study.job(row, 0).stage == "dasp":
+        if row.kind == "teacher" or study.job(row, 0).stage == "dasp" or not (committed / row.name).is_dir():
             continue  # a dasp row's fingerprint also holds the priors' teacher hash (no data here)
         for seed in study.seeds_for(row):
+            if not (committed / row.name / f"seed{seed}.json").exists():
+                continue  # a seed added since (the 5-seed rows)
             stored = json.loads((committed / row.name / f"seed{seed}.json").read_text())["fingerprint"]
             assert study.fingerprint(row, seed) == stored, (row.name, seed)
             checked += 1
@@ -84,3 +86,44 @@ def test_the_small_studies_keep_their_committed_rows_whatever_demo_yaml_becomes(
             jobs.append([s.job(r, seed).model_dump(mode="json") for r in c.rows if r.kind != "teacher"
                          for seed in s.seeds_for(r)])
         assert jobs[0] == jobs[1], path.name
+
+
+def test_init_from_teacher_starts_the_nets_from_the_studys_teacher_and_its_hash_is_in_the_fingerprint(
+        tmp_path, random_teacher):
+    import shutil
+
+    import pytest
+    import torch
+
+    from dasp.config import MethodConfig
+    from dasp.step import build_models
+    from dasp.torch_file import CheckpointError
+    from pipeline import checkpoint as ckpt_io
+
+    study = Study(StudyConfig.model_validate({
+        "name": "t", "seeds": [0, 1], "output": str(tmp_path / "s"),
+        "base_overrides": {"method": {"model": {"height": 64, "width": 96}}},
+        "rows": [{"name": "init", "seeds": [0, 1, 2], "overrides": {
+            "stage": "night_baseline", "method": {"model": {"init_from": "teacher"}}}},
+                 {"name": "plain", "overrides": {"stage": "night_baseline"}}]}))
+    init, plain = study.cfg.rows
+    assert study.job(init, 0).method.model.init_from == study.teacher_ckpt
+    assert study.seeds_for(init) == [0, 1, 2] and study.seeds_for(plain) == [0, 1] and study.all_seeds() == [0, 1, 2]
+    before = study.fingerprint(init, 0)
+    Path(study.teacher_ckpt).parent.mkdir(parents=True)
+    shutil.copy(random_teacher, study.teacher_ckpt)
+    assert study.fingerprint(init, 0) != before  # the teacher's weights are part of the row
+    assert study.fingerprint(plain, 0) == study.fingerprint(plain, 0)
+
+    method = MethodConfig.model_validate({"model": {"height": 64, "width": 96}})
+    torch.manual_seed(123)
+    depth_net, pose_net, _ = build_models(method, with_discriminator=False)
+    ckpt_io.load_nets(study.teacher_ckpt, depth_net, pose_net)
+    state = ckpt_io.load(random_teacher)
+    for net, key in ((depth_net, "depth_net"), (pose_net, "pose_net")):
+        for name, value in net.state_dict().items():
+            assert torch.equal(value, state[key][name]), (key, name)
+    bad = tmp_path / "bad.pt"
+    torch.save({**state, "depth_net": {"no": torch.zeros(1)}}, bad)
+    with pytest.raises(CheckpointError, match="init_from .*bad.pt: its nets do not fit"):
+        ckpt_io.load_nets(str(bad), depth_net, pose_net)
