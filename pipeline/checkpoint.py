@@ -215,7 +215,8 @@ def fetch(uri: str, cache_dir: str | Path | None = None, tracking_uri: str | Non
             local = tracking.download_model(uri, str(target), tracking_uri)
         except tracking.ModelNotFound as err:
             reason = str(err)
-            raise CheckpointError(f"{uri}: cannot resolve the model ({reason}); expected models:/NAME/VERSION, "
+            what = "registered model" if uri.startswith("models:/") else "logged model"
+            raise CheckpointError(f"{uri}: cannot resolve the {what} ({reason}); expected models:/NAME/VERSION, "
                                   f"models:/NAME@ALIAS or runs:/RUN_ID/model of {tracking_uri or 'MLflow'}") from None
         found = sorted(local.rglob(FILENAME))
         if not found:

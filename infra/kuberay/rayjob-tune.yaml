@@ -1,4 +1,4 @@
-# RayJob: Ray Tune search over the L_self weights (each trial a TorchTrainer on the GPU group).
+# RayJob: Ray Tune search over the L_self weights (each trial one GPU, its 2 seeds trained in turns in it).
 # KubeRay creates a cluster from rayClusterSpec, submits the entrypoint through the Jobs API,
 # and deletes the cluster when the job ends (shutdownAfterJobFinishes).
 #
@@ -18,7 +18,7 @@ metadata:
     dasp.io/job-kind: tune
 spec:
   entrypoint: >-
-    python jobs/tune.py --config jobs/configs/tune.yaml use_gpu=true workers_per_trial=2 max_concurrent_trials=4 cap_to_cluster=false storage_path=s3://dasp-runs/tune
+    python jobs/tune.py --config jobs/configs/tune.yaml use_gpu=true workers_per_trial=1 max_concurrent_trials=4 cap_to_cluster=false storage_path=s3://dasp-runs/tune
   runtimeEnvYAML: |
     working_dir: /home/ray/dasp
   submissionMode: K8sJobMode
