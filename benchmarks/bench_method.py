@@ -14,16 +14,15 @@ import argparse
 import json
 import os
 import platform
-import statistics
 import sys
 import tempfile
-import time
 
 import torch
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 
+from benchmarks.common import median, timed_runs  # noqa: E402
 from dasp.inference import export_onnx  # noqa: E402
 from dasp.nets import DepthNet, PoseNet  # noqa: E402
 
@@ -50,14 +49,8 @@ def machine() -> dict:
 
 
 def median_time(fn, repeats: int, warmup: int = 1) -> dict:
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return {"median_s": statistics.median(times), "min_s": min(times), "repeats": repeats}
+    times = timed_runs(fn, repeats, warmup)
+    return {"median_s": median(times), "min_s": min(times), "repeats": repeats}
 
 
 def bench_forward(results: dict, height: int, width: int, repeats: int) -> None:

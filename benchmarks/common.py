@@ -38,8 +38,8 @@ def median(values) -> float:
     return float(statistics.median(values))
 
 
-def median_seconds(fn, repeats: int, warmup: int = 1) -> float:
-    """Median wall seconds of ``fn()`` over ``repeats`` calls, after ``warmup`` untimed ones."""
+def timed_runs(fn, repeats: int, warmup: int = 1) -> list[float]:
+    """Wall seconds of ``fn()`` over ``repeats`` calls, after ``warmup`` untimed ones."""
     for _ in range(warmup):
         fn()
     times = []
@@ -47,7 +47,12 @@ def median_seconds(fn, repeats: int, warmup: int = 1) -> float:
         t0 = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t0)
-    return median(times)
+    return times
+
+
+def median_seconds(fn, repeats: int, warmup: int = 1) -> float:
+    """Median wall seconds of ``fn()`` over ``repeats`` calls, after ``warmup`` untimed ones."""
+    return median(timed_runs(fn, repeats, warmup))
 
 
 def write(name: str, results: dict) -> Path:

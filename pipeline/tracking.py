@@ -419,6 +419,18 @@ class RunLogger:
                           stacklevel=2)
 
 
+def run_url(tracking_uri: str, experiment: str, run_id: str) -> str:
+    """Where to open a run: its page on an HTTP tracking server, else its id in the store."""
+    if tracking_uri.startswith(("http://", "https://")):
+        try:
+            exp = client(tracking_uri).get_experiment_by_name(experiment)
+        except MlflowException:
+            exp = None
+        if exp is not None:
+            return f"{redact_text(tracking_uri.rstrip('/'))}/#/experiments/{exp.experiment_id}/runs/{run_id}"
+    return f"{run_id} in {redact_text(tracking_uri)}"
+
+
 def mlflow_ui_hint(tracking_uri: str) -> str:
     """How to open the runs: the venv's own ``mlflow`` (named by path, so it works outside an
     activated venv) on a local store, with the line for a remote machine."""

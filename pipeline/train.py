@@ -84,6 +84,7 @@ def _to_device(batch: dict, device) -> dict:
 # Reported with every step's metrics: when rank 0 entered the loop (Unix time; after a
 # restart, the last start), so that the driver can tell Ray's start-up from the training.
 WORKER_STARTED = "worker_started_unix"
+BEST_STEP = "best_step"  # the step of the best validation so far (the best checkpoint's)
 
 
 def train_loop_per_worker(loop_config: dict) -> None:
@@ -129,13 +130,14 @@ def run_loop(loop_config: dict, session: Session) -> None:
 
     progress = Progress(steps, bs, world, start_step, t_start=time.perf_counter())
     last_val: dict = {}
+    best_step = int(state["extra"].get(BEST_STEP, 0)) if state is not None else 0
 
     def save(folder: str, at_step: int, resumable: bool = True) -> None:
         ckpt_io.save(folder, step=at_step, job_config=redact.redact_tree(job.model_dump(mode="json")),
                      depth_net=depth_net, pose_net=pose_net, discriminator=discriminator, resumable=resumable,
                      opt_g=opt_g, opt_d=opt_d, scheduler=scheduler, scheduler_d=scheduler_d, game=game, ema=ema,
-                     extra={"mlflow_run_id": run_id or "", "best": best, "steps_per_epoch": per_epoch,
-                            "resumed_from": resumed_from})
+                     extra={"mlflow_run_id": run_id or "", "best": best, BEST_STEP: best_step,
+                            "steps_per_epoch": per_epoch, "resumed_from": resumed_from})
 
     fault_marker = loop_config.get("fault_marker")
     for step in range(start_step, steps):
@@ -168,11 +170,12 @@ def run_loop(loop_config: dict, session: Session) -> None:
             last_val = _validate(job, ema.module if ema is not None else unwrap(depth_net), method, session,
                                  logger, step + 1)
             if last_val.get(VAL_METRIC, float("inf")) < best:
-                best = last_val[VAL_METRIC]
+                best, best_step = last_val[VAL_METRIC], step + 1
                 if rank == 0:
                     _keep_best(save, step + 1, loop_config.get("best_url"), logger, job.tracking.log_checkpoints)
         metrics.update(last_val)
         metrics["best_" + VAL_METRIC] = best
+        metrics[BEST_STEP] = best_step
         _checkpoint_and_report(job, step + 1, is_last, metrics, save, session, logger)
 
 
@@ -442,7 +445,21 @@ def train(job: JobConfig, ray_address: str | None = None, parent_run_id: str | N
         logger.note(describe(job, steps, metrics))
     local_ckpt = finalise(job, run_id, final_dir)
     best_ckpt = ckpt_io.fetch(best_url) if storage.exists(best_url) else None
+    print(summary_line(job, metrics, time.time() - ray_started, run_id), flush=True)
     return TrainResult(local_ckpt, run_id, metrics, run_dir, startup, best_ckpt)
+
+
+def summary_line(job: JobConfig, metrics: dict, seconds: float, run_id: str | None) -> str:
+    """The stage's closing line: its best validation (ratio to a constant) and at which step,
+    its wall time, and where its MLflow run is."""
+    best, const = metrics.get("best_" + VAL_METRIC), metrics.get("val_const_abs_rel_60")
+    text = f"[{job.stage}] {job.name} done in {seconds:.0f} s"
+    if best is not None and best != float("inf"):
+        text += f": best validation abs_rel@60 {best:.4f}" + (
+            f" ({best / const:.2f}x a constant)" if const else "") + f" at step {metrics.get(BEST_STEP, '?')}"
+    if run_id:
+        text += f"; MLflow run {tracking.run_url(job.tracking.tracking_uri, job.tracking.experiment, run_id)}"
+    return text
 
 
 def _fault_marker(job: JobConfig, run_dir: str) -> str | None:

@@ -2,6 +2,7 @@
 real MLflow store. These are the slowest tests: each TorchTrainer costs ~20 s of start-up."""
 
 import math
+import re
 import tempfile
 from pathlib import Path
 
@@ -233,6 +234,9 @@ def test_truncated_latest_checkpoint_falls_back_to_the_previous_one(tiny_local_d
     out = capsys.readouterr().out
     assert f"{newest}: truncated or not a torch checkpoint" in out and "falling back" in out
     assert "resumed from step 2" in out
+    # The stage's closing line: its best validation, at which step, and its wall time.
+    assert re.search(r"\[night_baseline\] truncated done in \d+ s: best validation abs_rel@60 [\d.]+ "
+                     r"\([\d.]+x a constant\) at step 6", out), out[-2000:]
     assert ckpt_io.load(result.checkpoint_path)["step"] == 6
     assert result.startup_s == 0.0 and "worker_started_unix" not in result.metrics  # in-process: no Ray
     assert not (tmp_path / "truncated" / "checkpoint_000009.partial").exists()
