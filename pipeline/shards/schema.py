@@ -214,15 +214,22 @@ def frame_entry(sample: dict[str, Any], frame_id: int) -> Optional[str]:
     return None
 
 
-def validate_window_sample(sample: dict[str, Any], url: str) -> WindowMeta:
-    """Check a raw window sample's json and entries (not the image contents)."""
+def _sample_meta(sample: dict[str, Any], url: str, model):
+    """A sample's json, its schema version checked, validated as ``model``; a ShardError naming
+    the shard and the key otherwise."""
     key = sample.get("__key__")
     data = load_json(sample, url)
     check_schema_version(data.get("schema_version"), url, key)
     try:
-        meta = WindowMeta.model_validate(data)
+        return model.model_validate(data)
     except ValidationError as err:
         raise ShardError(url, key, _format_validation(err)) from err
+
+
+def validate_window_sample(sample: dict[str, Any], url: str) -> WindowMeta:
+    """Check a raw window sample's json and entries (not the image contents)."""
+    key = sample.get("__key__")
+    meta = _sample_meta(sample, url, WindowMeta)
     if len(meta.timestamps) != len(meta.frame_ids):
         raise ShardError(
             url, key, f"json.timestamps has {len(meta.timestamps)} entries for {len(meta.frame_ids)} frame_ids"
@@ -236,13 +243,9 @@ def validate_window_sample(sample: dict[str, Any], url: str) -> WindowMeta:
 
 
 def validate_prior_sample(sample: dict[str, Any], url: str) -> PriorMeta:
+    """Check a raw prior sample's json and its prior.npy entry (not the array)."""
     key = sample.get("__key__")
-    data = load_json(sample, url)
-    check_schema_version(data.get("schema_version"), url, key)
-    try:
-        meta = PriorMeta.model_validate(data)
-    except ValidationError as err:
-        raise ShardError(url, key, _format_validation(err)) from err
+    meta = _sample_meta(sample, url, PriorMeta)
     if "prior.npy" not in sample:
         raise ShardError(url, key, f"missing entry 'prior.npy' (has {sorted(_entries(sample))})")
     return meta

@@ -211,26 +211,15 @@ def read_rgb(path: str) -> np.ndarray:
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
-def make_sample(
-    *,
-    dataset: str,
-    sequence: str,
-    split: str,
-    domain: str,
-    frame_ids: Sequence[int],
-    timestamps: Sequence[int],
-    K: np.ndarray,
-    images: Sequence[np.ndarray],
-    depth: np.ndarray | None = None,
-    poses: Sequence[np.ndarray] | None = None,
-) -> dict:
-    """A window sample of RGB ``images`` (encoded as PNG) by :func:`pipeline.shards.samples.window_sample`."""
-    if len(images) != len(list(frame_ids)):
+def make_sample(*, images: Sequence[np.ndarray], **fields: Any) -> dict:
+    """A window sample of RGB ``images`` (encoded as PNG): the other keyword arguments are
+    :func:`pipeline.shards.samples.window_sample`'s (dataset, sequence, split, domain, frame_ids,
+    timestamps, K, and optionally depth and poses)."""
+    frame_ids, timestamps = list(fields["frame_ids"]), fields["timestamps"]
+    if len(images) != len(frame_ids):
         raise ValueError("one image and one timestamp per frame id")
-    key = f"{dataset}/{sequence}/{timestamps[list(frame_ids).index(0)]}"
-    return window_sample(dataset=dataset, sequence=sequence, split=split, domain=domain, frame_ids=frame_ids,
-                         timestamps=timestamps, K=K, image_size=images[0].shape[:2],
-                         frames=[encode_png(img, key) for img in images], depth=depth, poses=poses)
+    key = f"{fields['dataset']}/{fields['sequence']}/{timestamps[frame_ids.index(0)]}"
+    return window_sample(**fields, image_size=images[0].shape[:2], frames=[encode_png(img, key) for img in images])
 
 
 # ----------------------------------------------------------------------------- projection
@@ -360,6 +349,15 @@ def convert_to_shards(
     for s in infos:
         counts[f"{s.split}-{s.domain}"] = counts.get(f"{s.split}-{s.domain}", 0) + s.num_samples
     return counts
+
+
+def convert_source(source: str, cfg, units: Sequence[Any], convert: Callable[[Any], list[dict]], out_url: str,
+                   overwrite: bool = False) -> dict[str, int]:
+    """:func:`convert_to_shards` for a source converter's config (RobotCar's, nuScenes'), whose
+    ``parallel``, ``num_cpus`` and ``max_in_flight`` run the tasks and whose whole dump, with
+    ``source``, is the manifest's config."""
+    return convert_to_shards(out_url, units, convert, {"source": source, **cfg.model_dump()}, cfg.parallel,
+                             cfg.num_cpus, cfg.max_in_flight, overwrite)
 
 
 def read_list_file(path: str) -> list[str]:

@@ -48,7 +48,7 @@ from pipeline.sources.common import (
     SourceError,
     VerticalCrop,
     build_windows,
-    convert_to_shards,
+    convert_source,
     make_sample,
     read_list_file,
     read_rgb,
@@ -374,13 +374,4 @@ def convert_nuscenes(cfg: NuScenesConfig, out_url: str, overwrite: bool = False)
     """Convert the selected scenes to window shards under ``out_url``: one task per work
     unit (a batch of one scene's windows), each writing one shard; the manifest last.
     Returns the sample count per ``<split>-<domain>``."""
-    return convert_to_shards(
-        out_url,
-        plan(cfg),
-        convert_unit,
-        {"source": DATASET, **cfg.model_dump()},
-        cfg.parallel,
-        cfg.num_cpus,
-        cfg.max_in_flight,
-        overwrite,
-    )
+    return convert_source(DATASET, cfg, plan(cfg), convert_unit, out_url, overwrite)

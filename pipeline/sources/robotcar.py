@@ -60,7 +60,7 @@ from pipeline.sources.common import (
     CropResize,
     SourceError,
     build_windows,
-    convert_to_shards,
+    convert_source,
     make_sample,
     read_chunked_list,
     read_image,
@@ -450,13 +450,4 @@ def convert_robotcar(cfg: RobotCarConfig, out_url: str, overwrite: bool = False)
     """Convert the configured sequences to window shards under ``out_url``: one task
     per work unit, each writing one shard; the manifest last. Returns the sample count
     per ``<split>-<domain>``."""
-    return convert_to_shards(
-        out_url,
-        plan(cfg),
-        convert_unit,
-        {"source": DATASET, **cfg.model_dump()},
-        cfg.parallel,
-        cfg.num_cpus,
-        cfg.max_in_flight,
-        overwrite,
-    )
+    return convert_source(DATASET, cfg, plan(cfg), convert_unit, out_url, overwrite)
