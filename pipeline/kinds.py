@@ -1,6 +1,7 @@
-"""The registry of job kinds: for each, its config model, how its config is loaded, its runner,
-and the entry script a cluster job runs. ``dasp submit``, ``dasp config defaults`` and the
-``jobs/*.py`` shims all read it, so a kind is added in one place.
+"""The registry of job kinds: for each, its config model, how its config is loaded, and the
+entry script a cluster job runs. ``dasp submit`` and ``dasp config defaults`` read it; each
+kind runs through its `dasp` command (the ``jobs/*.py`` shims call the CLI), which is where its
+runner is named.
 
 Names are ``"module:attribute"`` strings, imported on first use: reading the registry imports
 no torch, Ray or MLflow.
@@ -18,7 +19,6 @@ class JobKind:
     name: str
     summary: str
     config_model: str  # "module:Class", the pydantic model of the kind's YAML
-    runner: str  # "module:function" that runs a validated config
     entry: str | None = None  # the script a cluster job runs (relative to the project root); None: local only
     entry_options: dict[str, bool] = field(default_factory=dict)  # entry flags besides --config: flag -> required
     loader: str | None = None  # "module:function" (path, overrides) -> config; None: the generic loader
@@ -44,31 +44,30 @@ def resolve(name: str) -> Any:
 
 
 _STAGE = "pipeline.config:JobConfig"
-_TRAIN = "pipeline.train:train"
 
 KINDS: dict[str, JobKind] = {k.name: k for k in (
     JobKind("data", "Render the synthetic day/night window dataset into shards.",
-            "pipeline.sources.synthetic_config:SyntheticConfig", "pipeline.sources.synthetic:generate_dataset",
+            "pipeline.sources.synthetic_config:SyntheticConfig",
             entry="jobs/data.py", entry_options={"--out": True}),
     JobKind("train", "Ray Train: a training stage (day | dasp | night_baseline, from the config's stage).",
-            _STAGE, _TRAIN, entry="jobs/train.py"),
+            _STAGE, entry="jobs/train.py"),
     JobKind("day", "Ray Train: the daytime teacher (Monodepth2 L_self on day windows).",
-            _STAGE, _TRAIN, entry="jobs/train.py", preset={"stage": "day"}),
+            _STAGE, entry="jobs/train.py", preset={"stage": "day"}),
     JobKind("dasp", "Ray Train: DASP on night windows with the day priors (Eq. 18).",
-            _STAGE, _TRAIN, entry="jobs/train.py", preset={"stage": "dasp"}),
+            _STAGE, entry="jobs/train.py", preset={"stage": "dasp"}),
     JobKind("night_baseline", "Ray Train: Monodepth2 on night windows only (the paper's baseline row).",
-            _STAGE, _TRAIN, entry="jobs/train.py", preset={"stage": "night_baseline"}),
+            _STAGE, entry="jobs/train.py", preset={"stage": "night_baseline"}),
     JobKind("teacher", "Ray Data: the frozen teacher's prior depth sequences, as shards.",
-            "pipeline.teacher_config:TeacherConfig", "pipeline.teacher:run_teacher", entry="jobs/teacher.py",
+            "pipeline.teacher_config:TeacherConfig", entry="jobs/teacher.py",
             loader="pipeline.teacher_config:load_teacher_config"),
     JobKind("eval", "Evaluate a checkpoint on night test shards (7 metrics at 40 m and 60 m).",
-            _STAGE, "pipeline.jobs:evaluate_job", entry="jobs/evaluate.py",
+            _STAGE, entry="jobs/evaluate.py",
             entry_options={"--checkpoint": True, "--data": True, "--split": False}),
     JobKind("tune", "Ray Tune: a search over the lambda weights and the LR schedule.",
-            "pipeline.tune.config:TuneConfig", "pipeline.tune.search:run_tune", entry="jobs/tune.py",
+            "pipeline.tune.config:TuneConfig", entry="jobs/tune.py",
             loader="pipeline.tune.config:load_tune_config"),
     JobKind("study", "The ablation study: rows x seeds, then the report (tables, figures).",
-            "pipeline.study.config:StudyConfig", "pipeline.study.run:run_study",
+            "pipeline.study.config:StudyConfig",
             loader="pipeline.study.config:load_study_config"),
 )}
 
