@@ -70,6 +70,8 @@ def register(sub) -> None:
         help="Validate a job config locally, then submit the job to a Ray cluster.",
         description="Validate the config, upload the project as the job's working dir, and run "
         "the kind's entry script (jobs/*.py) with --config <file> [overrides] on the cluster.",
+        epilog="A study is not one job: `dasp study --config S.yaml runner.kind=submit` submits its rows, "
+        "one train and one eval job per row x seed (benchmarks/studies/paper.yaml).",
     )
     kinds = p.add_subparsers(dest="kind", metavar="KIND", required=True)
     for name, kind in job_kinds.submittable().items():
