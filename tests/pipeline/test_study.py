@@ -139,7 +139,7 @@ def test_shipped_study_yamls_validate():
     from pipeline.study.run import submit_commands
 
     root = Path(__file__).resolve().parents[2] / "benchmarks" / "studies"
-    for name in ("small", "table2", "paper"):
+    for name in ("small", "table2", "paper", "search_verify"):
         cfg, d = load_study_config(root / f"{name}.yaml")
         st = Study(cfg, d)
         for row in cfg.rows:
