@@ -1,4 +1,4 @@
-# Best of search 'small-2026-12-24': trial 98b66a34, objective = 0.5168 (seeds [0, 1]: 0.473, 0.560).
+# Best of search 'small-2026-12-24': trial b8a2c376, objective = 0.4970 (seeds [0, 1]: 0.468, 0.526).
 # Train it: dasp train --config best.yaml
 name: small-2026-12-24-best
 stage: dasp
@@ -20,21 +20,21 @@ method:
     pose_translation_scale: 1.0
     init_depth: 10.0
   loss:
-    lambda_photo: 1.4092909742945428
-    lambda_smooth: 0.007939021712063546
-    lambda_geom: 0.8278917248927549
-    lambda_proj: 0.1377531435893166
-    use_proj: true
-    use_geom: true
+    lambda_photo: 0.4453149555798768
+    lambda_smooth: 0.0016236376095875764
+    lambda_geom: 0.2714278772369752
+    lambda_proj: 0.9237681009837079
+    use_proj: false
+    use_geom: false
     use_automask: true
     proj_normalize: false
-    proj_trains_pose: true
+    proj_trains_pose: false
     ssim_alpha: 0.85
     consistency_warmup_steps: 0
     lambda_velocity: 0.1
     velocity_target: vector
     baseline_loss: monodepth2
-    weight_g: 0.10606903887446431
+    weight_g: 0.048619702176111536
     adversarial_warmup_steps: 0
     weight_d: 1.0
     source_frame_ids: null
@@ -54,18 +54,18 @@ method:
     batch_size: 4
     epochs: 50
     lr_start: 3.0e-05
-    lr_peak: 0.00011322020990556347
-    warmup_steps: 37
+    lr_peak: 0.00018803075202807097
+    warmup_steps: 7
     decay_epochs:
-    - 3
-    decay_factor: 0.41570474034427163
-    lr_d: 0.00011105936949921921
+    - 4
+    decay_factor: 0.23848849780927062
+    lr_d: 3.283288510965958e-05
     lr_d_schedule: generator
     beta1: 0.9
     beta2: 0.999
-    beta1_d: 0.3112738802618131
+    beta1_d: 0.4696841775458458
     grad_clip: null
-    ema_decay: 0.9415180356109375
+    ema_decay: 0.9657848513401519
     ema_warmup: true
   augment:
     enabled: true
