@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import datetime as dt
 import fnmatch
-import hashlib
 import io
 import json
 import time
@@ -209,22 +208,13 @@ def write_side_by_side(url: str, frames: list[np.ndarray], rate: float) -> None:
 
 
 def model_identity(model: str, local_path: str) -> str:
-    """The model's identity in the metadata: its URI where it is an MLflow one, else the sha256
-    of the checkpoint file (of the folder's checkpoint.pt, or 'monodepth2-release' for a release)."""
-    if model.startswith(("models:/", "runs:/")):
-        return model
-    from pathlib import Path
+    """The model's identity in the metadata: its URI where it is an MLflow one, else the hash
+    the priors record for a teacher (:func:`pipeline.teacher.teacher_sha256`: the checkpoint
+    file, or a Monodepth2 release's weight files)."""
+    from pipeline.checkpoint import MLFLOW_MODEL_SCHEMES
+    from pipeline.teacher import teacher_sha256
 
-    path = Path(local_path)
-    if path.is_dir():
-        path = path / "checkpoint.pt"
-        if not path.exists():
-            return "monodepth2-release"
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            digest.update(chunk)
-    return "sha256:" + digest.hexdigest()
+    return model if model.startswith(MLFLOW_MODEL_SCHEMES) else "sha256:" + teacher_sha256(local_path)
 
 
 class Writer:

@@ -1,5 +1,5 @@
-"""Where the training loop runs: a Ray Train worker, this process (``num_workers: 0``), or a
-single-worker Tune trial's own process (``TuneSession``).
+"""Where the training loop runs: a Ray Train worker, or this process (``num_workers: 0``); a
+single-worker Tune trial's seeds run on :class:`pipeline.tune.seeds.SeedSession`.
 
 Both give the loop the same few things: rank, world size, device, model preparation (DDP),
 the latest checkpoint, ``report`` and an all-reduce for evaluation sums.
@@ -124,34 +124,3 @@ class LocalSession(Session):
         partial.rename(target)
         for old in self._checkpoints()[: -self.keep]:
             shutil.rmtree(old, ignore_errors=True)
-
-
-class TuneSession(Session):
-    """A single-worker Tune trial in the trial's own process: no TorchTrainer worker group.
-
-    Every report goes to Tune with ``ray.tune.report``, as Ray Train's ``TuneReportCallback``
-    forwards them, so one Tune iteration is one evaluation in both paths; Tune persists a
-    report's checkpoint in the trial's storage (local or s3://). A restored trial resumes from
-    ``ray.tune.get_checkpoint()``."""
-
-    def __init__(self, device: str | None = None):
-        import ray.tune
-
-        self.device = torch.device(device) if device else default_device()
-        self.last_metrics: dict = {}
-        self._checkpoint = ray.tune.get_checkpoint()
-
-    def checkpoints(self) -> Iterator[str]:
-        if self._checkpoint is not None:
-            with self._checkpoint.as_directory() as folder:
-                yield folder
-
-    def latest_checkpoint(self) -> str | None:
-        return None  # Tune holds the trial's checkpoints; best.yaml, not a checkpoint, is the product
-
-    def report(self, metrics: dict, checkpoint_dir: str | None) -> None:
-        import ray.tune
-
-        self.last_metrics = dict(metrics)
-        checkpoint = ray.tune.Checkpoint.from_directory(checkpoint_dir) if checkpoint_dir else None
-        ray.tune.report(metrics, checkpoint=checkpoint)

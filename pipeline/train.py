@@ -399,7 +399,7 @@ def train(job: JobConfig, ray_address: str | None = None, parent_run_id: str | N
     ``callbacks`` go into the trainer's ``RunConfig`` (Tune passes ``TuneReportCallback``);
     ``parent_run_id`` makes the MLflow run a child (one per Tune trial). ``session`` replaces
     the in-process session of ``num_workers == 0`` (a single-worker Tune trial passes a
-    :class:`pipeline.session.TuneSession`).
+    :class:`pipeline.tune.seeds.SeedSession`).
     """
     job = job.resolved()
     stage_settings(job)  # fail before any start-up cost

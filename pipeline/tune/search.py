@@ -4,7 +4,7 @@ The search's config and the trials' job derivation are in :mod:`pipeline.tune.co
 is made of a finished search in :mod:`pipeline.tune.report`; this file runs it: ``run_tune``.
 Each trial is the function ``_trial``: it builds the trial's ``JobConfig`` from the sampled
 values and calls ``pipeline.train.train``, in the trial's own process with a
-``TuneSession`` when it has one worker (``trial_in_process``), otherwise on Ray Train with
+``SeedSession`` per seed (:mod:`pipeline.tune.seeds`) when it has one worker (``trial_in_process``), otherwise on Ray Train with
 ``TuneReportCallback`` (``Tuner(TorchTrainer)`` is refused in Ray 2.61). ASHA stops trials
 on ``val_abs_rel_60`` (one Tune iteration = one report = one evaluation). MLflow gets one
 parent run for the search and one child run per trial; the winner is written as a complete
