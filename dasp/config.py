@@ -17,6 +17,14 @@ class StrictModel(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
 
 
+def multiple_of_32(size: int) -> int:
+    """A training image side: the encoder halves it 5 times (ResNet), so it must divide by 32."""
+    if size <= 0 or size % 32:
+        raise ValueError(f"must be a positive multiple of 32 (training halves it 5 times), got {size}; "
+                         f"try {max(32, round(size / 32) * 32)}")
+    return size
+
+
 class ModelConfig(StrictModel):
     """Depth net and pose net (Monodepth2 shape, Sec. III-A)."""
 
@@ -64,9 +72,7 @@ class ModelConfig(StrictModel):
     @field_validator("height", "width")
     @classmethod
     def _divisible_by_32(cls, v: int) -> int:
-        if v <= 0 or v % 32:
-            raise ValueError(f"must be a positive multiple of 32, got {v}")
-        return v
+        return multiple_of_32(v)
 
     @field_validator("frame_ids")
     @classmethod

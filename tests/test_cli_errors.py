@@ -28,6 +28,8 @@ def _one_line(capsys) -> str:
      ["method.loss.lambda_phot", "did you mean method.loss.lambda_photo?"]),
     (["train", "--config", DEMO, "method.optim.lr_peek=1", "train.max_steps=5"], ["did you mean method.optim.lr_peak?"]),
     (["train", "--config", DEMO, "--stag", "day"], ["unrecognized arguments: --stag", "dasp --help"]),
+    (["data", "synth", "--out", "/tmp/never-written", "height=95"],
+     ["height", "multiple of 32", "got 95", "try 96"]),
     (["tune", "--config", f"{REPO_ROOT}/jobs/configs/tune.yaml", "job.method.loss.use_geom=false",
       "space.method.loss.use_geom=null"], ["space.method.loss.lambda_geom does nothing: method.loss.use_geom is false"]),
 ])

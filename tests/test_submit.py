@@ -394,10 +394,10 @@ def test_ray_uploads_what_git_lists_and_the_config(ray_head, project, tiny_confi
     """Ray's packaging (working_dir + excludes, .gitignore files) against package_files:
     the same files, plus the config copied in when it is not in the package."""
     config = project / "jobs/configs/in_project.yaml" if inside else tiny_config
-    res = sub.submit("data", ray_head, config, ["height=48"], root=project,
+    res = sub.submit("data", ray_head, config, ["height=64"], root=project,
                      entry_options={"--out": "s3://b/d"})
     arc = "jobs/configs/in_project.yaml" if inside else ".dasp_submit/tiny_data.yaml"
-    assert res.entrypoint == f"python jobs/data.py --config {arc} --out s3://b/d height=48"
+    assert res.entrypoint == f"python jobs/data.py --config {arc} --out s3://b/d height=64"
     listing = _listing(ray_head, res.job_id)
     assert listing["files"] == sorted(PACKAGED + ([] if inside else [arc]))
     assert listing["config"] == TINY_DATA

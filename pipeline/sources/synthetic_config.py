@@ -7,7 +7,7 @@ from typing import Literal
 
 from pydantic import Field, field_validator, model_validator
 
-from dasp.config import StrictModel
+from dasp.config import StrictModel, multiple_of_32
 
 DATASET_NAME = "synthetic"
 
@@ -18,8 +18,9 @@ Domain = Literal["day", "night"]
 class SyntheticConfig(StrictModel):
     """Every knob of the synthetic world; the defaults make the demo dataset."""
 
-    height: int = Field(192, ge=16, le=4096, description="Stored image height in pixels.")
-    width: int = Field(640, ge=16, le=8192, description="Stored image width in pixels.")
+    height: int = Field(192, ge=32, le=4096, description="Stored image height in pixels; a multiple of 32, "
+                        "as training reads the stored size.")
+    width: int = Field(640, ge=32, le=8192, description="Stored image width in pixels; a multiple of 32.")
     fov_deg: float = Field(82.0, gt=10.0, lt=170.0, description="Horizontal field of view (KITTI-like).")
     fps: float = Field(16.0, gt=0.0, description="Frame rate; RobotCar's front camera runs at ~16 Hz.")
     speed: float = Field(9.0, ge=0.0, le=40.0, description="Mean ego speed, m/s.")
@@ -55,6 +56,11 @@ class SyntheticConfig(StrictModel):
     train_depth: bool = Field(False, description="Also store depth.npy in train splits (val/test always do).")
     max_samples_per_shard: int = Field(256, ge=1, description="Shard size target, in samples.")
     num_workers: int = Field(2, ge=0, description="Render processes for generate_dataset; 0 renders in-process.")
+
+    @field_validator("height", "width")
+    @classmethod
+    def _trainable_size(cls, v: int) -> int:
+        return multiple_of_32(v)
 
     @field_validator("frame_ids")
     @classmethod

@@ -16,7 +16,7 @@ from pipeline.sources.synthetic_config import SyntheticConfig
 from pipeline.sources.synthetic_render import intrinsics, render_sequence, render_speed
 from pipeline.viz import colorize_depth, contact_sheet, save_png
 
-SMALL = {"height": 48, "width": 160, "frames_per_sequence": 6}
+SMALL = {"height": 64, "width": 160, "frames_per_sequence": 6}
 STILL = {"yaw_amplitude_deg": 0.0, "pitch_amplitude_deg": 0.0, "lateral_amplitude": 0.0}
 
 
@@ -138,7 +138,7 @@ def test_generation_is_deterministic_for_a_seed():
 
 
 def test_intrinsics_match_the_image_size():
-    for h, w in [(48, 160), (192, 640), (320, 576)]:
+    for h, w in [(64, 160), (192, 640), (320, 576)]:
         cfg = SyntheticConfig(height=h, width=w, fov_deg=80.0)
         K = intrinsics(cfg)
         assert K[0, 2] == (w - 1) / 2 and K[1, 2] == (h - 1) / 2
