@@ -47,6 +47,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from pipeline.runtime import quiet_libraries
+
+    quiet_libraries()  # before any command module imports MLflow
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):

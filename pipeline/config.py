@@ -56,6 +56,10 @@ class TrainConfig(StrictModel):
     use_gpu: bool = Field(False, description="One GPU per worker; NCCL instead of gloo.")
     cpus_per_worker: float = Field(1, gt=0, description="Logical CPUs reserved per worker.")
     torch_threads: int = Field(1, ge=1, description="torch intra-op threads per worker.")
+    ray_log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR"] = Field(
+        "WARNING", description="Ray Train's own console lines (ray.train.LoggingConfig): WARNING hides its "
+        "per-stage INFO lines (resources requested, worker group started); every level still goes to the "
+        "ray-train-sys-*.log files in Ray's session folder.")
     max_steps: int | None = Field(None, ge=1, description="Total steps; None uses method.optim.epochs.")
     steps_per_epoch: int | None = Field(
         None, ge=1, description="None: night (or day) train samples // (batch_size x workers)."

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import logging
 import os
 import sys
 
@@ -20,11 +21,24 @@ WORKER_ENV_KEYS = ("MLFLOW_TRACKING_URI", "MLFLOW_S3_ENDPOINT_URL", "AWS_ENDPOIN
 # reaches the driver and the worker's .out log once. A value set in the environment wins.
 WORKER_ENV_DEFAULTS = {"RAY_TRAIN_ENABLE_PRINT_PATCH": "0"}
 
+# MLflow's own console settings, for every dasp process and worker (a value the user set wins):
+# its INFO lines ("Started monitoring system metrics", "Creating initial MLflow database
+# tables") say nothing a dasp line does not, and its artifact-download bar redraws with \r.
+MLFLOW_CONSOLE_DEFAULTS = {"MLFLOW_LOGGING_LEVEL": "WARNING", "MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR": "false"}
+
 
 # Ray Train 2.61's INFO lines that repeat at every report or stage start and say nothing a
 # dasp line does not: "Reporting training result N: TrainingReport(...)" (about 1,000
 # characters, from every rank; its logger is named by its file's path), "Checkpoint successfully
 # created at ...", "Moving model to device" and "Wrapping provided model in DDP". Warnings pass.
+# A Ray that dasp starts on this machine: one node, never drained, so Ray Train's preemption
+# watcher has nothing to watch, and its actor's start logs an alarming core_worker error line
+# ("PreemptionWatcher ... has constructor arguments in the object store") at every stage.
+LOCAL_RAY_ENV = {"RAY_TRAIN_ENABLE_PREEMPTION_WATCHER": "0"}
+
+# The logger of ray.init's "Started a local Ray instance. View the dashboard at ..." line.
+RAY_STARTUP_LOGGER = "ray._private.worker"
+
 RAY_TRAIN_CHATTER = ("ray.train.v2._internal.execution.context", "ray.train.v2._internal.execution.storage",
                      "ray.train._internal.storage", "ray.train.v2.torch.train_loop_utils",
                      "ray.train.torch.train_loop_utils")
@@ -42,6 +56,21 @@ def quiet_ray_train_logs() -> None:
             logging.getLogger(spec.origin).setLevel(logging.WARNING)
 
 
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def quiet_libraries() -> None:
+    """Apply :data:`MLFLOW_CONSOLE_DEFAULTS` to this process; before MLflow is imported, which
+    reads them at import."""
+    for key, value in MLFLOW_CONSOLE_DEFAULTS.items():
+        os.environ.setdefault(key, value)
+
+
 def console_env() -> dict[str, str]:
     """Settings for a driver whose stdout is not a terminal (a log file, CI): no ANSI colour in
     Ray's worker prefixes, and Ray Data's progress bars off (they redraw with \r)."""
@@ -54,8 +83,9 @@ def worker_env() -> dict[str, str]:
     """The non-secret environment workers need to reach the same stores, and Ray Train's
     print setting (:data:`WORKER_ENV_DEFAULTS`). Credentials are left to each node's own AWS
     chain, so they never travel in a runtime_env."""
-    keys = (*WORKER_ENV_KEYS, *WORKER_ENV_DEFAULTS)
-    return {**WORKER_ENV_DEFAULTS, **{k: os.environ[k] for k in keys if k in os.environ}}
+    defaults = {**WORKER_ENV_DEFAULTS, **MLFLOW_CONSOLE_DEFAULTS}
+    keys = (*WORKER_ENV_KEYS, *defaults)
+    return {**defaults, **{k: os.environ[k] for k in keys if k in os.environ}}
 
 
 def start_ray(address: str | None = None, *, num_cpus: int | None = None, dashboard: bool = True,
@@ -75,16 +105,32 @@ def start_ray(address: str | None = None, *, num_cpus: int | None = None, dashbo
         os.environ.setdefault(key, value)  # read by Ray's log monitor as it starts, and by Ray Data's import
     if console_env() and "ray.data" in sys.modules:  # imported already: its default is read
         sys.modules["ray.data"].DataContext.get_current().enable_progress_bars = False
-    kwargs: dict = {"runtime_env": {"env_vars": worker_env()}}
+    env = worker_env()
+    kwargs: dict = {"runtime_env": {"env_vars": env}}
+    local = not address and not os.environ.get("RAY_ADDRESS")
+    if local:
+        env.update({k: os.environ.get(k, v) for k, v in LOCAL_RAY_ENV.items()})
     if not address:
         kwargs["include_dashboard"] = dashboard
         if dashboard:
             kwargs["dashboard_host"] = "127.0.0.1"
+        if dashboard and local:
+            # With another local Ray on the machine (a search beside a training), Train's
+            # placement-group cleaner cannot tell which State API is its own ("Found multiple
+            # active Ray instances") unless its environment names it: pick the port first.
+            kwargs["dashboard_port"] = _free_port()
+            env["RAY_API_SERVER_ADDRESS"] = f"http://127.0.0.1:{kwargs['dashboard_port']}"
         if num_cpus is not None:
             kwargs["num_cpus"] = num_cpus
     if quiet:
         kwargs["log_to_driver"] = False
-    ray.init(address=address, **kwargs)
+    # Ray's own start-up line carries ANSI colour whatever the output is; dasp prints its own.
+    logging.getLogger(RAY_STARTUP_LOGGER).setLevel(logging.WARNING)
+    context = ray.init(address=address, **kwargs)
+    joined = address or os.environ.get("RAY_ADDRESS")  # a `ray job submit` driver joins its cluster
+    where = f"connected to the Ray cluster at {joined}" if joined else "started a local Ray"
+    dashboard = f"; dashboard http://{context.dashboard_url}" if getattr(context, "dashboard_url", None) else ""
+    print(f"[ray] {where} ({ray.cluster_resources().get('CPU', 0):g} CPUs){dashboard}", flush=True)
     return True
 
 

@@ -477,7 +477,7 @@ def _run_in_process(job: JobConfig, loop_config: dict, run_dir: str, session: Se
 
 
 def _run_on_ray(job: JobConfig, loop_config: dict, ray_address: str | None, callbacks=None):
-    from ray.train import CheckpointConfig, FailureConfig, RunConfig, ScalingConfig
+    from ray.train import CheckpointConfig, FailureConfig, LoggingConfig, RunConfig, ScalingConfig
     from ray.train.torch import TorchConfig, TorchTrainer
 
     runtime.start_ray(ray_address)
@@ -496,6 +496,7 @@ def _run_on_ray(job: JobConfig, loop_config: dict, ray_address: str | None, call
             # A controller failure ends the run instead of retrying forever (docs/DESIGN.md).
             failure_config=FailureConfig(max_failures=job.train.max_failures, controller_failure_limit=1),
             checkpoint_config=CheckpointConfig(num_to_keep=job.train.num_checkpoints_kept),
+            logging_config=LoggingConfig(log_level=job.train.ray_log_level),
             callbacks=callbacks or None,
         ),
     )

@@ -11,6 +11,8 @@ import mlflow
 import pytest
 import torch
 
+from tests.console import check_console
+
 
 def test_the_demo_trains_both_students_and_the_priors_on_ray_and_tiny_only_dasp():
     from pipeline.quickstart_config import load_quickstart_config
@@ -30,8 +32,13 @@ def test_quickstart_tiny_end_to_end(tmp_path):
     root = tmp_path / "qs"
     env = {k: v for k, v in os.environ.items() if not k.startswith(("AWS_", "MLFLOW_"))}
     cmd = [sys.executable, "-m", "pipeline.cli", "quickstart", "--tiny", f"root={root}"]
-    out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=850, stdin=subprocess.DEVNULL)
+    # bytes, decoded here: text=True's universal newlines would hide a progress bar's \r
+    out = subprocess.run(cmd, capture_output=True, env=env, timeout=850, stdin=subprocess.DEVNULL)
+    out.stdout, out.stderr = out.stdout.decode(), out.stderr.decode()
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    console = check_console(out.stdout + out.stderr)  # the console rule (tests/console.py)
+    assert not console.problems(), console.problems()
+    assert console.total >= 60  # the rule was applied to a whole run's output
     table = [line for line in out.stdout.splitlines() if line.startswith("| ") and " m |" in line]
     labels = {line.split("|")[1].strip() for line in table}
     assert labels == {"teacher (day test)", "teacher (night test)", "DASP", "night-only Monodepth2",

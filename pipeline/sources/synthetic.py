@@ -112,7 +112,9 @@ def generate_dataset(cfg: SyntheticConfig, out_url: str, overwrite: bool = False
     n_frames = 0
     with ShardWriter(out_url, kind="windows", config=cfg.model_dump(), max_samples_per_shard=cfg.max_samples_per_shard,
                      overwrite=overwrite) as writer:
-        bar = tqdm(total=len(tasks) * cfg.frames_per_sequence, unit="frame", desc="synthetic", disable=not progress)
+        # disable=None: no bar where stderr is not a terminal (a log file gets no \r updates)
+        bar = tqdm(total=len(tasks) * cfg.frames_per_sequence, unit="frame", desc="synthetic",
+                   disable=None if progress else True)
         for task, enc in zip(tasks, _encoded_sequences(cfg, tasks), strict=True):
             split, domain = task[1], task[2]
             for sample in window_samples(cfg, split, domain, enc):

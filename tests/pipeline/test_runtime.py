@@ -29,12 +29,16 @@ def test_worker_env_carries_endpoints_and_never_a_secret(monkeypatch):
     assert env["RAY_TRAIN_ENABLE_PRINT_PATCH"] == "0"  # see runtime.WORKER_ENV_DEFAULTS
     monkeypatch.setenv("RAY_TRAIN_ENABLE_PRINT_PATCH", "1")
     assert runtime.worker_env()["RAY_TRAIN_ENABLE_PRINT_PATCH"] == "1"  # the user's value wins
+    assert env["MLFLOW_LOGGING_LEVEL"] == "WARNING"  # MLflow's INFO chatter off in workers too
+    monkeypatch.setenv("MLFLOW_LOGGING_LEVEL", "INFO")
+    assert runtime.worker_env()["MLFLOW_LOGGING_LEVEL"] == "INFO"
 
 
 @pytest.mark.timeout(240)
 @pytest.mark.ray  # starts a Ray and a TorchTrainer in a subprocess
 def test_a_train_worker_prints_once_and_gets_its_secret_from_the_node_not_ray(tmp_path, s3_bucket):
-    """A fresh Ray started by start_ray; a 1-worker TorchTrainer reads from S3 and prints a marker.
+    """A fresh Ray started by start_ray beside another local Ray; a 1-worker TorchTrainer reads
+    from S3 and prints a marker.
     Ray 2.61's print patch printed it twice (without WORKER_ENV_DEFAULTS this test sees 2). The
     worker reads with the secret of the node's environment, and that secret is not in the
     runtime_env Ray stores and logs for the job."""
@@ -42,6 +46,8 @@ def test_a_train_worker_prints_once_and_gets_its_secret_from_the_node_not_ray(tm
     secret = "node-secret-6b0d2f"  # moto accepts any secret
     script = textwrap.dedent("""
         import os
+        import subprocess
+        import sys
         import ray
         from ray.train import RunConfig, ScalingConfig
         from ray.train.torch import TorchTrainer
@@ -53,16 +59,28 @@ def test_a_train_worker_prints_once_and_gets_its_secret_from_the_node_not_ray(tm
             assert %(secret)r not in ray.get_runtime_context().get_runtime_env_string()
             print("MARKER-LINE", flush=True)
 
-        runtime.start_ray(num_cpus=2, dashboard=False)
+        # A bystander: another local Ray on the machine, as a search beside a training.
+        bystander = subprocess.Popen([sys.executable, "-c", "import ray, sys; ray.init(num_cpus=1, "
+                                      "include_dashboard=True, dashboard_host='127.0.0.1'); print('UP', "
+                                      "flush=True); sys.stdin.read()"], stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, text=True)
+        assert bystander.stdout.readline().strip() == "UP"
+        runtime.start_ray(num_cpus=2)
         assert %(secret)r not in ray.get_runtime_context().get_runtime_env_string()
         TorchTrainer(work, scaling_config=ScalingConfig(num_workers=1),
                      run_config=RunConfig(storage_path=%(storage)r)).fit()
         ray.shutdown()
+        bystander.communicate("", timeout=60)
     """ % {"probe": f"{s3_bucket}/probe.txt", "secret": secret, "storage": str(tmp_path / "ray")})
     proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=220,
                           cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT), "AWS_SECRET_ACCESS_KEY": secret})
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert (proc.stdout + proc.stderr).count("MARKER-LINE") == 1, proc.stdout[-2000:]
+    # Train's placement-group cleaner finds its own State API beside the bystander's (without
+    # the port start_ray names for it, its monitor thread dies on "Found multiple active Ray
+    # instances" and a stopped run's CPUs are never released).
+    assert "Found multiple active Ray instances" not in proc.stdout + proc.stderr, proc.stderr[-3000:]
+    assert "PreemptionWatcher" not in proc.stderr  # off on a local Ray (runtime.LOCAL_RAY_ENV)
 
 
 def test_start_ray_leaves_a_running_ray_alone(ray_local):
