@@ -128,10 +128,14 @@ class Game:
         return x + self.cfg.instance_noise * torch.randn_like(x)
 
     def state_dict(self) -> dict:
+        generator = self.pool.generator
         return {"guard": self.guard.state_dict(), "d_steps": self.d_steps,
-                "pool": [t.cpu() for t in self.pool.items]}
+                "pool": [t.cpu() for t in self.pool.items],
+                "pool_generator": generator.get_state() if generator is not None else None}
 
     def load_state_dict(self, state: dict) -> None:
         self.guard.load_state_dict(state["guard"])
         self.d_steps = int(state["d_steps"])
         self.pool.items = list(state["pool"])
+        if self.pool.generator is not None and state.get("pool_generator") is not None:
+            self.pool.generator.set_state(state["pool_generator"])

@@ -48,6 +48,23 @@ def set_rng_state(state: dict) -> None:
         torch.cuda.set_rng_state_all(state["cuda"])
 
 
+def rank_state(game=None) -> dict:
+    """What differs between ranks and is not a weight: the RNG and the game (its fake pool)."""
+    return {"rng": rng_state(), "game": game.state_dict() if game is not None else None}
+
+
+def restore_rank_state(state: dict, rank: int, world: int, game=None) -> bool:
+    """Rank ``rank``'s own state from a checkpoint written by ``world`` ranks; False (nothing
+    restored) when it was written by another number of ranks or before ranks were saved."""
+    ranks = state.get("ranks")
+    if not ranks or len(ranks) != world:
+        return False
+    set_rng_state(ranks[rank]["rng"])
+    if game is not None and ranks[rank].get("game") is not None:
+        game.load_state_dict(ranks[rank]["game"])
+    return True
+
+
 def save(
     directory: str | Path,
     *,
@@ -64,6 +81,7 @@ def save(
     ema=None,
     extra: dict | None = None,
     resumable: bool = True,
+    ranks: list[dict] | None = None,
 ) -> Path:
     """Write ``checkpoint.pt`` into ``directory`` (written to a temp name, then renamed).
 
@@ -71,7 +89,9 @@ def save(
     checkpoint that is only scored, such as a run's best: a third of the bytes with Adam.
 
     With an ``ema`` (:func:`dasp.step.build_ema`), ``depth_net`` holds the averaged weights,
-    which every reader of a checkpoint predicts with, and ``depth_net_train`` the trained ones."""
+    which every reader of a checkpoint predicts with, and ``depth_net_train`` the trained ones.
+    ``ranks``: every rank's own random state and game (:func:`rank_state`), in rank order, so
+    that a resume on as many ranks draws what the uninterrupted run would have."""
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     state = {
@@ -91,6 +111,7 @@ def save(
         "scheduler_d": scheduler_d.state_dict() if resumable and scheduler_d is not None else None,
         "game": game.state_dict() if game is not None else None,
         "rng": rng_state(),
+        "ranks": ranks,
         "extra": extra or {},
     }
     tmp = directory / (FILENAME + ".partial")

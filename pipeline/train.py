@@ -69,9 +69,9 @@ def _autocast(job: JobConfig, device: torch.device):
     return torch.autocast(device_type=device.type, dtype=dtype), scaler
 
 
-def _infinite(make_loader):
-    """Re-create the (epoch-sized) loader forever, so the step counter alone ends training."""
-    epoch = 0
+def _infinite(make_loader, epoch: int = 0):
+    """Re-create the (epoch-sized) loader forever from ``epoch`` on, so the step counter alone
+    ends training."""
     while True:
         yield from make_loader(epoch)
         epoch += 1
@@ -113,7 +113,8 @@ def run_loop(loop_config: dict, session: Session) -> None:
                                                      opt_g, opt_d, scheduler, scheduler_d, game)
     if state is not None:  # a PBT exploit restores another trial's state under new settings
         apply_optimizer_settings(opt_g, opt_d, scheduler, scheduler_d, method)
-    _seed_rank(job.seed, rank, start_step)
+    else:
+        _seed_rank(job.seed, rank, 0)
 
     depth_net, pose_net, discriminator = (session.prepare(net) if net is not None else None
                                           for net in (depth_net, pose_net, discriminator))
@@ -127,14 +128,17 @@ def run_loop(loop_config: dict, session: Session) -> None:
 
     bs = per_worker_batch(job, world)
     windows, priors = _data_streams(job, method, domain, adversarial, bs, per_epoch, start_step, rank, world)
+    if state is not None:  # after the streams caught up: their loaders' draws are in the saved state
+        _resume_draws(job, state, rank, world, start_step, game)
 
     progress = Progress(steps, bs, world, start_step, t_start=time.perf_counter())
     last_val: dict = {}
     best_step = int(state["extra"].get(BEST_STEP, 0)) if state is not None else 0
 
-    def save(folder: str, at_step: int, resumable: bool = True) -> None:
+    def save(folder: str, at_step: int, resumable: bool = True, ranks: list[dict] | None = None) -> None:
         ckpt_io.save(folder, step=at_step, job_config=redact.redact_tree(job.model_dump(mode="json")),
                      depth_net=depth_net, pose_net=pose_net, discriminator=discriminator, resumable=resumable,
+                     ranks=ranks,
                      opt_g=opt_g, opt_d=opt_d, scheduler=scheduler, scheduler_d=scheduler_d, game=game, ema=ema,
                      extra={"mlflow_run_id": run_id or "", "best": best, BEST_STEP: best_step,
                             "steps_per_epoch": per_epoch, "resumed_from": resumed_from})
@@ -176,7 +180,7 @@ def run_loop(loop_config: dict, session: Session) -> None:
         metrics.update(last_val)
         metrics["best_" + VAL_METRIC] = best
         metrics[BEST_STEP] = best_step
-        _checkpoint_and_report(job, step + 1, is_last, metrics, save, session, logger)
+        _checkpoint_and_report(job, step + 1, is_last, metrics, save, session, logger, game)
 
 
 def _build(job: JobConfig, method: MethodConfig, per_epoch: int, rank: int, adversarial: bool) -> tuple:
@@ -197,11 +201,34 @@ def _build(job: JobConfig, method: MethodConfig, per_epoch: int, rank: int, adve
 
 
 def _seed_rank(seed: int, rank: int, start_step: int) -> None:
-    """Each rank draws its own data and noise, and a restart at step s draws seeds no earlier
-    start drew; the checkpoint restores rank 0's RNG exactly."""
+    """Each rank draws its own noise; a restart at step s that cannot restore the ranks' own
+    states draws seeds no earlier start drew."""
     rank_seed = seed * 1000 + rank + SEED_PRIME * start_step
     torch.manual_seed(rank_seed)
     np.random.seed(rank_seed % 2**32)
+
+
+def _resume_draws(job: JobConfig, state: dict, rank: int, world: int, start_step: int, game) -> None:
+    """Every rank's random state and game as the checkpoint saved them, so that the run goes on
+    as the uninterrupted one would; on another number of ranks (an elastic restart), fresh
+    seeds instead, said once."""
+    if ckpt_io.restore_rank_state(state, rank, world, game):
+        return
+    _seed_rank(job.seed, rank, start_step)
+    if rank == 0:
+        print(f"[{job.stage}] the checkpoint of step {start_step} was written by "
+              f"{len(state.get('ranks') or [])} rank(s), this run has {world}: the random draws from here "
+              "differ from an uninterrupted run's", flush=True)
+
+
+def _gather_rank_states(game, world: int) -> list[dict]:
+    """Every rank's :func:`checkpoint.rank_state`, in rank order (a collective on Ray Train)."""
+    local = ckpt_io.rank_state(game)
+    if world == 1 or not (torch.distributed.is_available() and torch.distributed.is_initialized()):
+        return [local]
+    everyone: list = [None] * world
+    torch.distributed.all_gather_object(everyone, local)
+    return everyone
 
 
 def _restore(session: Session, job: JobConfig, depth_net, pose_net, discriminator, opt_g, opt_d,
@@ -223,19 +250,23 @@ def _restore(session: Session, job: JobConfig, depth_net, pose_net, discriminato
 
 def _data_streams(job: JobConfig, method: MethodConfig, domain: str, adversarial: bool, batch_size: int,
                   per_epoch: int, start_step: int, rank: int, world: int):
-    """Endless window batches, and for DASP prior batches; a run restarted at step s shuffles
-    with a seed no earlier start drew."""
-    shuffle_seed = job.seed + SEED_PRIME * start_step
+    """Endless window batches, and for DASP prior batches; a run restarted at step s goes on
+    with the batches the uninterrupted run read from step s (epoch s // per_epoch, its first
+    s % per_epoch batches read again and dropped)."""
+    shuffle_seed = job.seed
+    first_epoch, done = divmod(start_step, per_epoch)
     windows = _infinite(lambda epoch: train_loader(
         job.data.windows_url, split=job.data.train_split, domain=domain, batch_size=batch_size,
         steps_per_epoch=per_epoch, reader_cfg=job.data.reader, seed=shuffle_seed + epoch,
-        num_workers=job.data.loader_workers, rank=rank, world_size=world))
-    if not adversarial:
-        return windows, None
-    priors = _infinite(lambda epoch: prior_train_loader(
+        num_workers=job.data.loader_workers, rank=rank, world_size=world), first_epoch)
+    priors = None if not adversarial else _infinite(lambda epoch: prior_train_loader(
         job.data.prior_url, batch_size=batch_size, steps_per_epoch=per_epoch,
         num_frames=method.discriminator.num_frames, reader_cfg=job.data.reader, seed=shuffle_seed + epoch + 1,
-        num_workers=job.data.loader_workers, rank=rank, world_size=world))
+        num_workers=job.data.loader_workers, rank=rank, world_size=world), first_epoch)
+    for _ in range(done):
+        next(windows)
+        if priors is not None:
+            next(priors)
     return windows, priors
 
 
@@ -274,7 +305,7 @@ def _log_step(stage: str, progress: Progress, logger, step: int, losses: dict, l
 
 
 def _checkpoint_and_report(job: JobConfig, step: int, is_last: bool, metrics: dict, save, session: Session,
-                           logger) -> None:
+                           logger, game=None) -> None:
     """A checkpoint (rank 0 writes it) with the report every ``checkpoint_every`` steps and at
     the end; a report alone at the other validations.
 
@@ -282,10 +313,11 @@ def _checkpoint_and_report(job: JobConfig, step: int, is_last: bool, metrics: di
     max_t), and a flush after it lost a trial's last points. After a restart from an older
     checkpoint, skip_logged_steps drops the steps already logged: none is logged twice."""
     if step % job.train.checkpoint_every == 0 or is_last:
+        ranks = _gather_rank_states(game, session.world_size)  # on every rank
         logger.flush()
         with tempfile.TemporaryDirectory() as tmp:
             if session.rank == 0:
-                save(tmp, step)
+                save(tmp, step, ranks=ranks)
             session.report(metrics, tmp if session.rank == 0 else None)
     elif step % job.train.eval_every == 0:
         logger.flush()

@@ -64,7 +64,8 @@ from pipeline.shards.schema import ShardError, ShardInfo
 from pipeline.shards.skips import SkipCounter
 
 # The prime that separates seeds: a shuffle's per-epoch salt here, and in the trainer the
-# stride that gives a run restarted at step s seeds no earlier start drew.
+# stride that gives a restart it cannot resume exactly (on another number of ranks) seeds no
+# earlier start drew.
 SEED_PRIME = 7919
 
 class _State:

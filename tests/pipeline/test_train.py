@@ -112,10 +112,9 @@ def test_killed_worker_restarts_from_checkpoint_in_the_same_run(tiny_local_datas
     """A worker process is SIGKILLed at step 4 (as the OOM killer does); Ray restarts the group
     from the step-3 checkpoint.
 
-    Bitwise equality with an uninterrupted run is not promised: the resampled shard stream is
-    reseeded at the resume step, so the batches after it differ. What is guaranteed, and
-    tested: the same step count and lr schedule, restored state, one MLflow run, no step
-    logged twice."""
+    Here: the same step count and lr schedule, restored state (each rank's own random state
+    and game, saved in rank order), one MLflow run, no step logged twice. That a resume goes on
+    bit for bit as the uninterrupted run is test_resume's (in-process, where both runs are cheap)."""
     from pipeline.train import train
 
     job = _job("faulty", [
@@ -130,6 +129,8 @@ def test_killed_worker_restarts_from_checkpoint_in_the_same_run(tiny_local_datas
     state = ckpt_io.load(result.checkpoint_path)
     assert state["step"] == 8
     assert state["extra"]["resumed_from"] == [3]  # the step-3 checkpoint, not a fresh start
+    ranks = state["ranks"]
+    assert len(ranks) == 2 and not torch.equal(ranks[0]["rng"]["torch"], ranks[1]["rng"]["torch"])
     client = mlflow.MlflowClient(mlflow_store)
     exp = client.get_experiment_by_name(job.tracking.experiment)
     assert len(client.search_runs([exp.experiment_id])) == 1

@@ -1,0 +1,78 @@
+"""A resumed run equals the uninterrupted one: the same weights, optimiser state and game,
+bit for bit, after a crash between checkpoints (in-process DASP, priors and EMA on)."""
+
+import pytest
+import torch
+
+from pipeline import checkpoint as ckpt_io
+from pipeline.config import load_job_config
+
+
+def _tensors(tree, prefix=""):
+    """Every tensor and scalar of a (nested) state dict, by path."""
+    if torch.is_tensor(tree):
+        return {prefix: tree}
+    if isinstance(tree, dict):
+        return {k: v for key, sub in tree.items() for k, v in _tensors(sub, f"{prefix}/{key}").items()}
+    if isinstance(tree, (list, tuple)):
+        return {k: v for i, sub in enumerate(tree) for k, v in _tensors(sub, f"{prefix}/{i}").items()}
+    return {prefix: tree}
+
+
+@pytest.fixture(scope="module")
+def local_priors(tiny_local_dataset, random_teacher, tmp_path_factory):
+    from pipeline.teacher import run_teacher
+    from pipeline.teacher_config import TeacherConfig
+
+    out = str(tmp_path_factory.mktemp("priors") / "priors")
+    run_teacher(TeacherConfig(windows_url=tiny_local_dataset, checkpoint=random_teacher, out_url=out,
+                              executor="local", tracking={"enabled": False}))
+    return out
+
+
+def test_a_dasp_run_resumed_after_a_crash_equals_the_uninterrupted_one(tiny_local_dataset, local_priors, tmp_path,
+                                                                       capsys):
+    from pipeline.train import train
+
+    def job(name, extra=()):
+        # 4 steps an epoch: the checkpoint of step 3 is inside epoch 0, and the resumed run
+        # crosses into epoch 1, so both the stream's catching up and its next epoch are tested.
+        return load_job_config(None, [
+            f"name={name}", "stage=dasp", f"data.windows_url={tiny_local_dataset}", f"data.prior_url={local_priors}",
+            "method.model.height=64", "method.model.width=96", "method.optim.batch_size=2",
+            "method.optim.ema_decay=0.9", "method.game.fake_pool_size=2", "data.reader.num_workers=0",
+            "train.num_workers=0", "train.max_steps=7", "train.steps_per_epoch=4", "train.checkpoint_every=3",
+            "train.eval_every=3", "train.log_every=1", "eval.max_val_samples=2", "eval.num_pictures=0",
+            f"train.storage_path={tmp_path}", "tracking.enabled=false", *extra])
+
+    straight = ckpt_io.load(train(job("straight")).checkpoint_path)
+    crashing = job("crashed", ["train.fail_at_step=4"])  # after the step-3 checkpoint
+    with pytest.raises(RuntimeError, match="fault injected at step 4"):
+        train(crashing)
+    capsys.readouterr()
+    resumed = ckpt_io.load(train(crashing).checkpoint_path)
+    assert "resumed from step 3" in capsys.readouterr().out
+    assert resumed["extra"]["resumed_from"] == [3] and resumed["step"] == straight["step"] == 7
+
+    for part in ("depth_net", "depth_net_train", "pose_net", "discriminator", "opt_g", "opt_d", "game", "ranks"):
+        want, got = _tensors(straight[part]), _tensors(resumed[part])
+        assert want.keys() == got.keys(), part
+        differ = [k for k in want if not (torch.equal(want[k], got[k]) if torch.is_tensor(want[k])
+                                          else want[k] == got[k])]
+        assert not differ, f"{part} differs from the uninterrupted run at {differ[:5]}"
+    assert straight["extra"]["best"] == resumed["extra"]["best"]
+
+
+def test_a_resume_on_another_number_of_ranks_says_its_draws_differ(capsys):
+    from dasp.game import Game, GameConfig
+
+    game = Game(GameConfig(), torch.Generator().manual_seed(1))
+    state = {"ranks": [ckpt_io.rank_state(game), ckpt_io.rank_state(game)]}
+    assert ckpt_io.restore_rank_state(state, 1, 2, game) is True
+    assert ckpt_io.restore_rank_state(state, 0, 1, game) is False  # written by 2 ranks
+    assert ckpt_io.restore_rank_state({"ranks": None}, 0, 1, game) is False  # before ranks were saved
+    torch.manual_seed(5)
+    saved = ckpt_io.rank_state(game)
+    drawn = torch.rand(3)
+    ckpt_io.restore_rank_state({"ranks": [saved]}, 0, 1, game)
+    assert torch.equal(torch.rand(3), drawn)  # the RNG is back where it was saved
