@@ -114,8 +114,7 @@ def _stage_teacher(run: _Run) -> None:
         if qs.teacher_workers:
             run.ray_startup["teacher_training"] = result.startup_s
         teacher_ckpt.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copy(result.checkpoint_path, teacher_ckpt.with_suffix(".partial"))
-        teacher_ckpt.with_suffix(".partial").replace(teacher_ckpt)
+        storage.place_local_file(result.checkpoint_path, teacher_ckpt)
     run.timings["teacher_training"] = time.perf_counter() - t
 
 
@@ -144,8 +143,8 @@ def _stage_student(run: _Run, label: str, name: str, stage_name: str, prior: str
         if workers:
             run.ray_startup[name] = result.startup_s
         final.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copy(result.best_checkpoint_path or result.checkpoint_path, best)
-        shutil.copy(result.checkpoint_path, final)  # last: its presence marks the stage complete
+        storage.place_local_file(result.best_checkpoint_path or result.checkpoint_path, best)
+        storage.place_local_file(result.checkpoint_path, final)  # last: its presence marks the stage complete
     # The reported checkpoint of a student is its best on validation (docs/DESIGN.md).
     reported = best if best.exists() else final
     run.timings[name] = time.perf_counter() - t

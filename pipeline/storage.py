@@ -341,6 +341,22 @@ def atomic_write_bytes(url: str, data: bytes) -> None:
         f.write(data)
 
 
+def place_local_file(src: str | os.PathLike, dst: str | os.PathLike) -> None:
+    """``dst`` becomes ``src``'s content, complete or not at all: a hard link where both are on
+    one filesystem (a checkpoint kept twice costs its bytes once), else a copy; either goes to
+    a temporary name first, then is renamed."""
+    import shutil
+
+    tmp = f"{os.fspath(dst)}.partial"
+    with contextlib.suppress(FileNotFoundError):
+        os.remove(tmp)
+    try:
+        os.link(src, tmp)
+    except OSError:  # another filesystem, or one without hard links
+        shutil.copyfile(src, tmp)
+    os.replace(tmp, dst)
+
+
 # ---------------------------------------------------------------------------------------
 # streaming reads
 

@@ -87,9 +87,7 @@ def prepare(study: Study) -> None:
         result = train(job)
         final = Path(study.teacher_ckpt)
         final.parent.mkdir(parents=True, exist_ok=True)
-        partial = final.with_suffix(".partial")
-        shutil.copy(result.checkpoint_path, partial)
-        partial.replace(final)
+        storage.place_local_file(result.checkpoint_path, final)
         _tag_run(study, result.run_id, "day-teacher", 0)
     if needs_priors and not c.data.prior_url:
         write_priors_in_process(study.windows_url, study.teacher_ckpt, study.prior_url,
