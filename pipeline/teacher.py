@@ -26,6 +26,7 @@ from dasp.inference import DepthPredictor
 from dasp.torch_file import CheckpointError
 from pipeline import runtime, storage
 from pipeline.checkpoint import fetched
+from pipeline.checkpoint import load as load_checkpoint
 from pipeline.shards.decode import decode_window, iter_tar_samples
 from pipeline.shards.manifest import manifest_sha256, manifest_url, read_manifest
 from pipeline.shards.reader_config import ReaderConfig
@@ -54,9 +55,20 @@ def teacher_files(checkpoint: str) -> list[Path]:
 
 
 def teacher_sha256(checkpoint: str) -> str:
-    """Hash of the teacher's weight files: recorded in every prior and in the manifest."""
+    """The teacher's identity, recorded in every prior and in the manifest: for a dasp
+    checkpoint the sha256 of the depth net it predicts with (names, dtypes, shapes and bytes of
+    ``depth_net``), so that the same weights hash the same whatever else the file holds (its
+    MLflow run id, optimiser state); for a Monodepth2 release, of its weight files."""
     h = hashlib.sha256()
-    for f in teacher_files(checkpoint):
+    files = teacher_files(checkpoint)
+    if files[0].name == "checkpoint.pt" or files[0].suffix == ".pt":
+        state = load_checkpoint(files[0])
+        for name, tensor in sorted(state["depth_net"].items()):
+            tensor = tensor.detach().cpu().contiguous()  # view(uint8): any dtype, bf16 too
+            h.update(f"{name}:{tensor.dtype}:{tuple(tensor.shape)}".encode())
+            h.update(tensor.reshape(-1).view(torch.uint8).numpy().tobytes())
+        return h.hexdigest()
+    for f in files:
         h.update(f.name.encode())
         with open(f, "rb") as fh:
             for chunk in iter(lambda: fh.read(1 << 20), b""):

@@ -47,6 +47,8 @@ TEACHER = "teacher"  # a row's method.model.init_from naming the study's own day
 # Job keys added after rows were committed; at None (their default) they leave a row's
 # fingerprint as it was, so that adding a knob re-runs no finished row.
 ADDED_SINCE_ROWS = [("method", "model", "init_from")]
+# Keys that change what a run prints, not what it learns: never part of a row's identity.
+CONSOLE_ONLY = [("train", "ray_log_level")]
 
 
 class RowConfig(StrictModel):
@@ -238,6 +240,11 @@ class Study:
                     node = node.get(part, {})
                 if leaf in node and node[leaf] is None:
                     del node[leaf]
+            for *parents, leaf in CONSOLE_ONLY:
+                node = payload
+                for part in parents:
+                    node = node.get(part, {})
+                node.pop(leaf, None)
             if STAGES[job.stage].adversarial:
                 payload["teacher_sha256"] = self.prior_teacher()
             if job.method.model.init_from == self.teacher_ckpt:  # started from the study's own teacher

@@ -28,8 +28,14 @@ def _priors(study: Study, teacher_sha256: str) -> None:
 
 
 def _teacher(study: Study, weights: bytes) -> None:
+    """A stand-in checkpoint whose depth net is ``weights`` (the teacher hash reads the net)."""
+    import torch
+
+    from pipeline.checkpoint import FORMAT
+
     Path(study.teacher_ckpt).parent.mkdir(parents=True, exist_ok=True)
-    Path(study.teacher_ckpt).write_bytes(weights)
+    net = {"w": torch.frombuffer(bytearray(weights), dtype=torch.uint8)}
+    torch.save({"format": FORMAT, "depth_net": net}, study.teacher_ckpt)
 
 
 def test_a_retrained_teacher_redoes_the_rows_it_feeds_and_a_moved_study_keeps_its_own(tmp_path):

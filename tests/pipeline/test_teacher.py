@@ -176,3 +176,20 @@ def test_killed_teacher_job_rerun_writes_only_the_missing_shards(random_teacher,
     assert not [p.name for p in out.iterdir() if ".tmp-" in p.name]  # no half-written file left
     assert not list(out.glob("train-day-000999*"))  # the commit removed the orphan and its sidecar
     assert datetime.fromisoformat(priors.created).tzinfo is not None  # the one `created` format
+
+
+def test_the_teacher_hash_is_its_depth_net_not_its_file(random_teacher, tmp_path):
+    """The same weights in another file (another run id, no optimiser) hash the same; one
+    changed weight does not. So a regenerated study whose teacher trained bit for bit keeps
+    its rows' fingerprints."""
+    state = torch.load(random_teacher, weights_only=True)
+    same = dict(state, extra={"mlflow_run_id": "another-run"}, opt_g=None)
+    torch.save(same, tmp_path / "same.pt")
+    changed = dict(state, depth_net={**state["depth_net"]})
+    name = next(k for k, v in changed["depth_net"].items() if v.is_floating_point())
+    changed["depth_net"][name] = changed["depth_net"][name].clone()
+    changed["depth_net"][name].view(-1)[0] += 1e-3
+    torch.save(changed, tmp_path / "changed.pt")
+    assert (tmp_path / "same.pt").read_bytes() != open(random_teacher, "rb").read()
+    assert teacher_sha256(str(tmp_path / "same.pt")) == teacher_sha256(random_teacher)
+    assert teacher_sha256(str(tmp_path / "changed.pt")) != teacher_sha256(random_teacher)
