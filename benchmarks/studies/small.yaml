@@ -141,3 +141,21 @@ rows:
     overrides:
       stage: dasp
       method: {model: {init_from: teacher}, loss: {use_proj: true, proj_normalize: false, proj_trains_pose: false}, discriminator: {use_stlm: true, use_aslm: true, num_frames: 3}}
+
+# The paper's claims as row pairs, each judged in tables.md's verdict table on the seeds both
+# rows ran (pipeline/study/verdicts.py). paper_*: abs_rel@60 on RobotCar-night, Table III
+# (Table II for T, Table I's Monodepth2 row for the baseline).
+claims:
+  - {claim: "The full model is best", better: p8_full, worse: p6_proj_stlm, source: "Table III #8 vs #6", paper_better: 0.164, paper_worse: 0.167}
+  - {claim: "The full model is best", better: p8_full, worse: p7_proj_aslm, source: "Table III #8 vs #7", paper_better: 0.164, paper_worse: 0.168}
+  - {claim: "Proj helps with SPLB", better: p8_full, worse: p5_splb_only, source: "Table III #8 vs #5", paper_better: 0.164, paper_worse: 0.168}
+  - {claim: "Proj helps without SPLB", better: p2_proj_only, worse: p1_patch, source: "Table III #2 vs #1", paper_better: 0.176, paper_worse: 0.178}
+  - {claim: "SPLB helps without Proj", better: p5_splb_only, worse: p1_patch, source: "Table III #5 vs #1", paper_better: 0.168, paper_worse: 0.178}
+  - {claim: "STLM helps", better: p3_stlm_only, worse: p1_patch, source: "Table III #3 vs #1", paper_better: 0.172, paper_worse: 0.178}
+  - {claim: "STLM helps beside ASLM", better: p5_splb_only, worse: p4_aslm_only, source: "Table III #5 vs #4", paper_better: 0.168, paper_worse: 0.173}
+  - {claim: "ASLM helps", better: p4_aslm_only, worse: p1_patch, source: "Table III #4 vs #1", paper_better: 0.173, paper_worse: 0.178}
+  - {claim: "ASLM helps beside STLM", better: p5_splb_only, worse: p3_stlm_only, source: "Table III #5 vs #3", paper_better: 0.168, paper_worse: 0.172}
+  - {claim: "T = 3 beats T = 1", better: p8_full, worse: t1, source: "Table II Frame(3) vs Frame(1)", paper_better: 0.164, paper_worse: 0.179}
+  - {claim: "The adversarial day prior is what helps", better: p5_splb_only, worse: ctl_no_gan, source: "the control: #5 without its GAN term"}
+  - {claim: "DASP beats night-only Monodepth2", better: p8_full, worse: night_baseline, source: "Table I, 60 m", paper_better: 0.164, paper_worse: 0.580}
+  - {claim: "DASP beats night-only Monodepth2, both from the day teacher", better: init_p8_full, worse: init_baseline, source: "the ImageNet stand-in (init_from)"}

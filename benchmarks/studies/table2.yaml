@@ -31,3 +31,10 @@ rows:
   - {name: t2, label: "T=2", table2: true, overrides: {method: {discriminator: {num_frames: 2}}}}
   - {name: t3, label: "T=3", table2: true, overrides: {method: {discriminator: {num_frames: 3}}}}
   - {name: t5, label: "T=5", table2: true, overrides: {method: {discriminator: {num_frames: 5}}}}
+
+# Table II's claim (T = 3 is best), one line per rival, judged in tables.md's verdict table
+# (pipeline/study/verdicts.py); paper_*: abs_rel@60 on RobotCar-night.
+claims:
+  - {claim: "T = 3 beats T = 1", better: t3, worse: t1, source: "Table II Frame(3) vs Frame(1)", paper_better: 0.164, paper_worse: 0.179}
+  - {claim: "T = 3 beats T = 2", better: t3, worse: t2, source: "Table II Frame(3) vs Frame(2)", paper_better: 0.164, paper_worse: 0.170}
+  - {claim: "T = 3 beats T = 5", better: t3, worse: t5, source: "Table II Frame(3) vs Frame(5)", paper_better: 0.164, paper_worse: 0.168}

@@ -91,6 +91,17 @@ class GridConfig(StrictModel):
     seed: int | None = Field(None, description="Seed whose checkpoints are shown (default: the first).")
 
 
+class ClaimConfig(StrictModel):
+    """One claim of the paper as two rows: ``better`` beats ``worse`` (pipeline.study.verdicts)."""
+
+    claim: str = Field(description="The claim, in words (\"STLM helps\").")
+    better: str = Field(description="The row the paper finds better (lower abs_rel).")
+    worse: str = Field(description="The row it is compared with.")
+    source: str = Field("", description="Where the paper says it (\"Table III #3 vs #1\").")
+    paper_better: float | None = Field(None, description="The paper's abs_rel@60 of the better row.")
+    paper_worse: float | None = Field(None, description="The paper's abs_rel@60 of the worse row.")
+
+
 class StudyConfig(StrictModel):
     """A quality study: base config x rows x seeds at one budget."""
 
@@ -103,6 +114,8 @@ class StudyConfig(StrictModel):
         "method.optim.epochs epochs; train.eval_every, the validation curve's resolution).")
     seeds: list[int] = Field([0], min_length=1, description="Seeds; every row runs once per seed.")
     rows: list[RowConfig] = Field(min_length=1)
+    claims: list[ClaimConfig] = Field(
+        default_factory=list, description="The paper's claims as row pairs, judged in the report's verdict table.")
     baseline_row: str | None = Field(
         None, description="Row the report's per-seed ratios and paired differences are taken "
         "against; None: the first row of stage night_baseline.")
@@ -121,6 +134,10 @@ class StudyConfig(StrictModel):
             raise ValueError(f"duplicate row names: {sorted(dup)}")
         if self.baseline_row is not None and self.baseline_row not in names:
             raise ValueError(f"baseline_row {self.baseline_row!r} is not a row (rows: {', '.join(names)})")
+        unknown = sorted({n for c in self.claims for n in (c.better, c.worse)} - set(names))
+        if unknown:
+            raise ValueError(f"claims name rows that are not in the study: {', '.join(unknown)} "
+                             f"(rows: {', '.join(names)})")
         t3 = [r.table3 for r in self.rows if r.table3 is not None]
         if len(t3) != len(set(t3)):
             raise ValueError(f"duplicate Table III row numbers: {t3}")

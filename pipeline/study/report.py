@@ -21,6 +21,7 @@ from pipeline import storage, tracking
 from pipeline.evaluate import evaluate_predictions
 from pipeline.shards import eval_loader
 from pipeline.study import diagnostics as diag
+from pipeline.study import verdicts
 from pipeline.study.config import Study
 from pipeline.study.diagnostics import format_mean_std, mean_std
 from pipeline.viz import colorize_depth, contact_sheet, save_png
@@ -369,6 +370,10 @@ def write_report(study: Study) -> dict:
     tabs = tables(study, summary)
     seeds = per_seed(study, results)
     md = tables_markdown(study, tabs, summary, seeds)
+    judged = verdicts.verdict_table(
+        study.cfg.claims, {name: r["ratio"] for name, r in seeds.get("rows", {}).items()},
+        {name: {str(r["seed"]): r.get("test_health") for r in rs} for name, rs in results.items()})
+    md += "\n".join(verdicts.verdicts_markdown(judged, {name: s["label"] for name, s in summary.items()}))
     files = {"tables_md": str(study.out / "tables.md"), "tables_json": str(study.out / "tables.json")}
     diagnosed: dict = {}
     try:
@@ -385,7 +390,8 @@ def write_report(study: Study) -> dict:
     (height, width), steps = study.size(), study.steps()
     payload = {"study": study.cfg.name, "height": height, "width": width,
                "steps": steps, "seeds": study.cfg.seeds, "experiment": study.experiment,
-               "tracking_uri": study.tracking_uri, **tabs, "rows": summary, "per_seed": seeds, **diagnosed, "sanity": checks,
+               "tracking_uri": study.tracking_uri, **tabs, "rows": summary, "per_seed": seeds, "verdicts": judged,
+               **diagnosed, "sanity": checks,
                "written": time.strftime("%Y-%m-%dT%H:%M:%S")}
     storage.atomic_write_bytes(str(study.out / "tables.json"), json.dumps(payload, indent=2).encode())
     storage.atomic_write_bytes(str(study.out / "tables.md"), md.encode())
