@@ -28,6 +28,8 @@ def _study(tmp_path, data_url, teacher):
              "table1": "Monodepth2 (night-only)"},
             {"name": "full", "overrides": {"stage": "dasp"}, "table1": "DASP", "table2": True, "table3": 8},
         ],
+        "claims": [{"claim": "DASP beats the baseline", "better": "full", "worse": "baseline",
+                    "paper_better": 0.164, "paper_worse": 0.580}],
     })
 
 
@@ -88,6 +90,10 @@ def test_study_runs_reports_and_reuses(tmp_path, tiny_local_dataset, random_teac
     assert seeds["rows"]["full"]["minus_baseline"] == {"0": pytest.approx(ratio["full"] - ratio["baseline"])}
     assert seeds["rows"]["baseline"]["over_baseline"] == {}  # not paired with itself
     assert "## Per seed" in md
+    # The verdict table: one seed here, so the claim's line has its ratios but no interval.
+    (line,) = out["verdicts"]
+    assert line["better_ratio"] == {"0": pytest.approx(ratio["full"])} and line["verdict"] == "one seed: no interval"
+    assert "## Verdicts: the paper's claims" in md and "| DASP beats the baseline | full vs baseline | 0.164 vs 0.580 |" in md
     assert f"| full | {ratio['full']:.3f} | {ratio['full']:.3f} | {ratio['full'] / ratio['baseline']:.2f} |" in md
 
     # One MLflow experiment; every run tagged with its row and seed.
