@@ -132,6 +132,35 @@ def per_seed_markdown(study: Study, seeds: dict, summary: dict) -> list[str]:
         ["Row", *(f"seed {s}" for s in cols), "mean ± std", "/ baseline, per seed", "− baseline, per seed"], lines)
 
 
+def compute(study: Study, results: dict[str, list[dict]]) -> dict:
+    """What the study cost: per row and in all, the runs' wall seconds (training, validation and
+    the test evaluation) and, for a local runner, core-hours at ``runner.torch_threads`` cores a
+    run (in-process runs hold that many; a cluster's are its own business)."""
+    cores = study.cfg.runner.torch_threads if study.cfg.runner.kind == "local" else None
+    rows = {}
+    for name, rs in results.items():
+        seconds = [r["seconds"] for r in rs if r.get("seconds") is not None]
+        rows[name] = {"runs": len(seconds), "seconds": float(sum(seconds)),
+                      "core_hours": float(sum(seconds)) * cores / 3600 if cores else None}
+    total = sum(r["seconds"] for r in rows.values())
+    return {"cores_per_run": cores, "rows": rows, "seconds": total,
+            "core_hours": total * cores / 3600 if cores else None}
+
+
+def compute_markdown(study: Study, cost: dict, summary: dict) -> list[str]:
+    if not cost["rows"]:
+        return []
+    hours = lambda x: "–" if x is None else f"{x:.2f}"  # noqa: E731
+    lines = [[summary[name]["label"], r["runs"], f"{r['seconds'] / 60:.1f}", hours(r["core_hours"])]
+             for name, r in cost["rows"].items() if r["runs"]]
+    lines.append(["all rows", sum(r["runs"] for r in cost["rows"].values()), f"{cost['seconds'] / 60:.1f}",
+                  hours(cost["core_hours"])])
+    per_run = f"{cost['cores_per_run']} core(s) a run" if cost["cores_per_run"] else "a cluster's runs"
+    return ["## Compute", "", f"Wall time of the finished runs (training, validation, test evaluation), {per_run}; "
+            "runs side by side (runner.parallel) overlap in wall time, not in core-hours.", ""] + markdown_table(
+        ["Row", "runs", "minutes", "core-hours"], lines)
+
+
 def markdown_table(header: list, rows: list[list]) -> list[str]:
     """The lines of a Markdown table, and a blank line after it."""
     return ["| " + " | ".join(map(str, header)) + " |", "|" + "---|" * len(header),
@@ -374,6 +403,8 @@ def write_report(study: Study) -> dict:
         study.cfg.claims, {name: r["ratio"] for name, r in seeds.get("rows", {}).items()},
         {name: {str(r["seed"]): r.get("test_health") for r in rs} for name, rs in results.items()})
     md += "\n".join(verdicts.verdicts_markdown(judged, {name: s["label"] for name, s in summary.items()}))
+    cost = compute(study, results)
+    md += "\n" + "\n".join(compute_markdown(study, cost, summary))
     files = {"tables_md": str(study.out / "tables.md"), "tables_json": str(study.out / "tables.json")}
     diagnosed: dict = {}
     try:
@@ -390,7 +421,7 @@ def write_report(study: Study) -> dict:
     (height, width), steps = study.size(), study.steps()
     payload = {"study": study.cfg.name, "height": height, "width": width,
                "steps": steps, "seeds": study.cfg.seeds, "experiment": study.experiment,
-               "tracking_uri": study.tracking_uri, **tabs, "rows": summary, "per_seed": seeds, "verdicts": judged,
+               "tracking_uri": study.tracking_uri, **tabs, "rows": summary, "per_seed": seeds, "verdicts": judged, "compute": cost,
                **diagnosed, "sanity": checks,
                "written": time.strftime("%Y-%m-%dT%H:%M:%S")}
     storage.atomic_write_bytes(str(study.out / "tables.json"), json.dumps(payload, indent=2).encode())

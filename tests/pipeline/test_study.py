@@ -93,6 +93,11 @@ def test_study_runs_reports_and_reuses(tmp_path, tiny_local_dataset, random_teac
     # The verdict table: one seed here, so the claim's line has its ratios but no interval.
     (line,) = out["verdicts"]
     assert line["better_ratio"] == {"0": pytest.approx(ratio["full"])} and line["verdict"] == "one seed: no interval"
+    cost = out["compute"]  # each row's one run, at the runner's threads (1)
+    assert cost["rows"]["full"]["runs"] == 1 and cost["rows"]["full"]["seconds"] > 0
+    assert cost["core_hours"] == pytest.approx(sum(r["seconds"] for r in cost["rows"].values()) / 3600)
+    runs = sum(r["runs"] for r in cost["rows"].values())
+    assert runs >= 2 and "## Compute" in md and f"| all rows | {runs} | {cost['seconds'] / 60:.1f} |" in md
     assert "## Verdicts: the paper's claims" in md and "| DASP beats the baseline | full vs baseline | 0.164 vs 0.580 |" in md
     assert f"| full | {ratio['full']:.3f} | {ratio['full']:.3f} | {ratio['full'] / ratio['baseline']:.2f} |" in md
 
