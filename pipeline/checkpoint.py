@@ -120,6 +120,15 @@ def save(
     return directory / FILENAME
 
 
+RESUME_ONLY = ("opt_g", "opt_d", "scheduler", "scheduler_d")  # what save(resumable=False) leaves out
+
+
+def without_resume_state(state: dict) -> dict:
+    """A loaded checkpoint as ``save(..., resumable=False)`` writes it: the nets, the game and the
+    RNG, without the optimisers' and schedules' state (for scoring; a third of the bytes)."""
+    return {**state, **dict.fromkeys(RESUME_ONLY)}
+
+
 def load(path: str | Path, map_location="cpu") -> dict:
     """Load a checkpoint file, or the ``checkpoint.pt`` inside a directory."""
     path = Path(path)

@@ -138,7 +138,8 @@ class TrackingConfig(StrictModel):
         None, description="Register the logged model under this Model Registry name (e.g. dasp-night); "
         "models:/NAME/VERSION or models:/NAME@ALIAS then works wherever a checkpoint is taken.")
     log_checkpoints: bool = Field(
-        True, description="Copy the final and best checkpoints into MLflow (~330 MB each at ResNet-18)."
+        True, description="Copy the final and best checkpoints into MLflow, without the optimisers' state "
+        "(for scoring; 110-190 MB at ResNet-18; a run resumes from train.storage_path)."
     )
     enabled: bool = Field(True, description="Log to MLflow at all.")
     system_metrics: bool = Field(

@@ -38,9 +38,13 @@ def finalise(job: JobConfig, run_id: str | None, final) -> str | None:
         local_file = local_dir / ckpt_io.FILENAME
     if run_id and job.tracking.enabled:
         logger = tracking.RunLogger(job.tracking.tracking_uri, run_id)
-        if job.tracking.log_checkpoints:
-            logger.artifact(str(local_file), "checkpoints/final")
         state = ckpt_io.load(local_file)
+        if job.tracking.log_checkpoints:
+            # MLflow's copy is for scoring and sharing; a run resumes from its own storage, so
+            # the optimisers' state (over half the bytes with Adam) is left out here.
+            with tempfile.TemporaryDirectory(prefix="dasp-final-") as tmp:
+                torch.save(ckpt_io.without_resume_state(state), Path(tmp) / ckpt_io.FILENAME)
+                logger.artifact(str(Path(tmp) / ckpt_io.FILENAME), "checkpoints/final")
         summary = {"step": state["step"], "best_" + VAL_METRIC: state["extra"].get("best")}
         logger.text(json.dumps(summary, indent=2), "checkpoints/final/summary.json")
         if job.tracking.log_model:

@@ -78,6 +78,13 @@ def test_quickstart_tiny_end_to_end(tmp_path):
     assert teacher_run.data.params["method.optim.batch_size"] == "2"
     assert "train/loss_geom" not in teacher_run.data.metrics  # the teacher is a Monodepth2
     assert any(a.path.endswith(".png") for a in client.list_artifacts(dasp_run.info.run_id, "depth"))
+    # MLflow's final checkpoint is the run's, less the optimisers' state (runs resume from Ray's).
+    logged = torch.load(mlflow.artifacts.download_artifacts(
+        run_id=dasp_run.info.run_id, artifact_path="checkpoints/final/checkpoint.pt",
+        tracking_uri=f"sqlite:///{root / 'mlflow.db'}", dst_path=str(tmp_path / "dl")), weights_only=True)
+    kept = torch.load(root / "dasp" / "checkpoint.pt", weights_only=True)
+    assert logged["step"] == kept["step"] and kept["opt_g"] is not None and logged["opt_g"] is None
+    assert all(torch.equal(logged["depth_net"][k], v) for k, v in kept["depth_net"].items())
 
     again = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600, stdin=subprocess.DEVNULL)
     assert again.returncode == 0, again.stderr[-3000:]
