@@ -39,7 +39,7 @@ class EvalResult:
     picture: np.ndarray | None = None  # image | prediction | GT contact sheet (uint8)
     keys: list[str] = field(default_factory=list)
     health: dict[str, float] = field(default_factory=dict)  # dasp.health signals, mean over images
-    run_id: str | None = None  # the MLflow run it was logged to (pipeline.jobs.evaluate_job)
+    run_id: str | None = None  # the MLflow run it was logged to (pipeline.evaluate_job)
 
     def flat_metrics(self, prefix: str = "") -> dict[str, float]:
         flat = {f"{prefix}{name}_{cap:g}": value for cap, m in self.metrics.items() for name, value in m.items()}

@@ -1,4 +1,5 @@
-"""Job-level functions shared by the CLI and the thin ``jobs/*.py`` entry points."""
+"""`dasp eval` as a job: evaluate a checkpoint, print the paper-style table, log it to MLflow
+(shared by the CLI, the quickstart and the thin `jobs/evaluate.py` entry point)."""
 
 from __future__ import annotations
 
