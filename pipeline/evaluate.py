@@ -5,12 +5,14 @@ averaged over images.
 Predict with :class:`dasp.inference.DepthPredictor` (the one prediction path): the image is
 resized to the training size, the disparity resized back bilinearly (Monodepth2's protocol) and
 turned into depth; then, at the ground-truth size, keep min_depth < gt < cap, median-scale per
-image, clip, and compute (``dasp.metrics``).
+image, clip, and compute (``dasp.metrics``). :func:`evaluate_job` is ``dasp eval`` as a job: the
+table printed and logged as an MLflow run of its own.
 """
 
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -26,8 +28,9 @@ from dasp.metrics import (
     compute_depth_metrics,
     format_metrics_table,
 )
+from pipeline import tracking
 from pipeline.checkpoint import fetched
-from pipeline.config import EvalConfig
+from pipeline.config import EvalConfig, JobConfig
 from pipeline.shards import eval_loader
 from pipeline.viz import colorize_depth, contact_sheet
 
@@ -39,7 +42,7 @@ class EvalResult:
     picture: np.ndarray | None = None  # image | prediction | GT contact sheet (uint8)
     keys: list[str] = field(default_factory=list)
     health: dict[str, float] = field(default_factory=dict)  # dasp.health signals, mean over images
-    run_id: str | None = None  # the MLflow run it was logged to (pipeline.evaluate_job)
+    run_id: str | None = None  # the MLflow run it was logged to (evaluate_job)
 
     def flat_metrics(self, prefix: str = "") -> dict[str, float]:
         flat = {f"{prefix}{name}_{cap:g}": value for cap, m in self.metrics.items() for name, value in m.items()}
@@ -165,3 +168,32 @@ def evaluate_checkpoint(checkpoint: str, dataset_url: str, split: str = "test",
     return evaluate_predictions(lambda x: predictor(x)[0], loader, eval_cfg,
                                 num_pictures=eval_cfg.num_pictures, device=predictor.device,
                                 depth_range=(predictor.min_depth, predictor.max_depth))
+
+
+def evaluate_job(job: JobConfig, checkpoint: str, data_url: str, split: str = "test",
+                 name: str | None = None, log: bool = True, title: str = "",
+                 domain: str = "night") -> EvalResult:
+    """Evaluate, print the paper-style table, and log it (and the pictures) to MLflow."""
+    job = job.resolved()
+    result = evaluate_checkpoint(checkpoint, data_url, split, job.eval, domain=domain,
+                                 tracking_uri=job.tracking.tracking_uri)
+    print(result.table(title or os.path.basename(os.path.dirname(os.path.abspath(checkpoint)))))
+    print(f"({result.count} images, split {split}/{domain} of {data_url})")
+    if log and job.tracking.enabled:
+        run_name = name or f"eval-{os.path.basename(os.path.normpath(checkpoint))}"
+        with tracking.run(job.tracking.tracking_uri, job.tracking.experiment, run_name,
+                          run_key=f"eval/{run_name}/{split}/{domain}",
+                          params={"checkpoint": checkpoint, "data": data_url, "split": split, "domain": domain,
+                                  "eval.caps": job.eval.caps, "eval.min_depth": job.eval.min_depth},
+                          tags={"stage": "eval"}, resume=False, datasets=[(data_url, "evaluation")],
+                          description=f"Evaluation of {checkpoint} on the {split}/{domain} windows of {data_url}: "
+                                      f"abs_rel@60 {result.metrics.get(60.0, {}).get('abs_rel', float('nan')):.4f} "
+                                      f"over {result.count} images.",
+                          artifact_location=job.tracking.artifact_location) as logger:
+            logger.metrics({f"test/{k}": v for k, v in result.flat_metrics().items()}, step=0)
+            logger.text(result.table(), "eval/table.md")
+            logger.text(result.to_json(), "eval/metrics.json")
+            if result.picture is not None:
+                logger.image(result.picture, "depth/test.png")
+        result.run_id = logger.run_id
+    return result

@@ -22,7 +22,7 @@ from pathlib import Path
 from dasp.metrics import METRIC_NAMES
 from pipeline import storage, tracking
 from pipeline.config import JobConfig, derive_job
-from pipeline.evaluate_job import evaluate_job
+from pipeline.evaluate import evaluate_job
 from pipeline.quickstart_config import QuickstartConfig
 from pipeline.sources.synthetic import SyntheticConfig, generate_dataset
 from pipeline.teacher import run_teacher

@@ -45,7 +45,7 @@ def run_train(args) -> int:
 
 
 def run_eval(args) -> int:
-    from pipeline.evaluate_job import evaluate_job
+    from pipeline.evaluate import evaluate_job
 
     job = _load(args)
     evaluate_job(job, args.checkpoint, args.data, args.split, name=args.name, log=args.mlflow,
