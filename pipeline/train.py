@@ -29,16 +29,7 @@ from dasp.augment import augment_windows, flip_priors
 from dasp.config import MethodConfig
 from dasp.game import Game
 from dasp.losses import SelfSupervisedLoss
-from dasp.schedule import make_discriminator_scheduler, make_scheduler
-from dasp.step import (
-    apply_optimizer_settings,
-    build_ema,
-    build_models,
-    build_optimizers,
-    set_memory_format,
-    training_step,
-    unwrap,
-)
+from dasp.step import apply_optimizer_settings, training_step, unwrap
 from pipeline import checkpoint as ckpt_io
 from pipeline import redact, runtime, storage, tracking
 from pipeline.config import VAL_METRIC, ConfigError, JobConfig, dump_yaml, flatten
@@ -55,6 +46,7 @@ from pipeline.stages import (
     steps_per_epoch,
     total_steps,
 )
+from pipeline.train_state import BEST_STEP, TrainState
 
 # ---------------------------------------------------------------------------------------------
 # The loop that runs on every rank.
@@ -84,7 +76,6 @@ def _to_device(batch: dict, device) -> dict:
 # Reported with every step's metrics: when rank 0 entered the loop (Unix time; after a
 # restart, the last start), so that the driver can tell Ray's start-up from the training.
 WORKER_STARTED = "worker_started_unix"
-BEST_STEP = "best_step"  # the step of the best validation so far (the best checkpoint's)
 
 
 def train_loop_per_worker(loop_config: dict) -> None:
@@ -104,100 +95,65 @@ def run_loop(loop_config: dict, session: Session) -> None:
     rank, world, device = session.rank, session.world_size, session.device
     domain, adversarial = stage_settings(job)
     method = method_for_stage(job)
-    per_epoch = loop_config["steps_per_epoch"]
-    steps = loop_config["total_steps"]
+    per_epoch, steps = loop_config["steps_per_epoch"], loop_config["total_steps"]
+    ckpt_extra = {"mlflow_run_id": run_id or "", "steps_per_epoch": per_epoch}
 
-    depth_net, pose_net, discriminator, opt_g, opt_d, scheduler, scheduler_d, game = _build(
-        job, method, per_epoch, rank, adversarial)
-    state, start_step, best, resumed_from = _restore(session, job, depth_net, pose_net, discriminator,
-                                                     opt_g, opt_d, scheduler, scheduler_d, game)
-    if state is not None:  # a PBT exploit restores another trial's state under new settings
-        apply_optimizer_settings(opt_g, opt_d, scheduler, scheduler_d, method)
+    state = TrainState.build(job, method, per_epoch, rank, adversarial)
+    state.restore_latest(session, job.stage)
+    if state.loaded is not None:  # a PBT exploit restores another trial's state under new settings
+        apply_optimizer_settings(state.opt_g, state.opt_d, state.scheduler, state.scheduler_d, method)
     else:
         _seed_rank(job.seed, rank, 0)
-
-    depth_net, pose_net, discriminator = (session.prepare(net) if net is not None else None
-                                          for net in (depth_net, pose_net, discriminator))
-    ema = build_ema(depth_net, method)  # on the net's device; what validation scores
-    if ema is not None and state is not None:
-        ckpt_io.restore_ema(state, ema)
+    state.prepare(session, method)
     autocast, scaler = _autocast(job, device)
     loss_fn = SelfSupervisedLoss(method.loss, method.model.min_depth, method.model.max_depth)
     logger = tracking.RunLogger(job.tracking.tracking_uri, run_id, enabled=(rank == 0 and bool(run_id)))
     logger.skip_logged_steps("train/loss_self")  # after a restart, never log a step twice
 
     bs = per_worker_batch(job, world)
-    windows, priors = _data_streams(job, method, domain, adversarial, bs, per_epoch, start_step, rank, world)
-    if state is not None:  # after the streams caught up: their loaders' draws are in the saved state
-        _resume_draws(job, state, rank, world, start_step, game)
-
-    progress = Progress(steps, bs, world, start_step, t_start=time.perf_counter())
+    windows, priors = _data_streams(job, method, domain, adversarial, bs, per_epoch, state.step, rank, world)
+    if state.loaded is not None:  # after the streams caught up: their loaders' draws are in the saved state
+        _resume_draws(job, state.loaded, rank, world, state.step, state.game)
+    progress = Progress(steps, bs, world, state.step, t_start=time.perf_counter())
     last_val: dict = {}
-    best_step = int(state["extra"].get(BEST_STEP, 0)) if state is not None else 0
 
-    def save(folder: str, at_step: int, resumable: bool = True, ranks: list[dict] | None = None) -> None:
-        ckpt_io.save(folder, step=at_step, job_config=redact.redact_tree(job.model_dump(mode="json")),
-                     depth_net=depth_net, pose_net=pose_net, discriminator=discriminator, resumable=resumable,
-                     ranks=ranks,
-                     opt_g=opt_g, opt_d=opt_d, scheduler=scheduler, scheduler_d=scheduler_d, game=game, ema=ema,
-                     extra={"mlflow_run_id": run_id or "", "best": best, BEST_STEP: best_step,
-                            "steps_per_epoch": per_epoch, "resumed_from": resumed_from})
-
-    fault_marker = loop_config.get("fault_marker")
-    for step in range(start_step, steps):
+    for step in range(state.step, steps):
         t0 = time.perf_counter()
         batch = augment_windows(_to_device(next(windows), device), method.augment)
         prior = flip_priors(next(priors).to(device), method.augment) if priors is not None else None
         t_data = time.perf_counter() - t0
 
-        depth_net.train()
-        pose_net.train()
+        state.depth_net.train()
+        state.pose_net.train()
         log_now = (step + 1) % job.train.log_every == 0 or step + 1 == steps
-        losses = training_step(depth_net, pose_net, discriminator, opt_g, opt_d, batch, prior,
-                               method, loss_fn=loss_fn, autocast=autocast, scaler=scaler, step=step,
-                               measure_gradients=log_now, game=game)
-        if ema is not None:
-            ema.update_parameters(unwrap(depth_net))
-        if game is not None and game.event and rank == 0:
-            _report_guard(job.stage, game, step + 1, logger)
-        lr, lr_d = _advance_schedules(opt_g, opt_d, scheduler, scheduler_d)
+        losses = training_step(state.depth_net, state.pose_net, state.discriminator, state.opt_g, state.opt_d,
+                               batch, prior, method, loss_fn=loss_fn, autocast=autocast, scaler=scaler, step=step,
+                               measure_gradients=log_now, game=state.game)
+        if state.ema is not None:
+            state.ema.update_parameters(unwrap(state.depth_net))
+        if state.game is not None and state.game.event and rank == 0:
+            _report_guard(job.stage, state.game, step + 1, logger)
+        lr, lr_d = _advance_schedules(state.opt_g, state.opt_d, state.scheduler, state.scheduler_d)
+        state.step = step + 1
         progress.data_time += t_data
         progress.step_time += time.perf_counter() - t0
 
-        _inject_fault(job, step, rank, world, fault_marker)
+        _inject_fault(job, step, rank, world, loop_config.get("fault_marker"))
         if log_now:
             _log_step(job.stage, progress, logger, step, losses, lr, lr_d, rank)
 
-        is_last = step + 1 == steps
-        metrics = {"step": step + 1, "loss_self": losses["loss_self"], WORKER_STARTED: started_at}
-        if (step + 1) % job.train.eval_every == 0 or is_last:
-            last_val = _validate(job, ema.module if ema is not None else unwrap(depth_net), method, session,
-                                 logger, step + 1)
-            if last_val.get(VAL_METRIC, float("inf")) < best:
-                best, best_step = last_val[VAL_METRIC], step + 1
+        is_last = state.step == steps
+        metrics = {"step": state.step, "loss_self": losses["loss_self"], WORKER_STARTED: started_at}
+        if state.step % job.train.eval_every == 0 or is_last:
+            last_val = _validate(job, state.scored_net(), method, session, logger, state.step)
+            if last_val.get(VAL_METRIC, float("inf")) < state.best:
+                state.best, state.best_step = last_val[VAL_METRIC], state.step
                 if rank == 0:
-                    _keep_best(save, step + 1, loop_config.get("best_url"), logger, job.tracking.log_checkpoints)
+                    _keep_best(state, job, ckpt_extra, loop_config.get("best_url"), logger)
         metrics.update(last_val)
-        metrics["best_" + VAL_METRIC] = best
-        metrics[BEST_STEP] = best_step
-        _checkpoint_and_report(job, step + 1, is_last, metrics, save, session, logger, game)
-
-
-def _build(job: JobConfig, method: MethodConfig, per_epoch: int, rank: int, adversarial: bool) -> tuple:
-    """The nets (the same initial weights on every rank), their optimisers and schedules, and
-    for DASP the game (its noise drawn per rank)."""
-    if method.model.imagenet_weights and "://" in method.model.imagenet_weights:
-        method.model.imagenet_weights = ckpt_io.fetch(method.model.imagenet_weights)  # s3:// ImageNet file
-    torch.manual_seed(job.seed)
-    depth_net, pose_net, discriminator = build_models(method)
-    if method.model.init_from:
-        ckpt_io.load_nets(method.model.init_from, depth_net, pose_net, job.tracking.tracking_uri)
-    set_memory_format((depth_net, pose_net, discriminator), job.train.memory_format)
-    opt_g, opt_d = build_optimizers(depth_net, pose_net, discriminator, method)
-    scheduler = make_scheduler(opt_g, per_epoch, method.optim)
-    scheduler_d = make_discriminator_scheduler(opt_d, per_epoch, method.optim)
-    game = Game(method.game, torch.Generator().manual_seed(job.seed * 1000 + rank)) if adversarial else None
-    return depth_net, pose_net, discriminator, opt_g, opt_d, scheduler, scheduler_d, game
+        metrics["best_" + VAL_METRIC] = state.best
+        metrics[BEST_STEP] = state.best_step
+        _checkpoint_and_report(job, is_last, metrics, state, ckpt_extra, session, logger)
 
 
 def _seed_rank(seed: int, rank: int, start_step: int) -> None:
@@ -229,23 +185,6 @@ def _gather_rank_states(game, world: int) -> list[dict]:
     everyone: list = [None] * world
     torch.distributed.all_gather_object(everyone, local)
     return everyone
-
-
-def _restore(session: Session, job: JobConfig, depth_net, pose_net, discriminator, opt_g, opt_d,
-             scheduler, scheduler_d, game) -> tuple:
-    """The latest checkpoint into the nets, optimisers, schedules and game, if there is one:
-    (state or None, the step to start at, the best validation so far, the steps resumed from)."""
-    state, restored = ckpt_io.load_latest(session.checkpoints())
-    if state is None:
-        return None, 0, float("inf"), []
-    best = float(state["extra"].get("best", float("inf")))
-    resumed_from = [*state["extra"].get("resumed_from", []), int(state["step"])]  # oldest first
-    start_step = ckpt_io.restore(state, depth_net, pose_net, discriminator, opt_g, opt_d, scheduler,
-                                 scheduler_d=scheduler_d, game=game)
-    if session.rank == 0:
-        print(f"[{job.stage}] resumed from step {start_step} on {session.world_size} worker(s) ({restored})",
-              flush=True)
-    return state, start_step, best, resumed_from
 
 
 def _data_streams(job: JobConfig, method: MethodConfig, domain: str, adversarial: bool, batch_size: int,
@@ -304,22 +243,22 @@ def _log_step(stage: str, progress: Progress, logger, step: int, losses: dict, l
     }, step=step + 1)
 
 
-def _checkpoint_and_report(job: JobConfig, step: int, is_last: bool, metrics: dict, save, session: Session,
-                           logger, game=None) -> None:
+def _checkpoint_and_report(job: JobConfig, is_last: bool, metrics: dict, state: TrainState, ckpt_extra: dict,
+                           session: Session, logger) -> None:
     """A checkpoint (rank 0 writes it) with the report every ``checkpoint_every`` steps and at
     the end; a report alone at the other validations.
 
     Points reach MLflow before each report: Tune may stop a trial inside the report (ASHA,
     max_t), and a flush after it lost a trial's last points. After a restart from an older
     checkpoint, skip_logged_steps drops the steps already logged: none is logged twice."""
-    if step % job.train.checkpoint_every == 0 or is_last:
-        ranks = _gather_rank_states(game, session.world_size)  # on every rank
+    if state.step % job.train.checkpoint_every == 0 or is_last:
+        ranks = _gather_rank_states(state.game, session.world_size)  # on every rank
         logger.flush()
         with tempfile.TemporaryDirectory() as tmp:
             if session.rank == 0:
-                save(tmp, step, ranks=ranks)
+                state.save(tmp, job, ckpt_extra, ranks=ranks)
             session.report(metrics, tmp if session.rank == 0 else None)
-    elif step % job.train.eval_every == 0:
+    elif state.step % job.train.eval_every == 0:
         logger.flush()
         session.report(metrics, None)
 
@@ -335,18 +274,17 @@ def _report_guard(stage: str, game: Game, step: int, logger) -> None:
                f"{game.guard.skipped} D steps skipped)")
 
 
-def _keep_best(save, step: int, best_url: str | None, logger, log_checkpoints: bool) -> None:
+def _keep_best(state: TrainState, job: JobConfig, ckpt_extra: dict, best_url: str | None, logger) -> None:
     """The best checkpoint on validation (abs_rel@60), kept beside the final one: written to
     ``best_url`` (the run folder's best/checkpoint.pt) and logged as MLflow's checkpoints/best,
     each replaced as validation improves. It is for scoring, not resuming (runs resume from
     their latest checkpoint), so it holds the nets without the optimisers' and schedules'
     state: a third of the bytes (Adam keeps two tensors per weight), written at every gain."""
     with tempfile.TemporaryDirectory() as tmp:
-        save(tmp, step, resumable=False)
-        path = Path(tmp) / ckpt_io.FILENAME
+        path = state.save(tmp, job, ckpt_extra, resumable=False)
         if best_url:
             storage.atomic_write_bytes(best_url, path.read_bytes())
-        if log_checkpoints:
+        if job.tracking.log_checkpoints:
             logger.artifact(str(path), "checkpoints/best")
 
 
