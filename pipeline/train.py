@@ -26,7 +26,6 @@ import numpy as np
 import torch
 
 from dasp.augment import augment_windows, flip_priors
-from dasp.config import MethodConfig
 from dasp.game import Game
 from dasp.losses import SelfSupervisedLoss
 from dasp.step import apply_optimizer_settings, training_step, unwrap
@@ -35,12 +34,12 @@ from pipeline import redact, runtime, storage, tracking
 from pipeline.config import VAL_METRIC, ConfigError, JobConfig, dump_yaml, flatten
 from pipeline.evaluate import evaluate_depth_net
 from pipeline.final_checkpoint import finalise
+from pipeline.loop_plan import LoopPlan
 from pipeline.progress import Progress
 from pipeline.session import LocalSession, RaySession, Session
 from pipeline.shards import manifest_sha256, prior_train_loader, train_loader
 from pipeline.shards.loaders import SEED_PRIME
 from pipeline.stages import (
-    method_for_stage,
     per_worker_batch,
     stage_settings,
     steps_per_epoch,
@@ -87,45 +86,39 @@ def train_loop_per_worker(loop_config: dict) -> None:
 def run_loop(loop_config: dict, session: Session) -> None:
     """The loop of one rank (or of the in-process run), reporting through ``session``."""
     started_at = time.time()  # wall clock, to compare with the driver's: see train()
-    job = JobConfig.model_validate(loop_config["job"])
-    run_id = loop_config.get("run_id")
+    plan = LoopPlan.from_loop_config(loop_config, session.world_size)
+    job, method, rank = plan.job, plan.method, session.rank
     torch.set_num_threads(job.train.torch_threads)
     os.environ.setdefault("MLFLOW_HTTP_REQUEST_MAX_RETRIES", str(job.tracking.request_retries))
 
-    rank, world, device = session.rank, session.world_size, session.device
-    domain, adversarial = stage_settings(job)
-    method = method_for_stage(job)
-    per_epoch, steps = loop_config["steps_per_epoch"], loop_config["total_steps"]
-    ckpt_extra = {"mlflow_run_id": run_id or "", "steps_per_epoch": per_epoch}
-
-    state = TrainState.build(job, method, per_epoch, rank, adversarial)
+    state = TrainState.build(job, method, plan.steps_per_epoch, rank, plan.adversarial)
     state.restore_latest(session, job.stage)
     if state.loaded is not None:  # a PBT exploit restores another trial's state under new settings
         apply_optimizer_settings(state.opt_g, state.opt_d, state.scheduler, state.scheduler_d, method)
     else:
         _seed_rank(job.seed, rank, 0)
     state.prepare(session, method)
-    autocast, scaler = _autocast(job, device)
+    autocast, scaler = _autocast(job, session.device)
     loss_fn = SelfSupervisedLoss(method.loss, method.model.min_depth, method.model.max_depth)
-    logger = tracking.RunLogger(job.tracking.tracking_uri, run_id, enabled=(rank == 0 and bool(run_id)))
+    logger = tracking.RunLogger(job.tracking.tracking_uri, plan.run_id, enabled=(rank == 0 and bool(plan.run_id)))
     logger.skip_logged_steps("train/loss_self")  # after a restart, never log a step twice
 
-    bs = per_worker_batch(job, world)
-    windows, priors = _data_streams(job, method, domain, adversarial, bs, per_epoch, state.step, rank, world)
+    windows, priors = _data_streams(plan, state.step, rank, session.world_size)
     if state.loaded is not None:  # after the streams caught up: their loaders' draws are in the saved state
-        _resume_draws(job, state.loaded, rank, world, state.step, state.game)
-    progress = Progress(steps, bs, world, state.step, t_start=time.perf_counter())
+        _resume_draws(job, state.loaded, rank, session.world_size, state.step, state.game)
+    progress = Progress(plan.total_steps, plan.batch_per_worker, session.world_size, state.step,
+                        t_start=time.perf_counter())
     last_val: dict = {}
 
-    for step in range(state.step, steps):
+    for step in range(state.step, plan.total_steps):
         t0 = time.perf_counter()
-        batch = augment_windows(_to_device(next(windows), device), method.augment)
-        prior = flip_priors(next(priors).to(device), method.augment) if priors is not None else None
+        batch = augment_windows(_to_device(next(windows), session.device), method.augment)
+        prior = flip_priors(next(priors).to(session.device), method.augment) if priors is not None else None
         t_data = time.perf_counter() - t0
 
         state.depth_net.train()
         state.pose_net.train()
-        log_now = (step + 1) % job.train.log_every == 0 or step + 1 == steps
+        log_now = plan.logs_at(step + 1)
         losses = training_step(state.depth_net, state.pose_net, state.discriminator, state.opt_g, state.opt_d,
                                batch, prior, method, loss_fn=loss_fn, autocast=autocast, scaler=scaler, step=step,
                                measure_gradients=log_now, game=state.game)
@@ -138,22 +131,21 @@ def run_loop(loop_config: dict, session: Session) -> None:
         progress.data_time += t_data
         progress.step_time += time.perf_counter() - t0
 
-        _inject_fault(job, step, rank, world, loop_config.get("fault_marker"))
+        _inject_fault(job, step, rank, session.world_size, plan.fault_marker)
         if log_now:
             _log_step(job.stage, progress, logger, step, losses, lr, lr_d, rank)
 
-        is_last = state.step == steps
         metrics = {"step": state.step, "loss_self": losses["loss_self"], WORKER_STARTED: started_at}
-        if state.step % job.train.eval_every == 0 or is_last:
-            last_val = _validate(job, state.scored_net(), method, session, logger, state.step)
+        if plan.validates_at(state.step):
+            last_val = _validate(plan, state.scored_net(), session, logger, state.step)
             if last_val.get(VAL_METRIC, float("inf")) < state.best:
                 state.best, state.best_step = last_val[VAL_METRIC], state.step
                 if rank == 0:
-                    _keep_best(state, job, ckpt_extra, loop_config.get("best_url"), logger)
+                    _keep_best(state, plan, logger)
         metrics.update(last_val)
         metrics["best_" + VAL_METRIC] = state.best
         metrics[BEST_STEP] = state.best_step
-        _checkpoint_and_report(job, is_last, metrics, state, ckpt_extra, session, logger)
+        _checkpoint_and_report(plan, metrics, state, session, logger)
 
 
 def _seed_rank(seed: int, rank: int, start_step: int) -> None:
@@ -187,20 +179,20 @@ def _gather_rank_states(game, world: int) -> list[dict]:
     return everyone
 
 
-def _data_streams(job: JobConfig, method: MethodConfig, domain: str, adversarial: bool, batch_size: int,
-                  per_epoch: int, start_step: int, rank: int, world: int):
+def _data_streams(plan: LoopPlan, start_step: int, rank: int, world: int):
     """Endless window batches, and for DASP prior batches; a run restarted at step s goes on
-    with the batches the uninterrupted run read from step s (epoch s // per_epoch, its first
-    s % per_epoch batches read again and dropped)."""
+    with the batches the uninterrupted run read from step s (epoch s // steps_per_epoch, its
+    first s % steps_per_epoch batches read again and dropped)."""
+    job, per_epoch, batch_size = plan.job, plan.steps_per_epoch, plan.batch_per_worker
     shuffle_seed = job.seed
     first_epoch, done = divmod(start_step, per_epoch)
     windows = _infinite(lambda epoch: train_loader(
-        job.data.windows_url, split=job.data.train_split, domain=domain, batch_size=batch_size,
+        job.data.windows_url, split=job.data.train_split, domain=plan.domain, batch_size=batch_size,
         steps_per_epoch=per_epoch, reader_cfg=job.data.reader, seed=shuffle_seed + epoch,
         num_workers=job.data.loader_workers, rank=rank, world_size=world), first_epoch)
-    priors = None if not adversarial else _infinite(lambda epoch: prior_train_loader(
+    priors = None if not plan.adversarial else _infinite(lambda epoch: prior_train_loader(
         job.data.prior_url, batch_size=batch_size, steps_per_epoch=per_epoch,
-        num_frames=method.discriminator.num_frames, reader_cfg=job.data.reader, seed=shuffle_seed + epoch + 1,
+        num_frames=plan.method.discriminator.num_frames, reader_cfg=job.data.reader, seed=shuffle_seed + epoch + 1,
         num_workers=job.data.loader_workers, rank=rank, world_size=world), first_epoch)
     for _ in range(done):
         next(windows)
@@ -243,22 +235,21 @@ def _log_step(stage: str, progress: Progress, logger, step: int, losses: dict, l
     }, step=step + 1)
 
 
-def _checkpoint_and_report(job: JobConfig, is_last: bool, metrics: dict, state: TrainState, ckpt_extra: dict,
-                           session: Session, logger) -> None:
+def _checkpoint_and_report(plan: LoopPlan, metrics: dict, state: TrainState, session: Session, logger) -> None:
     """A checkpoint (rank 0 writes it) with the report every ``checkpoint_every`` steps and at
     the end; a report alone at the other validations.
 
     Points reach MLflow before each report: Tune may stop a trial inside the report (ASHA,
     max_t), and a flush after it lost a trial's last points. After a restart from an older
     checkpoint, skip_logged_steps drops the steps already logged: none is logged twice."""
-    if state.step % job.train.checkpoint_every == 0 or is_last:
+    if plan.checkpoints_at(state.step):
         ranks = _gather_rank_states(state.game, session.world_size)  # on every rank
         logger.flush()
         with tempfile.TemporaryDirectory() as tmp:
             if session.rank == 0:
-                state.save(tmp, job, ckpt_extra, ranks=ranks)
+                state.save(tmp, plan.job, plan.checkpoint_extra(), ranks=ranks)
             session.report(metrics, tmp if session.rank == 0 else None)
-    elif state.step % job.train.eval_every == 0:
+    elif plan.validates_at(state.step):
         logger.flush()
         session.report(metrics, None)
 
@@ -274,28 +265,29 @@ def _report_guard(stage: str, game: Game, step: int, logger) -> None:
                f"{game.guard.skipped} D steps skipped)")
 
 
-def _keep_best(state: TrainState, job: JobConfig, ckpt_extra: dict, best_url: str | None, logger) -> None:
+def _keep_best(state: TrainState, plan: LoopPlan, logger) -> None:
     """The best checkpoint on validation (abs_rel@60), kept beside the final one: written to
-    ``best_url`` (the run folder's best/checkpoint.pt) and logged as MLflow's checkpoints/best,
+    ``plan.best_url`` (the run folder's best/checkpoint.pt) and logged as MLflow's checkpoints/best,
     each replaced as validation improves. It is for scoring, not resuming (runs resume from
     their latest checkpoint), so it holds the nets without the optimisers' and schedules'
     state: a third of the bytes (Adam keeps two tensors per weight), written at every gain."""
     with tempfile.TemporaryDirectory() as tmp:
-        path = state.save(tmp, job, ckpt_extra, resumable=False)
-        if best_url:
-            storage.atomic_write_bytes(best_url, path.read_bytes())
-        if job.tracking.log_checkpoints:
+        path = state.save(tmp, plan.job, plan.checkpoint_extra(), resumable=False)
+        if plan.best_url:
+            storage.atomic_write_bytes(plan.best_url, path.read_bytes())
+        if plan.job.tracking.log_checkpoints:
             logger.artifact(str(path), "checkpoints/best")
 
 
-def _validate(job: JobConfig, depth_net, method: MethodConfig, session: Session, logger, step: int) -> dict:
-    """Night validation on every rank (each sample once), gathered; pictures from rank 0."""
-
+def _validate(plan: LoopPlan, depth_net, session: Session, logger, step: int) -> dict:
+    """Validation on every rank (each sample once; the stage's domain unless data.val_domain),
+    gathered; pictures from rank 0."""
+    job, method = plan.job, plan.method
     result = evaluate_depth_net(
         depth_net, job.data.windows_url, job.data.val_split, method, job.eval,
         rank=session.rank, world_size=session.world_size, device=session.device,
         max_samples=job.eval.max_val_samples, num_pictures=job.eval.num_pictures if session.rank == 0 else 0,
-        all_reduce=session.all_reduce, domain=job.data.val_domain or stage_settings(job)[0],
+        all_reduce=session.all_reduce, domain=job.data.val_domain or plan.domain,
     )
     flat = result.flat_metrics(prefix="val_")
     if session.rank == 0:

@@ -1,0 +1,52 @@
+"""What a rank knows about its run before the first step, derived once per worker-group start
+from the driver's ``loop_config``: the job and the method its stage trains, the stage's domain
+and whether the adversarial branch is on, the batch per worker, the step budget, and the
+cadences (log, validate, checkpoint) as one set of rules."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from dasp.config import MethodConfig
+from pipeline.config import JobConfig
+from pipeline.stages import method_for_stage, per_worker_batch, stage_settings
+
+
+@dataclass(frozen=True)
+class LoopPlan:
+    job: JobConfig
+    method: MethodConfig
+    run_id: str | None
+    domain: str
+    adversarial: bool
+    batch_per_worker: int
+    steps_per_epoch: int
+    total_steps: int
+    fault_marker: str | None
+    best_url: str | None
+
+    @classmethod
+    def from_loop_config(cls, loop_config: dict, world: int) -> LoopPlan:
+        job = JobConfig.model_validate(loop_config["job"])
+        domain, adversarial = stage_settings(job)
+        return cls(job=job, method=method_for_stage(job), run_id=loop_config.get("run_id"), domain=domain,
+                   adversarial=adversarial, batch_per_worker=per_worker_batch(job, world),
+                   steps_per_epoch=loop_config["steps_per_epoch"], total_steps=loop_config["total_steps"],
+                   fault_marker=loop_config.get("fault_marker"), best_url=loop_config.get("best_url"))
+
+    def checkpoint_extra(self) -> dict:
+        """What every checkpoint of the run records besides the train state."""
+        return {"mlflow_run_id": self.run_id or "", "steps_per_epoch": self.steps_per_epoch}
+
+    # The cadences, for ``done`` steps finished (1-based); each fires at the last step too.
+    def is_last(self, done: int) -> bool:
+        return done == self.total_steps
+
+    def logs_at(self, done: int) -> bool:
+        return done % self.job.train.log_every == 0 or self.is_last(done)
+
+    def validates_at(self, done: int) -> bool:
+        return done % self.job.train.eval_every == 0 or self.is_last(done)
+
+    def checkpoints_at(self, done: int) -> bool:
+        return done % self.job.train.checkpoint_every == 0 or self.is_last(done)
