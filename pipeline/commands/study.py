@@ -1,4 +1,4 @@
-"""`dasp study --config benchmarks/studies/X.yaml [--rerun] [--report-only] [key=value ...]`:
+"""`dasp study --config benchmarks/studies/X.yaml [--rerun] [--report-only | --prepare-only] [key=value ...]`:
 the quality study (rows x seeds of training + evaluation, then Tables I-III, the validation
 curve and the picture grid). See pipeline/study/run.py."""
 
@@ -10,6 +10,9 @@ def register(sub) -> None:
     p.add_argument("--config", required=True, help="Study YAML (benchmarks/studies/*.yaml).")
     p.add_argument("--rerun", action="store_true", help="Redo every row x seed, even finished ones.")
     p.add_argument("--report-only", action="store_true", help="Only rebuild tables, plot and grid.")
+    p.add_argument("--prepare-only", action="store_true",
+                   help="Only make (or check) the data, the day teacher and its priors, then stop: what a search "
+                        "on the study's data reads (jobs/configs/tune.yaml's job.data.*).")
     p.add_argument("overrides", nargs="*", metavar="key=value", help="StudyConfig overrides, e.g. base_overrides.train.max_steps=50 seeds=[0].")
     p.set_defaults(func=run)
 
@@ -19,5 +22,13 @@ def run(args) -> int:
     from pipeline.study.run import run_study
 
     cfg, config_dir = load_study_config(args.config, args.overrides)  # a ConfigError: cli.main, exit 2
+    if args.prepare_only:
+        from pipeline.study.config import Study
+        from pipeline.study.run import prepare
+
+        study = Study(cfg, config_dir)
+        prepare(study)
+        print(f"[study] prepared: windows {study.windows_url}, teacher {study.teacher_ckpt}, priors {study.prior_url}")
+        return 0
     run_study(cfg, config_dir, rerun=args.rerun, report_only=args.report_only)
     return 0

@@ -3,6 +3,7 @@
 import json
 
 import pytest
+import yaml
 
 pytestmark = [pytest.mark.timeout(240), pytest.mark.slow]  # trains rows and a teacher
 
@@ -41,7 +42,7 @@ def _runs(study):
     return client.search_runs([exp.experiment_id], max_results=1000)
 
 
-def test_study_runs_reports_and_reuses(tmp_path, tiny_local_dataset, random_teacher, monkeypatch):
+def test_study_runs_reports_and_reuses(tmp_path, tiny_local_dataset, random_teacher, monkeypatch, capsys):
     from pipeline.study import report as study_report
     from pipeline.study import run as study_mod
     from pipeline.study.config import Study
@@ -126,6 +127,16 @@ def test_study_runs_reports_and_reuses(tmp_path, tiny_local_dataset, random_teac
     assert {n: st.result_path(n, 0).stat().st_mtime_ns for n in ("baseline", "full")} == mtimes
     assert len(_runs(st)) == n_runs
     assert again["table1"][0]["abs_rel"]["mean"] == t1[0]["abs_rel"]["mean"]
+
+    # `dasp study --prepare-only` on the same study: the data, teacher and priors are there;
+    # it says where and trains nothing (train is still the refusing stand-in).
+    from pipeline.cli import main
+
+    (tmp_path / "study.yaml").write_text(yaml.safe_dump(cfg.model_dump(mode="json")))
+    capsys.readouterr()
+    assert main(["study", "--config", str(tmp_path / "study.yaml"), "--prepare-only"]) == 0
+    said = capsys.readouterr().out
+    assert f"priors {st.prior_url}" in said and "is complete for this teacher" in said  # nothing rewritten
 
 
 def test_study_config_errors_name_the_field(tmp_path):
