@@ -44,8 +44,8 @@ def set_rng_state(state: dict) -> None:
     n = state["numpy"]
     np.random.set_state(("MT19937", n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["cached"]))
     random.setstate((state["python_version"], tuple(state["python"]), None))
-    if "cuda" in state and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(state["cuda"])
+    if "cuda" in state and torch.cuda.is_available() and len(state["cuda"]) == torch.cuda.device_count():
+        torch.cuda.set_rng_state_all(state["cuda"])  # on other GPUs than it was saved on, their own stays
 
 
 def rank_state(game=None) -> dict:
@@ -120,12 +120,12 @@ def save(
     return directory / FILENAME
 
 
-RESUME_ONLY = ("opt_g", "opt_d", "scheduler", "scheduler_d")  # what save(resumable=False) leaves out
+RESUME_ONLY = ("opt_g", "opt_d", "scheduler", "scheduler_d", "ranks")  # what a scoring copy leaves out
 
 
 def without_resume_state(state: dict) -> dict:
-    """A loaded checkpoint as ``save(..., resumable=False)`` writes it: the nets, the game and the
-    RNG, without the optimisers' and schedules' state (for scoring; a third of the bytes)."""
+    """A loaded checkpoint for scoring: the nets and the game, without the optimisers' and
+    schedules' state and the ranks' random states (a third of the bytes with Adam)."""
     return {**state, **dict.fromkeys(RESUME_ONLY)}
 
 

@@ -56,6 +56,20 @@ def quiet_ray_train_logs() -> None:
             logging.getLogger(spec.origin).setLevel(logging.WARNING)
 
 
+def _starts_a_local_ray() -> bool:
+    """Whether ``ray.init()`` without an address starts a Ray here, rather than joining one
+    named by RAY_ADDRESS or left by `ray start` (Ray's own resolution; private, so any error
+    reads as "it joins one", which leaves Ray's defaults in place)."""
+    if os.environ.get("RAY_ADDRESS"):
+        return False
+    try:
+        from ray._private.services import canonicalize_bootstrap_address
+
+        return canonicalize_bootstrap_address(None) is None
+    except Exception:  # noqa: BLE001 - e.g. several `ray start` clusters: ray.init decides
+        return False
+
+
 def _free_port() -> int:
     import socket
 
@@ -107,7 +121,7 @@ def start_ray(address: str | None = None, *, num_cpus: int | None = None, dashbo
         sys.modules["ray.data"].DataContext.get_current().enable_progress_bars = False
     env = worker_env()
     kwargs: dict = {"runtime_env": {"env_vars": env}}
-    local = not address and not os.environ.get("RAY_ADDRESS")
+    local = not address and _starts_a_local_ray()
     if local:
         env.update({k: os.environ.get(k, v) for k, v in LOCAL_RAY_ENV.items()})
     if not address:
@@ -127,8 +141,8 @@ def start_ray(address: str | None = None, *, num_cpus: int | None = None, dashbo
     # Ray's own start-up line carries ANSI colour whatever the output is; dasp prints its own.
     logging.getLogger(RAY_STARTUP_LOGGER).setLevel(logging.WARNING)
     context = ray.init(address=address, **kwargs)
-    joined = address or os.environ.get("RAY_ADDRESS")  # a `ray job submit` driver joins its cluster
-    where = f"connected to the Ray cluster at {joined}" if joined else "started a local Ray"
+    joined = address or os.environ.get("RAY_ADDRESS") or "auto"  # a `ray job submit` driver joins its cluster
+    where = "started a local Ray" if local else f"connected to the Ray cluster at {joined}"
     dashboard = f"; dashboard http://{context.dashboard_url}" if getattr(context, "dashboard_url", None) else ""
     print(f"[ray] {where} ({ray.cluster_resources().get('CPU', 0):g} CPUs){dashboard}", flush=True)
     return True

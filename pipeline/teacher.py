@@ -56,13 +56,16 @@ def teacher_files(checkpoint: str) -> list[Path]:
 
 def teacher_sha256(checkpoint: str) -> str:
     """The teacher's identity, recorded in every prior and in the manifest: for a dasp
-    checkpoint the sha256 of the depth net it predicts with (names, dtypes, shapes and bytes of
-    ``depth_net``), so that the same weights hash the same whatever else the file holds (its
-    MLflow run id, optimiser state); for a Monodepth2 release, of its weight files."""
+    checkpoint the sha256 of what its predictions depend on, the model config (sizes, depth
+    range) and the depth net it predicts with (names, dtypes, shapes and bytes), so that the
+    same teacher hashes the same whatever else the file holds (its MLflow run id, optimiser
+    state); for a Monodepth2 release, of its weight files."""
     h = hashlib.sha256()
     files = teacher_files(checkpoint)
-    if files[0].name == "checkpoint.pt" or files[0].suffix == ".pt":
+    if files[0].name != "encoder.pth":  # a dasp checkpoint, as load_teacher reads it
         state = load_checkpoint(files[0])
+        model = (state.get("method_config") or {}).get("model")  # sizes and depth range: the priors' too
+        h.update(json.dumps(model, sort_keys=True).encode())
         for name, tensor in sorted(state["depth_net"].items()):
             tensor = tensor.detach().cpu().contiguous()  # view(uint8): any dtype, bf16 too
             h.update(f"{name}:{tensor.dtype}:{tuple(tensor.shape)}".encode())

@@ -103,9 +103,10 @@ def run_loop(loop_config: dict, session: Session) -> None:
     logger = tracking.RunLogger(job.tracking.tracking_uri, plan.run_id, enabled=(rank == 0 and bool(plan.run_id)))
     logger.skip_logged_steps("train/loss_self")  # after a restart, never log a step twice
 
-    windows, priors = _data_streams(plan, state.step, rank, session.world_size)
+    exact = state.loaded is None or _resumes_exactly(plan, state.loaded, session.world_size)
+    windows, priors = _data_streams(plan, state.step, rank, session.world_size, exact)
     if state.loaded is not None:  # after the streams caught up: their loaders' draws are in the saved state
-        _resume_draws(job, state.loaded, rank, session.world_size, state.step, state.game)
+        _resume_draws(plan, state, rank, session.world_size, exact)
     progress = Progress(plan.total_steps, plan.batch_per_worker, session.world_size, state.step,
                         t_start=time.perf_counter())
     last_val: dict = {}
@@ -156,17 +157,28 @@ def _seed_rank(seed: int, rank: int, start_step: int) -> None:
     np.random.seed(rank_seed % 2**32)
 
 
-def _resume_draws(job: JobConfig, state: dict, rank: int, world: int, start_step: int, game) -> None:
+def _resumes_exactly(plan: LoopPlan, checkpoint: dict, world: int) -> bool:
+    """Whether a resume from ``checkpoint`` can go on as the uninterrupted run: written by as
+    many ranks, with every rank's state, at the same epoch size (else the data stream's place
+    and the draws are not the ones it would have had)."""
+    ranks = checkpoint.get("ranks") or []
+    per_epoch = checkpoint["extra"].get("steps_per_epoch")
+    return len(ranks) == world and per_epoch in (None, plan.steps_per_epoch)
+
+
+def _resume_draws(plan: LoopPlan, state: TrainState, rank: int, world: int, exact: bool) -> None:
     """Every rank's random state and game as the checkpoint saved them, so that the run goes on
-    as the uninterrupted one would; on another number of ranks (an elastic restart), fresh
-    seeds instead, said once."""
-    if ckpt_io.restore_rank_state(state, rank, world, game):
+    as the uninterrupted one would; where it cannot (another number of ranks, an elastic
+    restart, or another epoch size), fresh seeds instead, said once."""
+    if exact and ckpt_io.restore_rank_state(state.loaded, rank, world, state.game):
         return
-    _seed_rank(job.seed, rank, start_step)
+    _seed_rank(plan.job.seed, rank, state.step)
     if rank == 0:
-        print(f"[{job.stage}] the checkpoint of step {start_step} was written by "
-              f"{len(state.get('ranks') or [])} rank(s), this run has {world}: the random draws from here "
-              "differ from an uninterrupted run's", flush=True)
+        ranks = len(state.loaded.get("ranks") or [])
+        print(f"[{plan.job.stage}] the checkpoint of step {state.step} was written by {ranks} rank(s) at "
+              f"{state.loaded['extra'].get('steps_per_epoch')} steps an epoch, this run has {world} at "
+              f"{plan.steps_per_epoch}: the data and random draws from here differ from an uninterrupted run's",
+              flush=True)
 
 
 def _gather_rank_states(game, world: int) -> list[dict]:
@@ -179,13 +191,13 @@ def _gather_rank_states(game, world: int) -> list[dict]:
     return everyone
 
 
-def _data_streams(plan: LoopPlan, start_step: int, rank: int, world: int):
+def _data_streams(plan: LoopPlan, start_step: int, rank: int, world: int, exact: bool = True):
     """Endless window batches, and for DASP prior batches; a run restarted at step s goes on
     with the batches the uninterrupted run read from step s (epoch s // steps_per_epoch, its
     first s % steps_per_epoch batches read again and dropped)."""
     job, per_epoch, batch_size = plan.job, plan.steps_per_epoch, plan.batch_per_worker
-    shuffle_seed = job.seed
-    first_epoch, done = divmod(start_step, per_epoch)
+    shuffle_seed = job.seed if exact else job.seed + SEED_PRIME * start_step  # not exact: seeds no start drew
+    first_epoch, done = divmod(start_step, per_epoch) if exact else (0, 0)
     windows = _infinite(lambda epoch: train_loader(
         job.data.windows_url, split=job.data.train_split, domain=plan.domain, batch_size=batch_size,
         steps_per_epoch=per_epoch, reader_cfg=job.data.reader, seed=shuffle_seed + epoch,

@@ -1,6 +1,6 @@
 """The console rule that the demo's log is held to (issue 40), as the tests apply it.
 
-A non-blank line is a *library's* when, with Ray's worker prefix ``(Name pid=N[, ip=A])``
+A non-blank line is a *library's* when, with Ray's prefix ``(Name[ pid=N][, ip=A][ +time])``
 removed, it
 - comes from one of Ray's own processes (:data:`RAY_PROCESSES`: Ray Train's controller, the
   raylet, the autoscaler), or from a Ray Train worker without a ``[tag]`` (dasp's lines there
@@ -26,7 +26,7 @@ MAX_LINE = 300
 RAY_PROCESSES = ("TrainController", "raylet", "autoscaler", "monitor", "gcs_server", "dashboard")
 
 ANSI = re.compile(r"\x1b\[[0-9;]*m")
-RAY_PREFIX = re.compile(r"^\((?P<name>[\w.()]+) pid=\d+(, ip=[\d.]+)?\) ")
+RAY_PREFIX = re.compile(r"^\((?P<name>[\w.()]+)(?: pid=\d+)?(?:, ip=[\d.]+)?(?: \+\S+)?\) ")
 LIBRARY = [re.compile(p) for p in (
     r"^\d{4}[-/]\d\d[-/]\d\d[ T]\d\d:\d\d:\d\d",  # Python logging, MLflow
     r"^\[\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d+ [DIWEF] ",  # Ray's C++ log lines

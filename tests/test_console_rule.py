@@ -14,6 +14,9 @@ def test_library_lines_are_told_from_dasp_lines():
         "/x/y.py:3: UserWarning: `concurrency` is deprecated",
         "Downloading artifacts: 100%|██████████| 1/1 [00:00<00:00, 58.06it/s]",
         "Traceback (most recent call last):",
+        "(raylet) [2026-12-22 15:28:04,984 E 17582 17594] file_system_monitor.cc:116: /tmp/ray is over 95% full",
+        "(raylet, ip=10.0.0.2) A worker died or was killed while executing a task",
+        "(autoscaler +3s) Tip: use `ray status` to view detailed cluster status.",
     ]
     own = [
         "(RayTrainWorker pid=4226) [dasp] step 1/4 | self=0.3286 | lr 3.00e-05 | ETA 19s",

@@ -34,7 +34,7 @@ def _variants(line: str) -> list[list[str]]:
     out = []
     for form in forms:
         form = [w.strip("[]") for w in form]
-        choices = [w.split("|") if "|" in w and not w.startswith("-") else [w] for w in form]
+        choices = [w.split("|") if "|" in w and "=" not in w and "/" not in w else [w] for w in form]
         out += [list(c) for c in itertools.product(*choices)]
     return out
 

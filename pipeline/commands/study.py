@@ -9,8 +9,9 @@ def register(sub) -> None:
     p = sub.add_parser("study", help="Quality study: rows x seeds, then the paper's Tables I-III, curve, grid.")
     p.add_argument("--config", required=True, help="Study YAML (benchmarks/studies/*.yaml).")
     p.add_argument("--rerun", action="store_true", help="Redo every row x seed, even finished ones.")
-    p.add_argument("--report-only", action="store_true", help="Only rebuild tables, plot and grid.")
-    p.add_argument("--prepare-only", action="store_true",
+    only = p.add_mutually_exclusive_group()
+    only.add_argument("--report-only", action="store_true", help="Only rebuild tables, plot and grid.")
+    only.add_argument("--prepare-only", action="store_true",
                    help="Only make (or check) the data, the day teacher and its priors, then stop: what a search "
                         "on the study's data reads (jobs/configs/tune.yaml's job.data.*).")
     p.add_argument("overrides", nargs="*", metavar="key=value", help="StudyConfig overrides, e.g. base_overrides.train.max_steps=50 seeds=[0].")
@@ -23,12 +24,15 @@ def run(args) -> int:
 
     cfg, config_dir = load_study_config(args.config, args.overrides)  # a ConfigError: cli.main, exit 2
     if args.prepare_only:
+        from pathlib import Path
+
         from pipeline.study.config import Study
         from pipeline.study.run import prepare
 
         study = Study(cfg, config_dir)
         prepare(study)
-        print(f"[study] prepared: windows {study.windows_url}, teacher {study.teacher_ckpt}, priors {study.prior_url}")
+        priors = f", priors {study.prior_url}" if Path(study.prior_url, "manifest.json").exists() else ""
+        print(f"[study] prepared: windows {study.windows_url}, teacher {study.teacher_ckpt}{priors}")
         return 0
     run_study(cfg, config_dir, rerun=args.rerun, report_only=args.report_only)
     return 0

@@ -56,6 +56,10 @@ def verdict(claim: ClaimConfig, ratios: dict[str, dict[str, float]], health: dic
             "paper": {"better": claim.paper_better, "worse": claim.paper_worse},
             "seeds": seeds, "better_ratio": {s: better[s] for s in seeds}, "worse_ratio": {s: worse[s] for s in seeds},
             "diff": {s: better[s] - worse[s] for s in seeds}}
+    diverged = [s for s in seeds if not (np.isfinite(better[s]) and np.isfinite(worse[s]))]
+    if diverged:
+        return {**line, "verdict": f"no number on seed(s) {', '.join(diverged)} (a run diverged)", "mean_diff": None,
+                "interval": None, "holds_on": None}
     if len(seeds) < 2:
         return {**line, "verdict": "not run" if not seeds else "one seed: no interval", "mean_diff": None,
                 "interval": None, "holds_on": None}

@@ -63,7 +63,28 @@ def test_a_dasp_run_resumed_after_a_crash_equals_the_uninterrupted_one(tiny_loca
     assert straight["extra"]["best"] == resumed["extra"]["best"]
 
 
-def test_a_resume_on_another_number_of_ranks_says_its_draws_differ(capsys):
+def test_a_resume_at_another_epoch_size_says_it_cannot_go_on_exactly(tiny_local_dataset, tmp_path, capsys):
+    """A checkpoint written at 4 steps an epoch, resumed at 3 (the batch or the data changed):
+    the stream's place and the draws cannot be the uninterrupted run's, and the log says so."""
+    from pipeline.train import train
+
+    def job(per_epoch, steps):
+        return load_job_config(None, [
+            "name=resized", "stage=night_baseline", f"data.windows_url={tiny_local_dataset}",
+            "method.model.height=64", "method.model.width=96", "method.optim.batch_size=2", "data.reader.num_workers=0",
+            "train.num_workers=0", f"train.max_steps={steps}", f"train.steps_per_epoch={per_epoch}",
+            "train.checkpoint_every=2", "train.eval_every=100", "eval.max_val_samples=2", "eval.num_pictures=0",
+            f"train.storage_path={tmp_path}", "tracking.enabled=false"])
+
+    train(job(4, 2))
+    capsys.readouterr()
+    assert ckpt_io.load(train(job(3, 4)).checkpoint_path)["step"] == 4
+    out = capsys.readouterr().out
+    assert "resumed from step 2" in out
+    assert "written by 1 rank(s) at 4 steps an epoch, this run has 1 at 3: the data and random draws" in out
+
+
+def test_a_rank_state_is_restored_only_on_as_many_ranks():
     from dasp.game import Game, GameConfig
 
     game = Game(GameConfig(), torch.Generator().manual_seed(1))

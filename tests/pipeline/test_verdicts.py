@@ -45,6 +45,8 @@ def test_each_verdict_from_known_ratios():
     lone = verdict(_claim(), {"a": {"0": 0.4, "3": 0.1}, "b": {"0": 0.6, "1": 0.7}}, health)
     assert lone["seeds"] == ["0"] and lone["verdict"] == "one seed: no interval"
     assert verdict(_claim(), {"a": {}, "b": {"0": 0.6}}, health)["verdict"] == "not run"
+    nan = verdict(_claim(), {"a": {"0": float("nan"), "1": 0.5}, "b": {"0": 0.6, "1": 0.7}}, health)
+    assert nan["verdict"] == "no number on seed(s) 0 (a run diverged)" and nan["interval"] is None
     md = "\n".join(verdicts_markdown([holds, reversed_], {"a": "#3 STLM", "b": "#1 plain D"}))
     assert "| STLM helps | #3 STLM vs #1 plain D | 0.172 vs 0.178 | 0.400, 0.500, 0.450 vs" in md
     assert "reversed; depth spread per seed: #3 STLM 0.02, 0.03, 0.40" in md
