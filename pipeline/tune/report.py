@@ -76,8 +76,10 @@ def trial_rows(cfg: TuneConfig, grid, steps: int, seeds: list[int], folder: str,
     rows = []
     for result in grid:
         metrics = result.metrics or {}
+        if result.config is None and not metrics:  # created just before a stop: it never started
+            continue
         trial_id = metrics.get("trial_id") or Path(result.path).name
-        sample = {k: decode_choice(result.config.get(k)) for k in cfg.space}
+        sample = {k: decode_choice((result.config or {}).get(k)) for k in cfg.space}
         step = int(metrics.get("step", 0))
         if result.error:
             status = "errored"

@@ -7,6 +7,7 @@ method:
   model:
     num_layers: 18
     imagenet_weights: null
+    init_from: null
     height: 64
     width: 160
     min_depth: 0.1
@@ -105,6 +106,7 @@ train:
   use_gpu: false
   cpus_per_worker: 1.0
   torch_threads: 1
+  ray_log_level: WARNING
   max_steps: 300
   steps_per_epoch: null
   amp: 'off'
