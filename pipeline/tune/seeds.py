@@ -13,6 +13,7 @@ PBT-cloned trial resumes every seed.
 from __future__ import annotations
 
 import json
+import os
 import random
 import shutil
 import tempfile
@@ -88,6 +89,33 @@ class SeedSession(Session):
         self.group.hand_back(self.index, SeedReport(dict(metrics), self.group.stage(self.index, checkpoint_dir)))
 
 
+STAGING_PREFIX = "dasp-seeds-"
+
+
+def remove_orphaned_staging(root: str | None = None) -> list[str]:
+    """Remove the staging folders of trial processes that are gone: a trial that ASHA or a
+    stopped search killed never reaches its ``finally``, and its folder held a seed's
+    checkpoints (300-400 MB at the small protocol). A folder names its process's pid."""
+    removed = []
+    for folder in Path(root or tempfile.gettempdir()).glob(f"{STAGING_PREFIX}*-*"):
+        pid = folder.name[len(STAGING_PREFIX):].split("-", 1)[0]
+        if not pid.isdigit() or _alive(int(pid)):
+            continue
+        shutil.rmtree(folder, ignore_errors=True)
+        removed.append(str(folder))
+    return removed
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's live process
+        return True
+    return True
+
+
 class SeedGroup:
     """Runs the jobs (one per seed) in turns; ``rounds()`` yields each evaluation's reports."""
 
@@ -98,7 +126,8 @@ class SeedGroup:
         self.restored = restored
         self.keep_checkpoints = keep_checkpoints
         self._back = threading.Event()
-        self._staging = Path(tempfile.mkdtemp(prefix="dasp-seeds-"))
+        remove_orphaned_staging()
+        self._staging = Path(tempfile.mkdtemp(prefix=f"{STAGING_PREFIX}{os.getpid()}-"))
 
     # -- called from the seed threads --------------------------------------------------------
     def restored_folder(self, index: int) -> str | None:
