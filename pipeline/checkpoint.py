@@ -85,8 +85,9 @@ def save(
 ) -> Path:
     """Write ``checkpoint.pt`` into ``directory`` (written to a temp name, then renamed).
 
-    ``resumable=False`` leaves out the optimisers' and schedules' state (None in the file), for a
-    checkpoint that is only scored, such as a run's best: a third of the bytes with Adam.
+    ``resumable=False`` writes :func:`without_resume_state` of it (no optimiser, schedule or rank
+    state: None in the file), for a checkpoint that is only scored, such as a run's best: a third
+    of the bytes with Adam.
 
     With an ``ema`` (:func:`dasp.step.build_ema`), ``depth_net`` holds the averaged weights,
     which every reader of a checkpoint predicts with, and ``depth_net_train`` the trained ones.
@@ -105,15 +106,17 @@ def save(
         "ema_n_averaged": int(ema.n_averaged) if ema is not None else None,
         "pose_net": unwrap(pose_net).state_dict(),
         "discriminator": unwrap(discriminator).state_dict() if discriminator is not None else None,
-        "opt_g": opt_g.state_dict() if resumable and opt_g is not None else None,
-        "opt_d": opt_d.state_dict() if resumable and opt_d is not None else None,
-        "scheduler": scheduler.state_dict() if resumable and scheduler is not None else None,
-        "scheduler_d": scheduler_d.state_dict() if resumable and scheduler_d is not None else None,
+        "opt_g": opt_g.state_dict() if opt_g is not None else None,
+        "opt_d": opt_d.state_dict() if opt_d is not None else None,
+        "scheduler": scheduler.state_dict() if scheduler is not None else None,
+        "scheduler_d": scheduler_d.state_dict() if scheduler_d is not None else None,
         "game": game.state_dict() if game is not None else None,
         "rng": rng_state(),
         "ranks": ranks,
         "extra": extra or {},
     }
+    if not resumable:
+        state = without_resume_state(state)
     tmp = directory / (FILENAME + ".partial")
     torch.save(state, tmp)
     tmp.replace(directory / FILENAME)

@@ -209,8 +209,8 @@ def write_side_by_side(url: str, frames: list[np.ndarray], rate: float) -> None:
 
 def model_identity(model: str, local_path: str) -> str:
     """The model's identity in the metadata: its URI where it is an MLflow one, else the hash
-    the priors record for a teacher (:func:`pipeline.teacher.teacher_sha256`: the checkpoint
-    file, or a Monodepth2 release's weight files)."""
+    the priors record for a teacher (:func:`pipeline.teacher.teacher_sha256`: a checkpoint's model
+    config and depth-net weights, or a Monodepth2 release's weight files)."""
     from pipeline.checkpoint import MLFLOW_MODEL_SCHEMES
     from pipeline.teacher import teacher_sha256
 

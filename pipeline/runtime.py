@@ -27,10 +27,6 @@ WORKER_ENV_DEFAULTS = {"RAY_TRAIN_ENABLE_PRINT_PATCH": "0"}
 MLFLOW_CONSOLE_DEFAULTS = {"MLFLOW_LOGGING_LEVEL": "WARNING", "MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR": "false"}
 
 
-# Ray Train 2.61's INFO lines that repeat at every report or stage start and say nothing a
-# dasp line does not: "Reporting training result N: TrainingReport(...)" (about 1,000
-# characters, from every rank; its logger is named by its file's path), "Checkpoint successfully
-# created at ...", "Moving model to device" and "Wrapping provided model in DDP". Warnings pass.
 # A Ray that dasp starts on this machine: one node, never drained, so Ray Train's preemption
 # watcher has nothing to watch, and its actor's start logs an alarming core_worker error line
 # ("PreemptionWatcher ... has constructor arguments in the object store") at every stage.
@@ -39,6 +35,10 @@ LOCAL_RAY_ENV = {"RAY_TRAIN_ENABLE_PREEMPTION_WATCHER": "0"}
 # The logger of ray.init's "Started a local Ray instance. View the dashboard at ..." line.
 RAY_STARTUP_LOGGER = "ray._private.worker"
 
+# Ray Train 2.61's INFO lines that repeat at every report or stage start and say nothing a
+# dasp line does not: "Reporting training result N: TrainingReport(...)" (about 1,000
+# characters, from every rank; its logger is named by its file's path), "Checkpoint successfully
+# created at ...", "Moving model to device" and "Wrapping provided model in DDP". Warnings pass.
 RAY_TRAIN_CHATTER = ("ray.train.v2._internal.execution.context", "ray.train.v2._internal.execution.storage",
                      "ray.train._internal.storage", "ray.train.v2.torch.train_loop_utils",
                      "ray.train.torch.train_loop_utils")
@@ -70,7 +70,8 @@ def _starts_a_local_ray() -> bool:
         return False
 
 
-def _free_port() -> int:
+def free_port() -> int:
+    """A TCP port free on loopback now (the OS's pick); a caller binds it soon after."""
     import socket
 
     with socket.socket() as sock:
@@ -132,7 +133,7 @@ def start_ray(address: str | None = None, *, num_cpus: int | None = None, dashbo
             # With another local Ray on the machine (a search beside a training), Train's
             # placement-group cleaner cannot tell which State API is its own ("Found multiple
             # active Ray instances") unless its environment names it: pick the port first.
-            kwargs["dashboard_port"] = _free_port()
+            kwargs["dashboard_port"] = free_port()
             env["RAY_API_SERVER_ADDRESS"] = f"http://127.0.0.1:{kwargs['dashboard_port']}"
         if num_cpus is not None:
             kwargs["num_cpus"] = num_cpus

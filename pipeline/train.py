@@ -191,7 +191,7 @@ def _gather_rank_states(game, world: int) -> list[dict]:
     return everyone
 
 
-def _data_streams(plan: LoopPlan, start_step: int, rank: int, world: int, exact: bool = True):
+def _data_streams(plan: LoopPlan, start_step: int, rank: int, world: int, exact: bool):
     """Endless window batches, and for DASP prior batches; a run restarted at step s goes on
     with the batches the uninterrupted run read from step s (epoch s // steps_per_epoch, its
     first s % steps_per_epoch batches read again and dropped)."""

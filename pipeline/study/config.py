@@ -51,6 +51,13 @@ ADDED_SINCE_ROWS = [("method", "model", "init_from")]
 CONSOLE_ONLY = [("train", "ray_log_level")]
 
 
+def _subtree(tree: dict, path: list[str]) -> dict:
+    """The dict at ``path`` in a nested config dict ({} where a part is missing)."""
+    for part in path:
+        tree = tree.get(part, {})
+    return tree
+
+
 class RowConfig(StrictModel):
     """One row of the study: a name, JobConfig overrides, and where it appears in the tables."""
 
@@ -250,18 +257,12 @@ class Study:
             job = self.job(row, seed)
             payload = job.model_dump(mode="json")
             payload.pop("tracking", None)  # where it is logged does not change the result
-            for path in ADDED_SINCE_ROWS:  # a knob added later, at its default, is the same job
-                *parents, leaf = path
-                node = payload
-                for part in parents:
-                    node = node.get(part, {})
+            for *parents, leaf in ADDED_SINCE_ROWS:  # a knob added later, at its default, is the same job
+                node = _subtree(payload, parents)
                 if leaf in node and node[leaf] is None:
                     del node[leaf]
             for *parents, leaf in CONSOLE_ONLY:
-                node = payload
-                for part in parents:
-                    node = node.get(part, {})
-                node.pop(leaf, None)
+                _subtree(payload, parents).pop(leaf, None)
             if STAGES[job.stage].adversarial:
                 payload["teacher_sha256"] = self.prior_teacher()
             if job.method.model.init_from == self.teacher_ckpt:  # started from the study's own teacher
