@@ -247,7 +247,7 @@ def paper_size_per_core(tmp: str, frames: int, repeats: int, batch_size: int) ->
     from torchcodec.decoders import decode_image
 
     from pipeline.shards import ShardWriter, eval_loader
-    from pipeline.shards.samples import window_sample
+    from pipeline.shards.samples import WindowFrames, WindowPlace, window_sample
     from pipeline.sources.synthetic_config import SyntheticConfig
     from pipeline.sources.synthetic_render import render_sequence
 
@@ -261,10 +261,9 @@ def paper_size_per_core(tmp: str, frames: int, repeats: int, batch_size: int) ->
         url = os.path.join(tmp, f"paper-{fmt}")
         with ShardWriter(url, "windows", {}, max_samples_per_shard=16) as writer:
             for i in range(1, frames - 1):
-                writer.write(window_sample(
-                    dataset="synthetic", sequence="s", split="test", domain="night", frame_ids=FRAME_IDS,
-                    timestamps=[i - 1, i, i + 1], K=seq.K, image_size=(h, w), frames=enc[i - 1 : i + 2],
-                    frame_ext="png" if fmt == "png" else "jpg", depth=seq.depths[i]), "test", "night")
+                frames = WindowFrames(FRAME_IDS, [i - 1, i, i + 1], enc[i - 1 : i + 2], "png" if fmt == "png" else "jpg")
+                writer.write(window_sample(WindowPlace("synthetic", "s", "test", "night"), frames, K=seq.K,
+                                           image_size=(h, w), depth=seq.depths[i]), "test", "night")
         n = frames - 2
         make = lambda u=url: eval_loader(u, "test", 0, 1, batch_size=batch_size)  # noqa: E731
         time_pass(make, n)

@@ -33,8 +33,8 @@ def _checkpoint(folder: Path, height: int, width: int) -> str:
     job = JobConfig.model_validate({"stage": "day", "method": {"model": {"height": height, "width": width}}})
     torch.manual_seed(0)
     depth_net, pose_net, _ = build_models(MethodConfig.model_validate(job.method.model_dump()), with_discriminator=False)
-    return str(ckpt_io.save(folder, step=0, job_config=job.model_dump(mode="json"), depth_net=depth_net,
-                            pose_net=pose_net))
+    return str(ckpt_io.save(folder, ckpt_io.Parts(depth_net, pose_net), step=0,
+                            job_config=job.model_dump(mode="json")))
 
 
 def _frames(folder: Path, count: int, height: int, width: int) -> None:

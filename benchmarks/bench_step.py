@@ -46,7 +46,7 @@ from dasp.config import MethodConfig  # noqa: E402
 from dasp.losses import PhotometricLoss, SelfSupervisedLoss  # noqa: E402
 from dasp.step import build_models, build_optimizers, set_memory_format, training_step  # noqa: E402
 from pipeline.config import load_job_config  # noqa: E402
-from pipeline.stages import method_for_stage  # noqa: E402
+from pipeline.train.stages import method_for_stage  # noqa: E402
 
 DEMO = Path(__file__).resolve().parents[1] / "jobs" / "configs" / "demo.yaml"
 GLOBAL_BATCH = 8

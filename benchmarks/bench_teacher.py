@@ -31,7 +31,7 @@ def per_frame_loop(ckpt: str, windows: str) -> float:
 
     from pipeline import storage
     from pipeline.shards import ReaderConfig, decode_window, iter_tar_samples, read_manifest
-    from pipeline.teacher import load_teacher
+    from pipeline.teacher.job import load_teacher
 
     torch.set_num_threads(1)
     predictor = load_teacher(ckpt, device="cpu")
@@ -58,8 +58,8 @@ def main() -> None:
     from pipeline import checkpoint as ckpt_io
     from pipeline.config import JobConfig
     from pipeline.sources.synthetic import SyntheticConfig, generate_dataset
-    from pipeline.teacher import run_teacher
-    from pipeline.teacher_config import TeacherConfig
+    from pipeline.teacher.config import TeacherConfig
+    from pipeline.teacher.job import run_teacher
 
     root = Path(tempfile.mkdtemp(prefix="bench-teacher-"))
     windows = str(root / "synthetic")

@@ -37,13 +37,13 @@ def _priors(root: Path, windows: str) -> str:
     from dasp.step import build_models
     from pipeline import checkpoint as ckpt_io
     from pipeline.config import JobConfig
-    from pipeline.teacher import run_teacher
-    from pipeline.teacher_config import TeacherConfig
+    from pipeline.teacher.config import TeacherConfig
+    from pipeline.teacher.job import run_teacher
 
     job = JobConfig.model_validate({"stage": "day", "method": {"model": {"height": H, "width": W}}})
     torch.manual_seed(0)
     d, p, _ = build_models(job.method, with_discriminator=False)
-    ckpt = ckpt_io.save(root / "teacher", step=0, job_config=job.model_dump(mode="json"), depth_net=d, pose_net=p)
+    ckpt = ckpt_io.save(root / "teacher", ckpt_io.Parts(d, p), step=0, job_config=job.model_dump(mode="json"))
     out = str(root / "priors")
     run_teacher(TeacherConfig(windows_url=windows, checkpoint=str(ckpt), out_url=out, tracking={"enabled": False}))
     return out
@@ -53,7 +53,7 @@ def _run(root, windows, priors, stage, workers, steps, name):
     import mlflow
 
     from pipeline.config import load_job_config
-    from pipeline.train import train
+    from pipeline.train.driver import train
 
     uri = f"sqlite:///{root / 'mlflow.db'}"
     job = load_job_config(None, [

@@ -131,7 +131,7 @@ def search_config(root: str, data: str, name: str, trials: int, steps: int, conc
 
 def in_process_seconds(cfg, root: str) -> float:
     """The same training without Ray (train.num_workers=0): the compute alone."""
-    from pipeline.train import train
+    from pipeline.train.driver import train
     from pipeline.tune.config import base_job
 
     job = base_job(cfg).model_copy(deep=True)

@@ -13,15 +13,15 @@ import time
 
 ROOT = pathlib.Path.cwd()
 CASES = [
-    ("killed worker resumes from its checkpoint", "pipeline/train.py",
+    ("killed worker resumes from its checkpoint", "pipeline/train/driver.py",
      "    state, restored = ckpt_io.load_latest(session.checkpoints())\n",
      "    state, restored = None, None  # BROKEN: every restart from step 0\n",
      "tests/pipeline/test_train.py::test_killed_worker_restarts_from_checkpoint_in_the_same_run"),
-    ("training goes on through an MLflow outage", "pipeline/tracking.py",
+    ("training goes on through an MLflow outage", "pipeline/tracking/runs.py",
      "                self.outage = True\n                return False\n",
      "                raise  # BROKEN: an outage ends the run\n",
      "tests/pipeline/test_tracking.py::test_training_goes_on_through_an_mlflow_outage"),
-    ("killed Ray Data teacher rewrites only the missing shards", "pipeline/teacher.py",
+    ("killed Ray Data teacher rewrites only the missing shards", "pipeline/teacher/job.py",
      '    """The ShardInfo of a complete output shard made from the same teacher and source, else None."""\n',
      '    """The ShardInfo of a complete output shard made from the same teacher and source, else None."""\n    return None  # BROKEN: a rerun rewrites every shard\n',
      "tests/pipeline/test_teacher.py::test_killed_teacher_job_rerun_writes_only_the_missing_shards[ray]"),

@@ -9,10 +9,14 @@ step, the configs and rank 0's RNG states. It loads with
 from __future__ import annotations
 
 import contextlib
+import hashlib
+import json
 import random
 import tempfile
 from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -26,6 +30,7 @@ FILENAME = "checkpoint.pt"
 
 
 def rng_state() -> dict:
+    """The process's torch, numpy, Python (and CUDA) random states, as a checkpoint holds them."""
     np_state = np.random.get_state()
     state = {
         "torch": torch.get_rng_state(),
@@ -33,6 +38,7 @@ def rng_state() -> dict:
                   "has_gauss": int(np_state[3]), "cached": float(np_state[4])},
         "python": list(random.getstate()[1]),
         "python_version": random.getstate()[0],
+        "python_gauss": random.getstate()[2],  # random.gauss's cached second value
     }
     if torch.cuda.is_available():
         state["cuda"] = torch.cuda.get_rng_state_all()
@@ -40,10 +46,11 @@ def rng_state() -> dict:
 
 
 def set_rng_state(state: dict) -> None:
+    """Restore :func:`rng_state`'s states (a checkpoint written before ``python_gauss``: None)."""
     torch.set_rng_state(state["torch"])
     n = state["numpy"]
     np.random.set_state(("MT19937", n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["cached"]))
-    random.setstate((state["python_version"], tuple(state["python"]), None))
+    random.setstate((state["python_version"], tuple(state["python"]), state.get("python_gauss")))
     if "cuda" in state and torch.cuda.is_available() and len(state["cuda"]) == torch.cuda.device_count():
         torch.cuda.set_rng_state_all(state["cuda"])  # on other GPUs than it was saved on, their own stays
 
@@ -65,34 +72,37 @@ def restore_rank_state(state: dict, rank: int, world: int, game=None) -> bool:
     return True
 
 
-def save(
-    directory: str | Path,
-    *,
-    step: int,
-    job_config: dict,
-    depth_net,
-    pose_net,
-    discriminator=None,
-    opt_g=None,
-    opt_d=None,
-    scheduler=None,
-    scheduler_d=None,
-    game=None,
-    ema=None,
-    extra: dict | None = None,
-    resumable: bool = True,
-    ranks: list[dict] | None = None,
-) -> Path:
-    """Write ``checkpoint.pt`` into ``directory`` (written to a temp name, then renamed).
+@dataclass
+class Parts:
+    """What a checkpoint holds of a run: the nets, and for a resume their optimisers, schedules
+    and the game. With an ``ema`` (:func:`dasp.step.build_ema`), the file's ``depth_net`` is the
+    averaged weights, which every reader of a checkpoint predicts with, and ``depth_net_train``
+    the trained ones."""
+
+    depth_net: Any
+    pose_net: Any
+    discriminator: Any = None
+    opt_g: Any = None
+    opt_d: Any = None
+    scheduler: Any = None
+    scheduler_d: Any = None
+    game: Any = None
+    ema: Any = None
+
+
+def _state_dict(part) -> dict | None:
+    return part.state_dict() if part is not None else None
+
+
+def save(directory: str | Path, parts: Parts, *, step: int, job_config: dict, extra: dict | None = None,
+         resumable: bool = True, ranks: list[dict] | None = None) -> Path:
+    """Write ``checkpoint.pt`` of ``parts`` into ``directory`` (written to a temp name, then renamed).
 
     ``resumable=False`` writes :func:`without_resume_state` of it (no optimiser, schedule or rank
     state: None in the file), for a checkpoint that is only scored, such as a run's best: a third
-    of the bytes with Adam.
-
-    With an ``ema`` (:func:`dasp.step.build_ema`), ``depth_net`` holds the averaged weights,
-    which every reader of a checkpoint predicts with, and ``depth_net_train`` the trained ones.
-    ``ranks``: every rank's own random state and game (:func:`rank_state`), in rank order, so
-    that a resume on as many ranks draws what the uninterrupted run would have."""
+    of the bytes with Adam. ``ranks``: every rank's own random state and game
+    (:func:`rank_state`), in rank order, so that a resume on as many ranks draws what the
+    uninterrupted run would have."""
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     state = {
@@ -101,16 +111,16 @@ def save(
         "stage": job_config.get("stage"),
         "method_config": job_config["method"],
         "job_config": job_config,
-        "depth_net": (ema.module if ema is not None else unwrap(depth_net)).state_dict(),
-        "depth_net_train": unwrap(depth_net).state_dict() if ema is not None else None,
-        "ema_n_averaged": int(ema.n_averaged) if ema is not None else None,
-        "pose_net": unwrap(pose_net).state_dict(),
-        "discriminator": unwrap(discriminator).state_dict() if discriminator is not None else None,
-        "opt_g": opt_g.state_dict() if opt_g is not None else None,
-        "opt_d": opt_d.state_dict() if opt_d is not None else None,
-        "scheduler": scheduler.state_dict() if scheduler is not None else None,
-        "scheduler_d": scheduler_d.state_dict() if scheduler_d is not None else None,
-        "game": game.state_dict() if game is not None else None,
+        "depth_net": (parts.ema.module if parts.ema is not None else unwrap(parts.depth_net)).state_dict(),
+        "depth_net_train": unwrap(parts.depth_net).state_dict() if parts.ema is not None else None,
+        "ema_n_averaged": int(parts.ema.n_averaged) if parts.ema is not None else None,
+        "pose_net": unwrap(parts.pose_net).state_dict(),
+        "discriminator": _state_dict(unwrap(parts.discriminator)),
+        "opt_g": _state_dict(parts.opt_g),
+        "opt_d": _state_dict(parts.opt_d),
+        "scheduler": _state_dict(parts.scheduler),
+        "scheduler_d": _state_dict(parts.scheduler_d),
+        "game": _state_dict(parts.game),
         "rng": rng_state(),
         "ranks": ranks,
         "extra": extra or {},
@@ -164,25 +174,17 @@ def load_latest(candidates: Iterable[str]) -> tuple[dict, str] | tuple[None, Non
     return None, None
 
 
-def restore(state: dict, depth_net, pose_net, discriminator=None, opt_g=None, opt_d=None,
-            scheduler=None, rng: bool = True, scheduler_d=None, game=None) -> int:
-    """Load ``state`` into the (unwrapped) objects; returns the step to continue from. The
-    trained depth net's weights are ``depth_net_train`` where an EMA was kept (see
-    :func:`restore_ema`)."""
-    unwrap(depth_net).load_state_dict(state.get("depth_net_train") or state["depth_net"])
-    unwrap(pose_net).load_state_dict(state["pose_net"])
-    if discriminator is not None and state.get("discriminator") is not None:
-        unwrap(discriminator).load_state_dict(state["discriminator"])
-    if opt_g is not None and state.get("opt_g") is not None:
-        opt_g.load_state_dict(state["opt_g"])
-    if opt_d is not None and state.get("opt_d") is not None:
-        opt_d.load_state_dict(state["opt_d"])
-    if scheduler is not None and state.get("scheduler") is not None:
-        scheduler.load_state_dict(state["scheduler"])
-    if scheduler_d is not None and state.get("scheduler_d") is not None:
-        scheduler_d.load_state_dict(state["scheduler_d"])
-    if game is not None and state.get("game") is not None:
-        game.load_state_dict(state["game"])
+def restore(state: dict, parts: Parts, rng: bool = True) -> int:
+    """Load ``state`` into ``parts`` (a part that is None, or that the file lacks, is left as
+    it is); returns the step to continue from. The trained depth net's weights are
+    ``depth_net_train`` where an EMA was kept (see :func:`restore_ema`)."""
+    unwrap(parts.depth_net).load_state_dict(state.get("depth_net_train") or state["depth_net"])
+    unwrap(parts.pose_net).load_state_dict(state["pose_net"])
+    if parts.discriminator is not None and state.get("discriminator") is not None:
+        unwrap(parts.discriminator).load_state_dict(state["discriminator"])
+    for name in ("opt_g", "opt_d", "scheduler", "scheduler_d", "game"):
+        if getattr(parts, name) is not None and state.get(name) is not None:
+            getattr(parts, name).load_state_dict(state[name])
     if rng:
         set_rng_state(state["rng"])
     return int(state["step"])
@@ -272,3 +274,45 @@ def fetch(uri: str, cache_dir: str | Path | None = None, tracking_uri: str | Non
     if not found:
         raise CheckpointError(f"{uri}: no {FILENAME} or Monodepth2 files there")
     return str(target)
+
+
+def depth_model_files(checkpoint: str) -> list[Path]:
+    """The files a depth model is read from: a dasp checkpoint, or a Monodepth2 release's folder."""
+    p = Path(checkpoint)
+    if p.is_dir():
+        if (p / "checkpoint.pt").exists():
+            return [p / "checkpoint.pt"]
+        files = [p / "encoder.pth", p / "depth.pth"]
+        missing = [str(f) for f in files if not f.exists()]
+        if missing:
+            raise CheckpointError(f"model folder {p} has neither checkpoint.pt nor {missing}")
+        return files
+    if not p.exists():
+        raise CheckpointError(f"{p}: no such file (expected a day-stage checkpoint or a Monodepth2 folder)")
+    return [p]
+
+
+def depth_model_sha256(checkpoint: str) -> str:
+    """A depth model's identity (the teacher's, recorded in every prior and in the manifest; a
+    predicted depth's): for a dasp
+    checkpoint the sha256 of what its predictions depend on, the model config (sizes, depth
+    range) and the depth net it predicts with (names, dtypes, shapes and bytes), so that the
+    same teacher hashes the same whatever else the file holds (its MLflow run id, optimiser
+    state); for a Monodepth2 release, of its weight files."""
+    h = hashlib.sha256()
+    files = depth_model_files(checkpoint)
+    if files[0].name != "encoder.pth":  # a dasp checkpoint, as load_teacher reads it
+        state = load(files[0])
+        model = (state.get("method_config") or {}).get("model")  # sizes and depth range: the priors' too
+        h.update(json.dumps(model, sort_keys=True).encode())
+        for name, tensor in sorted(state["depth_net"].items()):
+            tensor = tensor.detach().cpu().contiguous()  # view(uint8): any dtype, bf16 too
+            h.update(f"{name}:{tensor.dtype}:{tuple(tensor.shape)}".encode())
+            h.update(tensor.reshape(-1).view(torch.uint8).numpy().tobytes())
+        return h.hexdigest()
+    for f in files:
+        h.update(f.name.encode())
+        with open(f, "rb") as fh:
+            for chunk in iter(lambda: fh.read(1 << 20), b""):
+                h.update(chunk)
+    return h.hexdigest()

@@ -47,7 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from pipeline.runtime import quiet_libraries
+    from pipeline.cluster.runtime import quiet_libraries
 
     quiet_libraries()  # before any command module imports MLflow
     parser = build_parser()
@@ -60,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
     from pipeline.overrides import OverrideError
     from pipeline.shards.manifest import ManifestNotFound
     from pipeline.storage import DestinationError
-    from pipeline.tracking_errors import TrackingError
+    from pipeline.tracking.errors import TrackingError
 
     try:
         result = args.func(args)

@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import os
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import torch
@@ -31,7 +32,7 @@ from dasp.metrics import (
 from pipeline import tracking
 from pipeline.checkpoint import fetched
 from pipeline.config import EvalConfig, JobConfig
-from pipeline.shards import eval_loader
+from pipeline.shards import ReaderConfig, eval_loader
 from pipeline.viz import colorize_depth, contact_sheet
 
 
@@ -133,23 +134,42 @@ def _resize_like(img: np.ndarray, ref: np.ndarray) -> np.ndarray:
     return F.interpolate(t, ref.shape[:2], mode="nearest")[0].permute(1, 2, 0).byte().numpy()
 
 
-def evaluate_depth_net(
-    depth_net, dataset_url: str, split: str, method: MethodConfig, eval_cfg: EvalConfig,
-    rank: int = 0, world_size: int = 1, device=None, max_samples: int | None = None,
-    num_pictures: int = 0, all_reduce=None, reader_cfg=None, domain: str | None = None,
-) -> EvalResult:
-    """Evaluate a depth net on ``split`` (of ``domain``, or all) of a window dataset; each rank scores its share."""
+@dataclass(frozen=True)
+class EvalFrames:
+    """The frames a depth net is scored on: ``split`` of a window dataset, of ``domain`` (None:
+    every domain), at most ``max_samples`` of them over all ranks."""
+
+    url: str
+    split: str
+    domain: str | None = None
+    max_samples: int | None = None
+    reader_cfg: ReaderConfig | None = None
+
+
+@dataclass(frozen=True)
+class OneProcess:
+    """The rank share of a lone process; a runner's session (``pipeline.train.runner``) has the
+    same three attributes, its ranks each scoring their share and summing through ``all_reduce``."""
+
+    rank: int = 0
+    world_size: int = 1
+    all_reduce: Any = None
+
+
+def evaluate_depth_net(depth_net, frames: EvalFrames, method: MethodConfig, eval_cfg: EvalConfig,
+                       share=OneProcess(), device=None, num_pictures: int = 0) -> EvalResult:
+    """Score a depth net on ``frames``; each rank of ``share`` scores its part, gathered."""
     device = device or next(depth_net.parameters()).device
     was_training = depth_net.training
     # The one prediction path (validation, `dasp eval`, the study, serving): DepthPredictor.
     predictor = DepthPredictor(depth_net, method.model.min_depth, method.model.max_depth, device,
                                method.model.height, method.model.width)
-    loader = eval_loader(dataset_url, split=split, rank=rank, world_size=world_size,
-                         batch_size=eval_cfg.batch_size, reader_cfg=reader_cfg, domain=domain)
-    per_rank = None if max_samples is None else max(1, max_samples // world_size)
+    loader = eval_loader(frames.url, split=frames.split, rank=share.rank, world_size=share.world_size,
+                         batch_size=eval_cfg.batch_size, reader_cfg=frames.reader_cfg, domain=frames.domain)
+    per_rank = None if frames.max_samples is None else max(1, frames.max_samples // share.world_size)
     try:
         return evaluate_predictions(lambda x: predictor(x)[0], loader, eval_cfg,
-                                    per_rank, num_pictures, all_reduce, device,
+                                    per_rank, num_pictures, share.all_reduce, device,
                                     depth_range=(method.model.min_depth, method.model.max_depth))
     finally:
         depth_net.train(was_training)
@@ -181,14 +201,15 @@ def evaluate_job(job: JobConfig, checkpoint: str, data_url: str, split: str = "t
     print(f"({result.count} images, split {split}/{domain} of {data_url})")
     if log and job.tracking.enabled:
         run_name = name or f"eval-{os.path.basename(os.path.normpath(checkpoint))}"
-        with tracking.run(job.tracking.tracking_uri, job.tracking.experiment, run_name,
-                          run_key=f"eval/{run_name}/{split}/{domain}",
-                          params={"checkpoint": checkpoint, "data": data_url, "split": split, "domain": domain,
-                                  "eval.caps": job.eval.caps, "eval.min_depth": job.eval.min_depth},
-                          tags={"stage": "eval"}, resume=False, datasets=[(data_url, "evaluation")],
-                          description=f"Evaluation of {checkpoint} on the {split}/{domain} windows of {data_url}: "
-                                      f"abs_rel@60 {result.metrics.get(60.0, {}).get('abs_rel', float('nan')):.4f} "
-                                      f"over {result.count} images.",
+        spec = tracking.RunSpec(
+            run_name, f"eval/{run_name}/{split}/{domain}",
+            params={"checkpoint": checkpoint, "data": data_url, "split": split, "domain": domain,
+                    "eval.caps": job.eval.caps, "eval.min_depth": job.eval.min_depth},
+            tags={"stage": "eval"}, resume=False, datasets=[(data_url, "evaluation")],
+            description=f"Evaluation of {checkpoint} on the {split}/{domain} windows of {data_url}: "
+                        f"abs_rel@60 {result.metrics.get(60.0, {}).get('abs_rel', float('nan')):.4f} "
+                        f"over {result.count} images.")
+        with tracking.run(job.tracking.tracking_uri, job.tracking.experiment, spec,
                           artifact_location=job.tracking.artifact_location) as logger:
             logger.metrics({f"test/{k}": v for k, v in result.flat_metrics().items()}, step=0)
             logger.text(result.table(), "eval/table.md")

@@ -209,12 +209,11 @@ def write_side_by_side(url: str, frames: list[np.ndarray], rate: float) -> None:
 
 def model_identity(model: str, local_path: str) -> str:
     """The model's identity in the metadata: its URI where it is an MLflow one, else the hash
-    the priors record for a teacher (:func:`pipeline.teacher.teacher_sha256`: a checkpoint's model
+    the priors record for a teacher (:func:`pipeline.checkpoint.depth_model_sha256`: a checkpoint's model
     config and depth-net weights, or a Monodepth2 release's weight files)."""
-    from pipeline.checkpoint import MLFLOW_MODEL_SCHEMES
-    from pipeline.teacher import teacher_sha256
+    from pipeline.checkpoint import MLFLOW_MODEL_SCHEMES, depth_model_sha256
 
-    return model if model.startswith(MLFLOW_MODEL_SCHEMES) else "sha256:" + teacher_sha256(local_path)
+    return model if model.startswith(MLFLOW_MODEL_SCHEMES) else "sha256:" + depth_model_sha256(local_path)
 
 
 class Writer:
@@ -311,7 +310,7 @@ def _predict_on_ray(model: str, model_id: str, images: list[str], root: str, out
                     summary: PredictSummary) -> None:
     import ray
 
-    from pipeline import runtime
+    from pipeline.cluster import runtime
 
     started = runtime.start_ray(opts.ray_address)
     try:

@@ -167,7 +167,7 @@ def test_ray_cluster_spec_has_cpu_head_and_autoscaling_gpu_workers(where, spec):
 
 @pytest.mark.parametrize("job", ["train", "tune", "teacher"])
 def test_rayjob_shuts_down_and_runs_a_valid_job(job):
-    from pipeline import kinds
+    from pipeline.cluster import kinds
 
     (d,) = docs(KUBERAY / f"rayjob-{job}.yaml")
     assert d["apiVersion"] == "ray.io/v1"

@@ -15,7 +15,7 @@ from tests.console import check_console
 
 
 def test_the_demo_trains_both_students_and_the_priors_on_ray_and_tiny_only_dasp():
-    from pipeline.quickstart_config import load_quickstart_config
+    from pipeline.quickstart.config import load_quickstart_config
 
     demo, tiny = load_quickstart_config(), load_quickstart_config(tiny=True)
     assert (demo.num_workers, demo.baseline_workers, demo.priors_executor) == (2, 2, "ray")  # same layout

@@ -22,7 +22,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from pipeline import submit as sub
+from pipeline.cluster import submit as sub
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 TINY_DATA = {
@@ -258,7 +258,7 @@ def test_package_files_are_git_files_less_gitignored_and_excluded(project, monke
 def test_the_projects_own_package_holds_code_not_local_state():
     files = sub.package_files(REPO_ROOT)
     assert files is not None
-    for needed in ("pipeline/submit.py", "jobs/data.py", "pyproject.toml", "jobs/configs/teacher.yaml"):
+    for needed in ("pipeline/cluster/submit.py", "jobs/data.py", "pyproject.toml", "jobs/configs/teacher.yaml"):
         assert needed in files
     for name in files:
         top = name.split("/")[0]
@@ -550,7 +550,7 @@ def test_submit_train_follow_succeeds_and_logs_to_mlflow(ray_head, tmp_path):
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     job_id = res.stdout.splitlines()[0].strip()
     assert job_id.startswith("dasp-train-") and f"job {job_id} SUCCEEDED" in res.stderr
-    assert "[day] submit-train" in res.stdout  # the followed logs of pipeline.train
+    assert "[day] submit-train" in res.stdout  # the followed logs of pipeline.train.driver
 
     import mlflow
 

@@ -1,4 +1,4 @@
-# The teacher checkpoint is read from a local path on every node (pipeline/teacher.py), so it
+# The teacher checkpoint is read from a local path on every node (pipeline/teacher/job.py), so it
 # comes from the ReadOnlyMany claim `dasp-teacher` mounted at /home/ray/teacher.
 # RayJob: The teacher job on Ray Data: day windows -> GPU actor pool -> prior shards on S3.
 # KubeRay creates a cluster from rayClusterSpec, submits the entrypoint through the Jobs API,

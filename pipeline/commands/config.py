@@ -8,7 +8,7 @@ from __future__ import annotations
 
 
 def register(sub) -> None:
-    from pipeline.kinds import KINDS
+    from pipeline.cluster.kinds import KINDS
 
     p = sub.add_parser("config", help="Print a job kind's commented default config, or check a config file.")
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
@@ -24,8 +24,8 @@ def register(sub) -> None:
 
 
 def run_defaults(args) -> int:
+    from pipeline.cluster.kinds import get
     from pipeline.config import commented_defaults
-    from pipeline.kinds import get
 
     kind = get(args.kind)
     print(f"# dasp config defaults {kind.name}: {kind.summary}")
@@ -34,7 +34,7 @@ def run_defaults(args) -> int:
 
 
 def run_check(args) -> int:
-    from pipeline.kinds import get
+    from pipeline.cluster.kinds import get
 
     get(args.kind).load(args.file, args.overrides)  # a ConfigError is printed by cli.main, exit 2
     print(f"{args.file}: a valid {args.kind} config")

@@ -69,7 +69,7 @@ def _save_png(image: np.ndarray, path: str) -> None:
 
 
 def run_synth(args) -> int:
-    from pipeline import kinds
+    from pipeline.cluster import kinds
     from pipeline.overrides import OverrideError
     from pipeline.sources import synthetic
 

@@ -28,7 +28,7 @@ def run(args) -> int:
     print(f"devices: cpu ({torch.get_num_threads()} threads)"
           + (f", cuda x{torch.cuda.device_count()} ({torch.cuda.get_device_name(0)})" if cuda else ""))
     from pipeline.config import JobConfig
-    from pipeline.redact import redact_text
+    from pipeline.tracking.redact import redact_text
 
     defaults = JobConfig()
     print("where runs go (unless a config or override says otherwise):")

@@ -13,8 +13,8 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from pipeline.quickstart import run_quickstart
-    from pipeline.quickstart_config import load_quickstart_config
+    from pipeline.quickstart.config import load_quickstart_config
+    from pipeline.quickstart.run import run_quickstart
 
     cfg = load_quickstart_config(args.config, args.overrides, tiny=args.tiny)
     run_quickstart(cfg, fresh=args.fresh)

@@ -8,7 +8,7 @@
     dasp jobs logs   --address http://HEAD:8265 JOB_ID --follow
     dasp jobs stop   --address http://HEAD:8265 JOB_ID
 
-The address defaults to $RAY_ADDRESS. See pipeline/submit.py for what is uploaded and why no
+The address defaults to $RAY_ADDRESS. See pipeline/cluster/submit.py for what is uploaded and why no
 credential ever goes into a job's runtime env.
 """
 
@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import sys
 
-from pipeline import kinds as job_kinds
-from pipeline import submit as sub_mod
+from pipeline.cluster import kinds as job_kinds
+from pipeline.cluster import submit as sub_mod
 
 
 def _add_address(p) -> None:
@@ -142,12 +142,8 @@ def run_submit(args) -> int:
             overrides,
             entry_options={flag: getattr(args, flag.lstrip("-"), None)
                            for flag in job_kinds.get(args.kind).entry_options},
-            env=env,
-            pip=args.pip,
-            image=args.image,
-            submission_id=args.submission_id,
-            entrypoint_num_cpus=args.entrypoint_num_cpus,
-            entrypoint_num_gpus=args.entrypoint_num_gpus,
+            options=sub_mod.JobOptions(env, args.pip, args.image, args.submission_id, args.entrypoint_num_cpus,
+                                       args.entrypoint_num_gpus),
         )
     except (ConfigError, OverrideError, sub_mod.SubmitError) as err:
         return _fail(f"{err}\nnothing was submitted")

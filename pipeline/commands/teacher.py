@@ -15,8 +15,8 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from pipeline.teacher import run_teacher
-    from pipeline.teacher_config import load_teacher_config
+    from pipeline.teacher.config import load_teacher_config
+    from pipeline.teacher.job import run_teacher
 
     extra = {k: getattr(args, k) for k in ("windows_url", "checkpoint", "out_url") if getattr(args, k)}
     cfg = load_teacher_config(args.config, args.overrides, extra=extra)

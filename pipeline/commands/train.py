@@ -32,13 +32,13 @@ def _load(args):
 
 
 def run_train(args) -> int:
-    from pipeline.train import train
+    from pipeline.train.driver import train
 
     job = _load(args)
     result = train(job, ray_address=args.address)
     print(f"final checkpoint: {result.checkpoint_path}")
     if result.run_id:
-        from pipeline.tracking import mlflow_ui_hint
+        from pipeline.tracking.runs import mlflow_ui_hint
 
         print(f"MLflow run {result.run_id}: {mlflow_ui_hint(job.resolved().tracking.tracking_uri)}")
     return 0

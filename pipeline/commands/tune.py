@@ -28,7 +28,7 @@ def run(args) -> int:
         return 1
     print(f"\nbest config: {outcome.best_yaml}\n  train it: dasp train --config {outcome.best_yaml}")
     if outcome.parent_run_id:
-        from pipeline.tracking import mlflow_ui_hint
+        from pipeline.tracking.runs import mlflow_ui_hint
         from pipeline.tune.config import base_job
 
         print(f"MLflow parent run {outcome.parent_run_id}: "

@@ -23,6 +23,7 @@ _HOME = {
     "ShardInfo": "pipeline.shards.schema",
     "ShardWriter": "pipeline.shards.writer",
     "SkipCounter": "pipeline.shards.skips",
+    "StreamShape": "pipeline.shards.loaders",
     "SkipLimitExceeded": "pipeline.shards.skips",
     "TrainLoader": "pipeline.shards.loaders",
     "WindowMeta": "pipeline.shards.schema",
@@ -30,6 +31,7 @@ _HOME = {
     "decode_window": "pipeline.shards.decode",
     "encode_sample": "pipeline.shards.writer",
     "eval_loader": "pipeline.shards.loaders",
+    "identified_manifest": "pipeline.shards.manifest",
     "iter_samples": "pipeline.shards.loaders",
     "iter_tar_samples": "pipeline.shards.decode",
     "manifest_sha256": "pipeline.shards.manifest",
@@ -54,4 +56,6 @@ def __getattr__(name: str):
         raise AttributeError(f"module 'pipeline.shards' has no attribute {name!r}")
     import importlib
 
-    return getattr(importlib.import_module(_HOME[name]), name)
+    value = getattr(importlib.import_module(_HOME[name]), name)
+    globals()[name] = value  # found once: later lookups are plain attributes
+    return value

@@ -43,6 +43,7 @@ from __future__ import annotations
 import concurrent.futures
 import functools
 import math
+from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Iterator, Optional
 
 import torch
@@ -270,19 +271,31 @@ def _with_expected(src, expected: dict[str, int]):
         yield dict(item, expected=expected.get(item["url"]))
 
 
-def _train_pipeline(
-    urls: list[str],
-    expected: dict[str, int],
-    state: _State,
-    decode: Callable,
-    collate: Callable,
-    batch_size: int,
-    steps_per_epoch: int,
-    seed: int,
-    rank: Optional[int],
-    world_size: Optional[int],
-    num_workers: int,
-):
+@dataclass(frozen=True)
+class StreamShape:
+    """How an endless training stream is cut: ``batch_size`` per rank, ``steps_per_epoch``
+    batches an epoch on every rank, the shuffle ``seed``, the rank split (None: discovered, see
+    the module docstring) and the DataLoader workers (None: ``reader_cfg.num_workers``)."""
+
+    batch_size: int
+    steps_per_epoch: int
+    seed: int = 0
+    rank: Optional[int] = None
+    world_size: Optional[int] = None
+    num_workers: Optional[int] = None
+
+
+@dataclass(frozen=True)
+class _Reading:
+    kind: str  # the manifest kind read
+    decode: Callable  # a sample -> tensors
+    collate: Callable  # samples -> a batch
+    output: Callable  # what the loader yields of a batch
+
+
+def _train_pipeline(urls: list[str], expected: dict[str, int], state: _State, reading: _Reading,
+                    shape: StreamShape, num_workers: int):
+    seed, rank, world_size = shape.seed, shape.rank, shape.world_size
     resolved_rank, _ = _resolve_rank(rank, world_size)
     resampler = wds.ResampledShards(
         urls, seed=seed, deterministic=True, worker_seed=functools.partial(_worker_seed, resolved_rank)
@@ -302,88 +315,51 @@ def _train_pipeline(
         functools.partial(
             _seeded_shuffle, bufsize=state.cfg.shuffle_buffer, seed=seed, rank=resolved_rank, state=state
         ),
-        functools.partial(_decode_stage, state=state, decode=decode),
-        functools.partial(_batch_stage, state=state, batch_size=batch_size, collate=collate, partial=False),
+        functools.partial(_decode_stage, state=state, decode=reading.decode),
+        functools.partial(_batch_stage, state=state, batch_size=shape.batch_size, collate=reading.collate,
+                          partial=False),
     )
-    per_worker = math.ceil(steps_per_epoch / max(1, num_workers))
+    per_worker = math.ceil(shape.steps_per_epoch / max(1, num_workers))
     pipeline = pipeline.with_epoch(per_worker)
     return pipeline, resampler
 
 
-def train_loader(
-    dataset_url: str,
-    split: str,
-    domain: Optional[str],
-    batch_size: int,
-    steps_per_epoch: int,
-    reader_cfg: Optional[ReaderConfig] = None,
-    seed: int = 0,
-    num_workers: Optional[int] = None,
-    rank: Optional[int] = None,
-    world_size: Optional[int] = None,
-) -> TrainLoader:
-    """Endless, resampled, shuffled window batches; exactly ``steps_per_epoch`` per epoch
+def train_loader(dataset_url: str, split: str, domain: Optional[str], shape: StreamShape,
+                 reader_cfg: Optional[ReaderConfig] = None) -> TrainLoader:
+    """Endless, resampled, shuffled window batches; exactly ``shape.steps_per_epoch`` per epoch
     on every rank (see the module docstring for rank discovery)."""
     cfg = reader_cfg or ReaderConfig()
-    return _train_loader(dataset_url, kind="windows", split=split, domain=domain,
-                         decode=functools.partial(decode_window, cfg=cfg), collate=collate_windows,
-                         output=_identity, batch_size=batch_size, steps_per_epoch=steps_per_epoch, cfg=cfg,
-                         seed=seed, num_workers=num_workers, rank=rank, world_size=world_size)
+    reading = _Reading("windows", functools.partial(decode_window, cfg=cfg), collate_windows, _identity)
+    return _train_loader(dataset_url, split, domain, reading, shape, cfg)
 
 
-def prior_train_loader(
-    prior_url: str,
-    batch_size: int,
-    steps_per_epoch: int,
-    num_frames: Optional[int] = None,
-    reader_cfg: Optional[ReaderConfig] = None,
-    seed: int = 0,
-    num_workers: Optional[int] = None,
-    rank: Optional[int] = None,
-    world_size: Optional[int] = None,
-    split: Optional[str] = None,
-    domain: Optional[str] = None,
-) -> TrainLoader:
+def prior_train_loader(prior_url: str, shape: StreamShape, num_frames: Optional[int] = None,
+                       reader_cfg: Optional[ReaderConfig] = None, split: Optional[str] = None,
+                       domain: Optional[str] = None) -> TrainLoader:
     """Endless batches of teacher priors, ``B x T x 1 x H x W`` float32 (T = num_frames,
     a centred sub-window of the stored frames; None = all stored frames)."""
     cfg = reader_cfg or ReaderConfig()
-    return _train_loader(prior_url, kind="priors", split=split, domain=domain,
-                         decode=functools.partial(decode_prior, cfg=cfg, num_frames=num_frames),
-                         collate=collate_priors, output=_prior_output, batch_size=batch_size,
-                         steps_per_epoch=steps_per_epoch, cfg=cfg, seed=seed, num_workers=num_workers,
-                         rank=rank, world_size=world_size)
+    reading = _Reading("priors", functools.partial(decode_prior, cfg=cfg, num_frames=num_frames),
+                       collate_priors, _prior_output)
+    return _train_loader(prior_url, split, domain, reading, shape, cfg)
 
 
-def _train_loader(dataset_url: str, *, kind: str, split: Optional[str], domain: Optional[str],
-                  decode: Callable, collate: Callable, output: Callable, batch_size: int, steps_per_epoch: int,
-                  cfg: ReaderConfig, seed: int, num_workers: Optional[int], rank: Optional[int],
-                  world_size: Optional[int]) -> TrainLoader:
-    """The endless, rank-balanced loader shared by windows and priors: ``kind`` is the
-    manifest kind it reads, ``decode``/``collate`` turn samples into a batch, ``output`` picks
-    what the loader yields of it."""
-    if batch_size < 1 or steps_per_epoch < 1:
+def _train_loader(dataset_url: str, split: Optional[str], domain: Optional[str], reading: _Reading,
+                  shape: StreamShape, cfg: ReaderConfig) -> TrainLoader:
+    """The endless, rank-balanced loader shared by windows and priors: ``reading`` says which
+    manifest kind it reads, how samples become a batch and what the loader yields of it."""
+    if shape.batch_size < 1 or shape.steps_per_epoch < 1:
         raise ValueError("batch_size and steps_per_epoch must be >= 1")
     manifest = read_manifest(dataset_url)
-    if manifest.kind != kind:
-        raise DatasetError(f"{dataset_url} holds {manifest.kind}, not {kind}")
+    if manifest.kind != reading.kind:
+        raise DatasetError(f"{dataset_url} holds {manifest.kind}, not {reading.kind}")
     selected = select_shards(dataset_url, manifest, split, domain)
     require_samples(selected, dataset_url, split, domain)
-    nw = _resolve_workers(num_workers, cfg)
+    nw = _resolve_workers(shape.num_workers, cfg)
     state = _State(cfg)
-    pipeline, resampler = _train_pipeline(
-        [u for u, _ in selected],
-        {u: s.num_samples for u, s in selected},
-        state,
-        decode,
-        collate,
-        batch_size,
-        steps_per_epoch,
-        seed,
-        rank,
-        world_size,
-        nw,
-    )
-    return TrainLoader(pipeline, state, nw, output, steps_per_epoch, resampler)
+    pipeline, resampler = _train_pipeline([u for u, _ in selected], {u: s.num_samples for u, s in selected},
+                                          state, reading, shape, nw)
+    return TrainLoader(pipeline, state, nw, reading.output, shape.steps_per_epoch, resampler)
 
 
 def _identity(batch):

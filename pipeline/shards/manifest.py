@@ -36,6 +36,11 @@ def manifest_url(dataset_url: str) -> str:
 def read_manifest(dataset_url: str) -> Manifest:
     """The dataset's manifest. Raises ManifestNotFound ("no manifest.json at <url>: the
     dataset is incomplete or not a dataset") or DatasetError naming the URL."""
+    return identified_manifest(dataset_url)[0]
+
+
+def identified_manifest(dataset_url: str) -> tuple[Manifest, str]:
+    """The dataset's manifest and its identity (:func:`manifest_sha256`), from one read."""
     url = manifest_url(dataset_url)
     try:
         data = storage.read_bytes(url)
@@ -53,11 +58,12 @@ def read_manifest(dataset_url: str) -> Manifest:
         raise DatasetError(f"{url} is not a JSON object")
     try:
         check_schema_version(raw.get("schema_version"), url, None)
-        return Manifest.model_validate(raw)
+        manifest = Manifest.model_validate(raw)
     except ShardError as err:
         raise DatasetError(f"{url}: {err.reason}") from err
     except Exception as err:  # noqa: BLE001 - pydantic names the field
         raise DatasetError(f"{url} is not a valid manifest: {err}") from err
+    return manifest, hashlib.sha256(data).hexdigest()
 
 
 def shard_url(dataset_url: str, shard: ShardInfo) -> str:
@@ -122,5 +128,4 @@ def verify_dataset(dataset_url: str) -> list[str]:
 
 def manifest_sha256(dataset_url: str) -> str:
     """The identity of a dataset: the sha256 of its manifest (which lists every shard's sha256)."""
-    read_manifest(dataset_url)  # the clear "no manifest" error first
-    return hashlib.sha256(storage.read_bytes(manifest_url(dataset_url))).hexdigest()
+    return identified_manifest(dataset_url)[1]

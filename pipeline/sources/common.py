@@ -29,8 +29,8 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from dasp.config import StrictModel
-from pipeline import runtime
-from pipeline.shards.samples import window_sample
+from pipeline.cluster import runtime
+from pipeline.shards.samples import WindowFrames, WindowPlace, window_sample
 from pipeline.shards.writer import DatasetCommit, write_shard
 
 VerticalCrop = Literal["center", "top", "bottom"]
@@ -211,15 +211,17 @@ def read_rgb(path: str) -> np.ndarray:
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
-def make_sample(*, images: Sequence[np.ndarray], **fields: Any) -> dict:
-    """A window sample of RGB ``images`` (encoded as PNG): the other keyword arguments are
-    :func:`pipeline.shards.samples.window_sample`'s (dataset, sequence, split, domain, frame_ids,
-    timestamps, K, and optionally depth and poses)."""
-    frame_ids, timestamps = list(fields["frame_ids"]), fields["timestamps"]
+def make_sample(place: WindowPlace, *, images: Sequence[np.ndarray], frame_ids: Sequence[int],
+                timestamps: Sequence[int], K: Any, depth: np.ndarray | None = None,
+                poses: Sequence[Any] | None = None) -> dict:
+    """A window sample of RGB ``images`` (encoded as PNG), one per frame id: see
+    :func:`pipeline.shards.samples.window_sample`."""
+    frame_ids = list(frame_ids)
     if len(images) != len(frame_ids):
         raise ValueError("one image and one timestamp per frame id")
-    key = f"{fields['dataset']}/{fields['sequence']}/{timestamps[frame_ids.index(0)]}"
-    return window_sample(**fields, image_size=images[0].shape[:2], frames=[encode_png(img, key) for img in images])
+    key = f"{place.dataset}/{place.sequence}/{timestamps[frame_ids.index(0)]}"
+    frames = WindowFrames(frame_ids, timestamps, [encode_png(img, key) for img in images])
+    return window_sample(place, frames, K=K, image_size=images[0].shape[:2], depth=depth, poses=poses)
 
 
 # ----------------------------------------------------------------------------- projection

@@ -42,6 +42,7 @@ from typing import Literal
 import numpy as np
 from pydantic import Field
 
+from pipeline.shards.samples import WindowPlace
 from pipeline.sources.common import (
     ConverterConfig,
     CropResize,
@@ -186,10 +187,7 @@ def convert_unit(unit: WorkUnit) -> list[dict]:
             depth = lidar_depth(c, unit.gt[c.token], unit.gt_geom, unit.gt_min_depth, unit.gt_max_depth)
         samples.append(
             make_sample(
-                dataset=DATASET,
-                sequence=unit.sequence,
-                split=unit.split,
-                domain=unit.domain,
+                WindowPlace(DATASET, unit.sequence, unit.split, unit.domain),
                 frame_ids=unit.frame_ids,
                 timestamps=[f.timestamp for f in window],
                 K=unit.geom.adjust_K(c.K),

@@ -56,6 +56,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pipeline.shards.samples import WindowPlace
 from pipeline.sources.common import (
     CropResize,
     SourceError,
@@ -141,10 +142,7 @@ def convert_unit(unit: WorkUnit) -> list[dict]:
                     continue
         samples.append(
             make_sample(
-                dataset=DATASET,
-                sequence=unit.sequence,
-                split=unit.split,
-                domain=unit.domain,
+                WindowPlace(DATASET, unit.sequence, unit.split, unit.domain),
                 frame_ids=unit.frame_ids,
                 timestamps=window,
                 K=K,
@@ -380,18 +378,21 @@ def _test_ground_truth(
     return None, {w[centre]: _depth_path(seq_dir, w[centre]) for w in test_windows}
 
 
-def _work_units(
-    cfg: RobotCarConfig,
-    seq: str,
-    domain: str,
-    frames: _Frames,
-    geom: CropResize,
-    by_split: dict[str, list[list[int]]],
-    test_ids: list[int],
-    gt: GtSpec | None,
-    depth_paths: dict[int, str],
-) -> list[WorkUnit]:
-    """The windows of every split in batches of ``windows_per_task``, one unit each."""
+def plan_sequence(cfg: RobotCarConfig, seq: str, domain: str) -> list[WorkUnit]:
+    """Frame selection of one sequence (see the module docstring) -> work units."""
+    seq_dir = os.path.join(cfg.root, seq)
+    if not os.path.isdir(seq_dir):
+        raise SourceError(f"sequence folder not found: {seq_dir}")
+    models_dir = cfg.models_dir or os.path.join(cfg.root, "models")
+    read_frames = _raw_frames if cfg.layout == "raw" else _prepared_frames
+    frames = read_frames(cfg, seq_dir, models_dir)
+    src_w, src_h = frames.src_size
+    geom = CropResize.make(src_w, src_h, cfg.crop_width, cfg.crop_height, cfg.width, cfg.height)
+    by_split, test_ts = _split_windows(cfg, seq, seq_dir, domain, frames)
+    test_ids = cfg.test_frame_ids or cfg.frame_ids
+    by_split["test"] = _test_windows(frames, test_ts, test_ids)
+    gt, depth_paths = _test_ground_truth(cfg, seq_dir, frames, by_split["test"], test_ids)
+    # The windows of every split in batches of ``windows_per_task``, one unit each.
     gt_geom = geom.crop_only() if cfg.gt_resolution == "crop" else geom
     units = []
     for split, windows in by_split.items():
@@ -417,23 +418,6 @@ def _work_units(
                 )
             )
     return units
-
-
-def plan_sequence(cfg: RobotCarConfig, seq: str, domain: str) -> list[WorkUnit]:
-    """Frame selection of one sequence (see the module docstring) -> work units."""
-    seq_dir = os.path.join(cfg.root, seq)
-    if not os.path.isdir(seq_dir):
-        raise SourceError(f"sequence folder not found: {seq_dir}")
-    models_dir = cfg.models_dir or os.path.join(cfg.root, "models")
-    read_frames = _raw_frames if cfg.layout == "raw" else _prepared_frames
-    frames = read_frames(cfg, seq_dir, models_dir)
-    src_w, src_h = frames.src_size
-    geom = CropResize.make(src_w, src_h, cfg.crop_width, cfg.crop_height, cfg.width, cfg.height)
-    by_split, test_ts = _split_windows(cfg, seq, seq_dir, domain, frames)
-    test_ids = cfg.test_frame_ids or cfg.frame_ids
-    by_split["test"] = _test_windows(frames, test_ts, test_ids)
-    gt, depth_paths = _test_ground_truth(cfg, seq_dir, frames, by_split["test"], test_ids)
-    return _work_units(cfg, seq, domain, frames, geom, by_split, test_ids, gt, depth_paths)
 
 
 def plan(cfg: RobotCarConfig) -> list[WorkUnit]:

@@ -14,7 +14,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from pipeline.shards import ShardWriter
-from pipeline.shards.samples import window_sample
+from pipeline.shards.samples import WindowFrames, WindowPlace, window_sample
 from pipeline.sources.synthetic_config import DATASET_NAME, SyntheticConfig
 from pipeline.sources.synthetic_render import render_sequence
 from pipeline.viz import colorize_depth, contact_sheet, save_png
@@ -61,10 +61,9 @@ def window_samples(cfg: SyntheticConfig, split: str, domain: str, enc: dict) -> 
     n = len(enc["frames"])
     K = enc["K"]
     for i in range(-ids[0], n - ids[-1], cfg.window_stride):
+        frames = WindowFrames(ids, [enc["timestamps_us"][i + k] for k in ids], [enc["frames"][i + k] for k in ids], ext)
         yield window_sample(
-            dataset=DATASET_NAME, sequence=enc["name"], split=split, domain=domain, frame_ids=ids,
-            timestamps=[enc["timestamps_us"][i + k] for k in ids], K=K, image_size=(cfg.height, cfg.width),
-            frames=[enc["frames"][i + k] for k in ids], frame_ext=ext,
+            WindowPlace(DATASET_NAME, enc["name"], split, domain), frames, K=K, image_size=(cfg.height, cfg.width),
             depth=enc["depths"][i] if enc["depths"] is not None else None,
             # An extra the contract allows: ground-truth camera-to-world poses, for pose evaluation.
             poses=[enc["poses"][i + k] for k in ids], key_timestamp=f"{enc['timestamps_us'][i]:09d}")

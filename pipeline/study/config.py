@@ -14,6 +14,7 @@ from typing import Any, Literal
 from pydantic import Field, model_validator
 
 from dasp.config import StrictModel
+from pipeline.checkpoint import depth_model_sha256
 from pipeline.config import (
     JobConfig,
     config_relative,
@@ -23,8 +24,7 @@ from pipeline.config import (
     load_yaml,
 )
 from pipeline.shards import DatasetError, read_manifest
-from pipeline.stages import STAGES
-from pipeline.teacher import teacher_sha256
+from pipeline.train.stages import STAGES
 
 
 class DataPrepConfig(StrictModel):
@@ -282,7 +282,7 @@ class Study:
         """The teacher checkpoint's hash (None before it exists). Only the teacher row asks."""
         if "://" in self.teacher_ckpt or not Path(self.teacher_ckpt).exists():
             return None
-        return teacher_sha256(self.teacher_ckpt)
+        return depth_model_sha256(self.teacher_ckpt)
 
     def load_result(self, row: RowConfig, seed: int) -> dict | None:
         p = self.result_path(row.name, seed)

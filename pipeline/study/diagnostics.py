@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from dasp.inference import DepthPredictor
-from pipeline.shards import eval_loader, prior_train_loader
+from pipeline.shards import StreamShape, eval_loader, prior_train_loader
 
 GAP_METRIC = "abs_rel_60"
 DOMAIN_PREFIXES = {"night": "test", "day": "test_day"}
@@ -260,8 +260,7 @@ def collect_normalisation_samples(prior_url: str, windows_url: str, split: str, 
     """Mean-normalised depth of ``max_maps`` maps from each source: the priors (the teacher on
     day windows), the night GT of ``split``, and each checkpoint's depth on those night frames."""
     samples: dict[str, np.ndarray] = {}
-    loader = prior_train_loader(prior_url, batch_size=max_maps, steps_per_epoch=1, num_frames=1, seed=seed,
-                                num_workers=0)
+    loader = prior_train_loader(prior_url, StreamShape(max_maps, 1, seed, num_workers=0), num_frames=1)
     samples["priors (teacher on day)"] = normalised_values(next(iter(loader))[:, :, 0].numpy())
     frames, gts = [], []
     for batch in eval_loader(windows_url, split=split, batch_size=8, domain="night"):

@@ -45,14 +45,14 @@ import yaml
 
 from dasp.inference import DepthPredictor
 from pipeline import storage, tracking
-from pipeline import teacher as teacher_mod
 from pipeline.config import ConfigError, JobConfig
 from pipeline.evaluate import evaluate_checkpoint, evaluate_predictions
 from pipeline.shards import eval_loader
 from pipeline.sources.synthetic import SyntheticConfig, generate_dataset
 from pipeline.study.config import RowConfig, Study, StudyConfig
 from pipeline.study.report import METRICS, write_report
-from pipeline.train import train
+from pipeline.teacher import job as teacher_mod
+from pipeline.train.driver import train
 
 # ---------------------------------------------------------------------------------------------
 # Stage 1: data, teacher, priors
@@ -143,11 +143,12 @@ def run_unit(study: Study, row: RowConfig, seed: int, rerun: bool = False) -> di
     if row.kind == "teacher":
         checkpoint, train_metrics, steps, t_train = study.teacher_ckpt, {}, 0, 0.0
         final_checkpoint = checkpoint
-        with tracking.run(study.tracking_uri, study.experiment, f"{study.cfg.name}-{row.name}-s{seed}",
-                          run_key=f"study/{study.cfg.name}/{row.name}/{seed}",
-                          params={"checkpoint": checkpoint, "data": study.windows_url}, tags={"stage": "eval"},
-                          resume=not rerun, datasets=[(study.windows_url, "evaluation")],
-                          description=f"Study {study.cfg.name}: the day teacher {checkpoint}, evaluated on day and night.") as logger:
+        spec = tracking.RunSpec(
+            f"{study.cfg.name}-{row.name}-s{seed}", f"study/{study.cfg.name}/{row.name}/{seed}",
+            params={"checkpoint": checkpoint, "data": study.windows_url}, tags={"stage": "eval"},
+            resume=not rerun, datasets=[(study.windows_url, "evaluation")],
+            description=f"Study {study.cfg.name}: the day teacher {checkpoint}, evaluated on day and night.")
+        with tracking.run(study.tracking_uri, study.experiment, spec) as logger:
             val, test, test_day = evaluate(checkpoint, logger, steps)
         run_id = logger.run_id
     else:

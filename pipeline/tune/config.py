@@ -27,7 +27,7 @@ from pipeline.config import (
     load_yaml,
 )
 from pipeline.overrides import OverrideError, parse_overrides
-from pipeline.stages import stage_settings
+from pipeline.train.stages import stage_settings
 
 _JSON = "json:"  # prefix of a list/dict choice value, so that Optuna sees a plain string
 
@@ -435,9 +435,9 @@ ADVERSARIAL_KEYS = ("method.loss.weight_g", "method.loss.weight_d", "method.loss
 
 
 def _effective(job: JobConfig) -> dict:
-    """What a job trains, flat: the job with the stage's method (pipeline.stages.method_for_stage)
+    """What a job trains, flat: the job with the stage's method (pipeline.train.stages.method_for_stage)
     and the settings of switched-off terms blanked, so that two jobs that train alike compare equal."""
-    from pipeline.stages import method_for_stage
+    from pipeline.train.stages import method_for_stage
 
     flat = flatten({**job.model_dump(mode="json"), "method": method_for_stage(job).model_dump(mode="json")})
     for key, switch in SWITCHED_BY.items():

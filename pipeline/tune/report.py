@@ -277,10 +277,12 @@ def report_markdown(cfg: TuneConfig, rows: list[TrialRow], seeds: list[int], ste
     return "\n".join(lines) + "\n"
 
 
-def summarise(cfg, grid, base, trials_storage, steps, folder, parent_run_id, job,
+def summarise(cfg, grid, job, steps: int, folder: str, parent_run_id: str | None,
               session_seconds: float = 0.0, tag_runs: bool = True) -> TuneOutcome:
-    """The report of ``grid``; ``tag_runs``: also tag and close the trials' MLflow runs (not
-    while the search may still be running: ``--report-only``)."""
+    """The report of ``grid``, the search of ``cfg`` on base ``job`` (resolved); ``tag_runs``: also
+    tag and close the trials' MLflow runs (not while the search may still be running:
+    ``--report-only``)."""
+    base = job.model_dump(mode="json")
     seeds = cfg.trial_seeds(base.get("seed", 0))
     uri = job.tracking.tracking_uri if job.tracking.enabled else None
     rows = trial_rows(cfg, grid, steps, seeds, folder, uri, job.tracking.experiment)

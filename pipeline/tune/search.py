@@ -3,7 +3,7 @@
 The search's config and the trials' job derivation are in :mod:`pipeline.tune.config`, what
 is made of a finished search in :mod:`pipeline.tune.report`; this file runs it: ``run_tune``.
 Each trial is the function ``_trial``: it builds the trial's ``JobConfig`` from the sampled
-values and calls ``pipeline.train.train``, in the trial's own process with a
+values and calls ``pipeline.train.driver.train``, in the trial's own process with a
 ``SeedSession`` per seed (:mod:`pipeline.tune.seeds`) when it has one worker (``trial_in_process``), otherwise on Ray Train with
 ``TuneReportCallback`` (``Tuner(TorchTrainer)`` is refused in Ray 2.61). ASHA stops trials
 on ``val_abs_rel_60`` (one Tune iteration = one report = one evaluation). MLflow gets one
@@ -20,10 +20,11 @@ import math
 import time
 from pathlib import Path
 
-from pipeline import runtime, tracking
+from pipeline import tracking
+from pipeline.cluster import runtime
 from pipeline.config import ConfigError, JobConfig, dump_yaml
-from pipeline.stages import steps_per_epoch, total_steps
-from pipeline.train import train
+from pipeline.train.driver import train
+from pipeline.train.stages import steps_per_epoch, total_steps
 from pipeline.tune.config import (
     TuneConfig,
     check_against_job,
@@ -74,14 +75,14 @@ def _trial(config: dict, spec: dict) -> None:
     tracking_cfg = jobs[0].tracking
     sample = {k: decode_choice(v) for k, v in config.items()}
     checkpoint = ray.tune.get_checkpoint() if cfg.trains_in_trial else None
+    run_spec = tracking.RunSpec(
+        f"{cfg.name}-{trial_id}", trial_run_key(tracking_cfg.experiment, spec["folder"], trial_id),
+        params=sample, tags={"dasp.tune_search": cfg.name, "dasp.tune_trial": trial_id},
+        parent_run_id=spec["parent_run_id"],
+        description=f"Trial {trial_id} of search {cfg.name}: seeds {seeds}; each seed's training is a child run.")
     with (checkpoint.as_directory() if checkpoint else contextlib.nullcontext()) as restored, \
-            tracking.run(tracking_cfg.tracking_uri, tracking_cfg.experiment, f"{cfg.name}-{trial_id}",
-                         run_key=trial_run_key(tracking_cfg.experiment, spec["folder"], trial_id),
-                         params=sample, tags={"dasp.tune_search": cfg.name, "dasp.tune_trial": trial_id},
-                         parent_run_id=spec["parent_run_id"], enabled=tracking_cfg.enabled,
-                         artifact_location=tracking_cfg.artifact_location,
-                         description=f"Trial {trial_id} of search {cfg.name}: seeds {seeds}; each seed's "
-                                     "training is a child run.") as trial_run:
+            tracking.run(tracking_cfg.tracking_uri, tracking_cfg.experiment, run_spec, enabled=tracking_cfg.enabled,
+                         artifact_location=tracking_cfg.artifact_location) as trial_run:
         if cfg.trains_in_trial:
             _log_exploit(restored, trial_id, sample, trial_run)
             _train_seeds(cfg, jobs, seeds, trial_id, sample, trial_run, restored)
@@ -244,16 +245,17 @@ def run_tune(cfg: TuneConfig, resume: bool = False, ray_address: str | None = No
     if report_only:  # files only: the search may be running, and its MLflow runs are its own
         grid = tune.ResultGrid(tune.ExperimentAnalysis(folder, storage_filesystem=storage_fs,
                                                        default_metric=OBJECTIVE, default_mode="min"))
-        return summarise(cfg, grid, base, trials, steps, folder, None, job,
-                         session_seconds=time.time() - started, tag_runs=False)
+        return summarise(cfg, grid, job, steps, folder, None, session_seconds=time.time() - started,
+                         tag_runs=False)
 
-    with tracking.run(job.tracking.tracking_uri, job.tracking.experiment, cfg.name,
-                      run_key=f"{job.tracking.experiment}/tune:{folder}", params=cfg.spec_params(),
-                      tags={"dasp.tune_search": cfg.name, "stage": job.stage}, resume=resume,
-                      artifact_location=job.tracking.artifact_location, enabled=job.tracking.enabled,
-                      description=f"Ray Tune search {cfg.name}: {cfg.num_samples} trials ({cfg.search}, "
-                                  f"{cfg.scheduler}) of {job.stage} over {', '.join(cfg.space)}, "
-                                  f"{cfg.seeds_per_trial} seed(s) each; every trial is a child run.") as parent:
+    run_spec = tracking.RunSpec(
+        cfg.name, f"{job.tracking.experiment}/tune:{folder}", params=cfg.spec_params(),
+        tags={"dasp.tune_search": cfg.name, "stage": job.stage}, resume=resume,
+        description=f"Ray Tune search {cfg.name}: {cfg.num_samples} trials ({cfg.search}, {cfg.scheduler}) of "
+                    f"{job.stage} over {', '.join(cfg.space)}, {cfg.seeds_per_trial} seed(s) each; every trial is "
+                    "a child run.")
+    with tracking.run(job.tracking.tracking_uri, job.tracking.experiment, run_spec,
+                      artifact_location=job.tracking.artifact_location, enabled=job.tracking.enabled) as parent:
         parent_run_id = parent.run_id
         parent.text(dump_yaml(cfg), "tune.yaml")
         runtime.start_ray(ray_address)
@@ -284,5 +286,4 @@ def run_tune(cfg: TuneConfig, resume: bool = False, ray_address: str | None = No
                     callbacks=callbacks, verbose=1),
             )
         grid = tuner.fit()
-        return summarise(cfg, grid, base, trials, steps, folder, parent_run_id, job,
-                         session_seconds=time.time() - started)
+        return summarise(cfg, grid, job, steps, folder, parent_run_id, session_seconds=time.time() - started)

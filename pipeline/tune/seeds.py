@@ -1,6 +1,6 @@
 """K seeds of one sampled config inside one Tune trial, judged together.
 
-Each seed is a whole ``pipeline.train.train`` in a thread of the trial's process, but only one
+Each seed is a whole ``pipeline.train.driver.train`` in a thread of the trial's process, but only one
 runs at a time: a seed runs until its next report (an evaluation), hands the turn on and waits.
 When every seed has reported the same step, the trial reports their aggregate to Tune (ASHA and
 PBT see one value per evaluation, as with one seed). At each hand-over the seed's global RNG
@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 import os
-import random
 import shutil
 import tempfile
 import threading
@@ -22,33 +21,19 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from dasp.inference import default_device
+from pipeline.checkpoint import rng_state, set_rng_state
 from pipeline.config import JobConfig
-from pipeline.session import Session
-from pipeline.train import train
+from pipeline.train.driver import train
+from pipeline.train.runner import Session
 
 TRIAL_FILE = "trial.json"  # in a trial checkpoint: the trial that wrote it and its values
 
 
 def seed_folder(seed: int) -> str:
     return f"seed{seed}"
-
-
-def _rng_state() -> tuple:
-    cuda = torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None
-    return torch.get_rng_state(), np.random.get_state(), random.getstate(), cuda
-
-
-def _set_rng_state(state: tuple) -> None:
-    cpu, numpy_state, python_state, cuda = state
-    torch.set_rng_state(cpu)
-    np.random.set_state(numpy_state)
-    random.setstate(python_state)
-    if cuda is not None:
-        torch.cuda.set_rng_state_all(cuda)
 
 
 @dataclass
@@ -150,12 +135,12 @@ class SeedGroup:
     def hand_back(self, index: int, report: SeedReport) -> None:
         """End this seed's turn with ``report``; wait for its next turn with its RNG as it left it."""
         seat = self.seats[index]
-        state = _rng_state()
+        state = rng_state()
         seat.report = report
         seat.turn.clear()
         self._back.set()
         seat.turn.wait()
-        _set_rng_state(state)
+        set_rng_state(state)
 
     def _run_seat(self, index: int) -> None:
         seat = self.seats[index]

@@ -58,8 +58,8 @@ def random_teacher(tmp_path_factory):
     torch.manual_seed(0)
     depth_net, pose_net, _ = build_models(MethodConfig.model_validate(job.method.model_dump()), with_discriminator=False)
     folder = tmp_path_factory.mktemp("teacher")
-    return str(ckpt_io.save(folder, step=0, job_config=job.model_dump(mode="json"), depth_net=depth_net,
-                            pose_net=pose_net))
+    return str(ckpt_io.save(folder, ckpt_io.Parts(depth_net, pose_net), step=0,
+                            job_config=job.model_dump(mode="json")))
 
 
 def tiny_run_overrides(name: str, steps: int, dataset: str, tracking_uri: str, tmp_path) -> list[str]:

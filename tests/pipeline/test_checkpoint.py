@@ -39,9 +39,8 @@ def test_round_trip_restores_everything(tmp_path):
     random.seed(3)
     np.random.seed(4)
     torch.manual_seed(5)
-    ckpt_io.save(tmp_path, step=7, job_config={"stage": "dasp", "method": cfg.model_dump()}, depth_net=nets[0],
-                 pose_net=nets[1], discriminator=nets[2], opt_g=opt_g, opt_d=opt_d, scheduler=sched, scheduler_d=sched_d,
-                 game=game)
+    ckpt_io.save(tmp_path, ckpt_io.Parts(*nets, opt_g, opt_d, sched, sched_d, game), step=7,
+                 job_config={"stage": "dasp", "method": cfg.model_dump()})
     expected = (random.random(), np.random.rand(), torch.rand(1).item())
     assert not (tmp_path / "checkpoint.pt.partial").exists()
 
@@ -51,8 +50,8 @@ def test_round_trip_restores_everything(tmp_path):
     f_sched = make_scheduler(f_opt_g, 10, cfg.optim)
     f_sched_d = make_discriminator_scheduler(f_opt_d, 10, cfg.optim)
     f_game = Game(game.cfg)
-    step = ckpt_io.restore(ckpt_io.load(tmp_path), *fresh, f_opt_g, f_opt_d, f_sched, scheduler_d=f_sched_d,
-                           game=f_game)
+    step = ckpt_io.restore(ckpt_io.load(tmp_path),
+                           ckpt_io.Parts(*fresh, f_opt_g, f_opt_d, f_sched, f_sched_d, f_game))
     assert step == 7
     assert f_game.guard.engaged and list(f_game.guard.gaps) == pytest.approx([0.8, 0.7])
     assert (f_game.d_steps, f_game.guard.skipped) == (5, 1)
@@ -74,16 +73,15 @@ def test_round_trip_restores_everything(tmp_path):
 
     # A checkpoint for scoring only (a run's best): the same nets and game, no optimiser or
     # schedule state, so a third of the bytes; restoring it leaves a fresh optimiser as it was.
-    ckpt_io.save(tmp_path / "best", step=7, job_config={"stage": "dasp", "method": cfg.model_dump()},
-                 depth_net=nets[0], pose_net=nets[1], discriminator=nets[2], opt_g=opt_g, opt_d=opt_d,
-                 scheduler=sched, scheduler_d=sched_d, game=game, resumable=False)
+    ckpt_io.save(tmp_path / "best", ckpt_io.Parts(*nets, opt_g, opt_d, sched, sched_d, game), step=7,
+                 job_config={"stage": "dasp", "method": cfg.model_dump()}, resumable=False)
     scoring = ckpt_io.load(tmp_path / "best")
     assert [scoring[k] for k in ("opt_g", "opt_d", "scheduler", "scheduler_d")] == [None] * 4
     assert scoring["game"]["d_steps"] == 5 and scoring["step"] == 7
     full_bytes, scoring_bytes = ((p / ckpt_io.FILENAME).stat().st_size for p in (tmp_path, tmp_path / "best"))
     assert scoring_bytes < 0.4 * full_bytes
     unused_opt_g, unused_opt_d = build_optimizers(*fresh, cfg)
-    assert ckpt_io.restore(scoring, *fresh, unused_opt_g, unused_opt_d, rng=False) == 7
+    assert ckpt_io.restore(scoring, ckpt_io.Parts(*fresh, unused_opt_g, unused_opt_d), rng=False) == 7
     assert not unused_opt_g.state_dict()["state"]
     for net, restored in zip(nets, fresh, strict=True):
         for a, b in zip(net.state_dict().values(), restored.state_dict().values(), strict=True):
@@ -133,8 +131,8 @@ def test_an_ema_checkpoint_predicts_with_the_average_and_resumes_the_trained_wei
             for p in depth_net.parameters():
                 p.add_(0.1)
         ema.update_parameters(depth_net)
-    ckpt_io.save(tmp_path, step=3, job_config={"stage": "day", "method": cfg.model_dump()}, depth_net=depth_net,
-                 pose_net=pose_net, ema=ema)
+    ckpt_io.save(tmp_path, ckpt_io.Parts(depth_net, pose_net, ema=ema), step=3,
+                 job_config={"stage": "day", "method": cfg.model_dump()})
     state = ckpt_io.load(tmp_path)
     name = next(iter(dict(depth_net.named_parameters())))
     # AveragedModel's first update copies w+0.1; then 0.5 (w+0.1) + 0.5 (w+0.2) = w+0.15; then
@@ -146,7 +144,7 @@ def test_an_ema_checkpoint_predicts_with_the_average_and_resumes_the_trained_wei
     torch.manual_seed(1)
     fresh, fresh_pose, _ = build_models(cfg, with_discriminator=False)
     fresh_ema = build_ema(fresh, cfg)
-    ckpt_io.restore(state, fresh, fresh_pose, rng=False)
+    ckpt_io.restore(state, ckpt_io.Parts(fresh, fresh_pose), rng=False)
     ckpt_io.restore_ema(state, fresh_ema)
     assert torch.equal(dict(fresh.named_parameters())[name], trained)
     assert torch.equal(dict(fresh_ema.module.named_parameters())[name], state["depth_net"][name])

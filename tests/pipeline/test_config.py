@@ -79,8 +79,8 @@ def test_commented_defaults_of_every_kind_load_back_to_the_defaults():
     field of the tree appears with its description."""
     import yaml
 
+    from pipeline.cluster.kinds import KINDS
     from pipeline.config import commented_defaults
-    from pipeline.kinds import KINDS
 
     for kind in KINDS.values():
         model = kind.model()

@@ -138,7 +138,7 @@ def test_a_reader_reads_runs_but_cannot_write(mlflow_auth_server, monkeypatch):
         client.log_metric(run_id, "x", 2.0, step=2)
     assert refused.value.get_http_status_code() == 403
     with pytest.raises(tracking.TrackingError, match=r"403 .*EDIT on experiment 'auth-read'"):
-        with tracking.run(server.url, "auth-read", "by-reader", run_key="reader"):
+        with tracking.run(server.url, "auth-read", tracking.RunSpec("by-reader", "reader")):
             pass
     assert [m.value for m in admin.get_metric_history(run_id, "x")] == [1.0]
 
@@ -281,7 +281,7 @@ def test_an_artifact_store_that_refuses_writes_is_found_before_the_run(mlflow_au
         client = admin_client(server, monkeypatch)
         t0 = time.monotonic()
         with pytest.raises(tracking.TrackingError, match=r"artifact store mlflow-artifacts:/\d+ refuses writes"):
-            with tracking.run(url, "auth-no-bucket", "never", run_key="never"):
+            with tracking.run(url, "auth-no-bucket", tracking.RunSpec("never", "never")):
                 pytest.fail("the block must not run")
         assert time.monotonic() - t0 < 60
         exp = client.get_experiment_by_name("auth-no-bucket")

@@ -21,8 +21,8 @@ def _tensors(tree, prefix=""):
 
 @pytest.fixture(scope="module")
 def local_priors(tiny_local_dataset, random_teacher, tmp_path_factory):
-    from pipeline.teacher import run_teacher
-    from pipeline.teacher_config import TeacherConfig
+    from pipeline.teacher.config import TeacherConfig
+    from pipeline.teacher.job import run_teacher
 
     out = str(tmp_path_factory.mktemp("priors") / "priors")
     run_teacher(TeacherConfig(windows_url=tiny_local_dataset, checkpoint=random_teacher, out_url=out,
@@ -32,7 +32,7 @@ def local_priors(tiny_local_dataset, random_teacher, tmp_path_factory):
 
 def test_a_dasp_run_resumed_after_a_crash_equals_the_uninterrupted_one(tiny_local_dataset, local_priors, tmp_path,
                                                                        capsys):
-    from pipeline.train import train
+    from pipeline.train.driver import train
 
     def job(name, extra=()):
         # 4 steps an epoch: the checkpoint of step 3 is inside epoch 0, and the resumed run
@@ -66,7 +66,7 @@ def test_a_dasp_run_resumed_after_a_crash_equals_the_uninterrupted_one(tiny_loca
 def test_a_resume_at_another_epoch_size_says_it_cannot_go_on_exactly(tiny_local_dataset, tmp_path, capsys):
     """A checkpoint written at 4 steps an epoch, resumed at 3 (the batch or the data changed):
     the stream's place and the draws cannot be the uninterrupted run's, and the log says so."""
-    from pipeline.train import train
+    from pipeline.train.driver import train
 
     def job(per_epoch, steps):
         return load_job_config(None, [

@@ -1,4 +1,4 @@
-"""pipeline.runtime: Ray start-up and Ray's storage filesystem, on a real local Ray and moto."""
+"""pipeline.cluster.runtime: Ray start-up and Ray's storage filesystem, on a real local Ray and moto."""
 
 from __future__ import annotations
 
@@ -10,7 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from pipeline import runtime, storage
+from pipeline import storage
+from pipeline.cluster import runtime
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -51,7 +52,8 @@ def test_a_train_worker_prints_once_and_gets_its_secret_from_the_node_not_ray(tm
         import ray
         from ray.train import RunConfig, ScalingConfig
         from ray.train.torch import TorchTrainer
-        from pipeline import runtime, storage
+        from pipeline import storage
+        from pipeline.cluster import runtime
 
         def work():
             assert storage.read_bytes(%(probe)r) == b"read by a worker"

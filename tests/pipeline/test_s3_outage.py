@@ -6,7 +6,7 @@ import time
 
 import pytest
 
-from pipeline.shards import eval_loader, read_manifest, train_loader
+from pipeline.shards import StreamShape, eval_loader, read_manifest, train_loader
 from pipeline.shards.schema import ShardError
 from tests.fixtures.s3 import FlakyProxy
 from tests.pipeline.conftest import s3_dataset, tiny_synthetic_config
@@ -98,8 +98,7 @@ def test_long_outage_fails_naming_the_shard(s3_windows, s3_server, monkeypatch):
 
 
 def _train_keys(url, steps=6):
-    loader = train_loader(url, split="train", domain="night", batch_size=2, steps_per_epoch=steps, seed=3,
-                          num_workers=0)
+    loader = train_loader(url, "train", "night", StreamShape(2, steps, seed=3, num_workers=0))
     return [key for batch in loader for key in batch["key"]]
 
 

@@ -1,10 +1,10 @@
-"""pipeline.session.LocalSession: where an in-process run keeps its checkpoints (no Ray)."""
+"""pipeline.train.runner.LocalSession: where an in-process run keeps its checkpoints (no Ray)."""
 
 from __future__ import annotations
 
 import pytest
 
-from pipeline.session import LocalSession
+from pipeline.train.runner import LocalSession
 
 
 def _report(session: LocalSession, tmp_path, step: int, checkpoint: bool = True) -> None:

@@ -23,6 +23,7 @@ from pipeline.shards import (
     ShardError,
     ShardWriter,
     SkipLimitExceeded,
+    StreamShape,
     eval_loader,
     iter_samples,
     prior_train_loader,
@@ -169,7 +170,7 @@ def test_failed_writer_leaves_no_manifest_and_reader_refuses(s3_bucket, tmp_path
         with pytest.raises(ManifestNotFound, match=f"no manifest.json at {url}: the dataset is incomplete"):
             read_manifest(url)
         with pytest.raises(ManifestNotFound, match="no manifest.json"):
-            train_loader(url, "train", "night", 2, 2, num_workers=0)
+            train_loader(url, "train", "night", StreamShape(2, 2, num_workers=0))
         with pytest.raises(ManifestNotFound, match="no manifest.json"):
             eval_loader(url, "train", 0, 1, 2)
 
@@ -193,9 +194,8 @@ def test_train_loader_two_ranks_two_workers_equal_batches_exact_values(dataset_r
     counts = {}
     seen_keys = set()
     for rank in (0, 1):
-        loader = train_loader(dataset_root, "train", "night", batch_size=3, steps_per_epoch=7,
-                              reader_cfg=ReaderConfig(shuffle_buffer=8), seed=1,
-                              num_workers=2, rank=rank, world_size=2)
+        loader = train_loader(dataset_root, "train", "night", StreamShape(3, 7, 1, rank, 2, num_workers=2),
+                              ReaderConfig(shuffle_buffer=8))
         assert len(loader) == 7
         per_epoch = []
         for _epoch in range(2):
@@ -222,7 +222,7 @@ def test_train_loader_takes_rank_from_environment(s3_bucket, monkeypatch):
     write_windows(url, n_train=10, n_test=0, per_shard=2)
     monkeypatch.setenv("RANK", "1")
     monkeypatch.setenv("WORLD_SIZE", "2")
-    loader = train_loader(url, "train", "night", 2, 3, num_workers=2)
+    loader = train_loader(url, "train", "night", StreamShape(2, 3, num_workers=2))
     assert sum(1 for _ in loader) == 3
 
 
@@ -239,8 +239,7 @@ def test_prior_loader_centred_window(s3_bucket):
                               "source_shard": "train-day-000000.tar", "frame_ids": [-2, -1, 0, 1, 2]}},
                     "train", "day")
             stored[i] = prior
-    loader = prior_train_loader(url, batch_size=2, steps_per_epoch=4, num_frames=3,
-                                num_workers=2, rank=0, world_size=1)
+    loader = prior_train_loader(url, StreamShape(2, 4, rank=0, world_size=1, num_workers=2), num_frames=3)
     batches = list(loader)
     assert len(batches) == 4
     values = {p.astype(np.float32)[1:4].tobytes() for p in stored.values()}
@@ -249,7 +248,7 @@ def test_prior_loader_centred_window(s3_bucket):
         for j in range(2):
             assert b[j, :, 0].numpy().tobytes() in values  # exact centred sub-window
     with pytest.raises(DatasetError, match="holds priors, not windows"):
-        train_loader(url, "train", "day", 2, 2)
+        train_loader(url, "train", "day", StreamShape(2, 2))
 
 
 # ------------------------------------------------------------------ evaluation reader
@@ -335,7 +334,7 @@ def test_truncated_tar_names_shard_and_key(s3_bucket):
     assert err.value.url == shard and err.value.key == key
     # in a DataLoader worker the error reaches the main process with the same message
     with pytest.raises(ShardError, match=key):
-        list(train_loader(url, "train", "night", 2, 3, num_workers=2, rank=0, world_size=1))
+        list(train_loader(url, "train", "night", StreamShape(2, 3, rank=0, world_size=1, num_workers=2)))
     assert verify_dataset(url) and "sha256" in " ".join(verify_dataset(url))
 
 
@@ -476,16 +475,14 @@ def test_skip_policy_in_training_workers(s3_bucket):
     _dataset_with_bad(url, 20, 2)
     lenient = ReaderConfig(on_error="skip", max_skip_fraction=0.5, min_samples_for_fraction=10,
                            shuffle_buffer=4)
-    loader = train_loader(url, "train", "night", 2, 10, reader_cfg=lenient, num_workers=2,
-                          rank=0, world_size=1)
+    loader = train_loader(url, "train", "night", StreamShape(2, 10, rank=0, world_size=1, num_workers=2), lenient)
     assert sum(1 for _ in loader) == 10
     totals = loader.skips.totals()
     assert totals["bad"] >= 1 and totals["seen"] >= 20  # summed over both workers
     strict = ReaderConfig(on_error="skip", max_skip_fraction=0.01, min_samples_for_fraction=10,
                           shuffle_buffer=4)
     with pytest.raises(SkipLimitExceeded, match="max_skip_fraction=0.01"):
-        list(train_loader(url, "train", "night", 2, 30, reader_cfg=strict, num_workers=2,
-                          rank=0, world_size=1))
+        list(train_loader(url, "train", "night", StreamShape(2, 30, rank=0, world_size=1, num_workers=2), strict))
 
 
 # ------------------------------------------------------------------ commands
@@ -552,7 +549,7 @@ def test_malformed_poses_name_the_shard_key_and_field(tmp_path):
 def test_sample_builders_satisfy_the_contract_and_round_trip(tmp_path):
     """window_sample and prior_sample (the one builder of each kind) write shards the reader
     decodes back to the values given."""
-    from pipeline.shards.samples import prior_sample, window_sample
+    from pipeline.shards.samples import WindowFrames, WindowPlace, prior_sample, window_sample
     from pipeline.sources.common import encode_png
 
     rng = np.random.default_rng(0)
@@ -560,9 +557,9 @@ def test_sample_builders_satisfy_the_contract_and_round_trip(tmp_path):
     depth = rng.uniform(1, 50, (H, W)).astype(np.float32)
     poses = [np.eye(4) for _ in FRAME_IDS]
     poses[2][0, 3] = 0.5
-    sample = window_sample(dataset="ds", sequence="s0", split="train", domain="night", frame_ids=FRAME_IDS,
-                           timestamps=[10, 20, 30], K=np.diag([20.0, 20.0, 1.0]), image_size=(H, W),
-                           frames=[encode_png(im) for im in images], depth=depth, poses=poses)
+    place = WindowPlace("ds", "s0", "train", "night")
+    sample = window_sample(place, WindowFrames(FRAME_IDS, [10, 20, 30], [encode_png(im) for im in images]),
+                           K=np.diag([20.0, 20.0, 1.0]), image_size=(H, W), depth=depth, poses=poses)
     assert sample["__key__"] == "ds/s0/20"  # the timestamp of frame 0
     url = str(tmp_path / "w")
     with ShardWriter(url, "windows", {}) as w:
@@ -572,8 +569,7 @@ def test_sample_builders_satisfy_the_contract_and_round_trip(tmp_path):
     np.testing.assert_array_equal(got["depth"][0].numpy(), depth)
     assert got["pose_gt"][2, 0, 3].item() == pytest.approx(-0.5)  # T_t->s of a camera 0.5 m to the right
     with pytest.raises(ValueError, match="one frame and one timestamp"):
-        window_sample(dataset="ds", sequence="s0", split="train", domain="night", frame_ids=FRAME_IDS,
-                      timestamps=[1], K=np.eye(3), image_size=(H, W), frames=[b""] * 3)
+        window_sample(place, WindowFrames(FRAME_IDS, [1], [b""] * 3), K=np.eye(3), image_size=(H, W))
 
     prior = rng.uniform(1, 50, (3, H, W))
     url = str(tmp_path / "p")

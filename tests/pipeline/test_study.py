@@ -119,9 +119,9 @@ def test_study_runs_reports_and_reuses(tmp_path, tiny_local_dataset, random_teac
     def no_training(*a, **k):
         raise AssertionError("the re-run trained")
 
-    import pipeline.train
+    import pipeline.train.driver
 
-    monkeypatch.setattr(pipeline.train, "train", no_training)
+    monkeypatch.setattr(pipeline.train.driver, "train", no_training)
     monkeypatch.setattr(study_mod, "run_unit", no_training)
     again = study_mod.run_study(cfg)
     assert {n: st.result_path(n, 0).stat().st_mtime_ns for n in ("baseline", "full")} == mtimes

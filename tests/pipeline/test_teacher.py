@@ -10,9 +10,10 @@ import torch
 
 from benchmarks.common import proc_stat
 from pipeline import storage
+from pipeline.checkpoint import depth_model_sha256
 from pipeline.shards import ReaderConfig, decode_window, iter_tar_samples, read_manifest
-from pipeline.teacher import load_teacher, run_teacher, teacher_sha256
-from pipeline.teacher_config import TeacherConfig
+from pipeline.teacher.config import TeacherConfig
+from pipeline.teacher.job import load_teacher, run_teacher
 from tests.pipeline.conftest import s3_dataset, tiny_synthetic_config
 
 pytestmark = pytest.mark.timeout(600)
@@ -42,7 +43,7 @@ def test_priors_match_direct_prediction_and_rerun_rewrites_only_missing(day_wind
     day_shards = source.select("train", "day")
     assert [s.name for s in priors.shards] == [s.name for s in day_shards]
     assert [s.num_samples for s in priors.shards] == [s.num_samples for s in day_shards]
-    assert priors.config["teacher_sha256"] == teacher_sha256(random_teacher) == summary["teacher_sha256"]
+    assert priors.config["teacher_sha256"] == depth_model_sha256(random_teacher) == summary["teacher_sha256"]
     assert len(priors.config["source_manifest_sha256"]) == 64
     assert summary["shards_written"] == len(day_shards)
 
@@ -191,5 +192,5 @@ def test_the_teacher_hash_is_its_depth_net_not_its_file(random_teacher, tmp_path
     changed["depth_net"][name].view(-1)[0] += 1e-3
     torch.save(changed, tmp_path / "changed.pt")
     assert (tmp_path / "same.pt").read_bytes() != open(random_teacher, "rb").read()
-    assert teacher_sha256(str(tmp_path / "same.pt")) == teacher_sha256(random_teacher)
-    assert teacher_sha256(str(tmp_path / "changed.pt")) != teacher_sha256(random_teacher)
+    assert depth_model_sha256(str(tmp_path / "same.pt")) == depth_model_sha256(random_teacher)
+    assert depth_model_sha256(str(tmp_path / "changed.pt")) != depth_model_sha256(random_teacher)

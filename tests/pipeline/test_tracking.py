@@ -12,9 +12,11 @@ from pathlib import Path
 import mlflow
 import pytest
 
-from pipeline import redact, tracking
+from pipeline import tracking
 from pipeline.config import load_job_config
 from pipeline.shards import manifest_sha256
+from pipeline.tracking import redact
+from tests.conftest import REPO_ROOT
 from tests.pipeline.conftest import tiny_run_overrides
 
 pytestmark = pytest.mark.timeout(300)
@@ -53,7 +55,7 @@ def test_redact_text_survives_another_thread_changing_the_environment(monkeypatc
 
 
 def test_source_tags_name_the_entry_point_and_commit(monkeypatch):
-    monkeypatch.setattr("sys.argv", [str(tracking.Path(tracking.__file__).parents[1] / "jobs" / "train.py")])
+    monkeypatch.setattr("sys.argv", [str(Path(REPO_ROOT) / "jobs" / "train.py")])
     tags = tracking.source_tags()
     assert tags["mlflow.source.name"] == "jobs/train.py" and tags["mlflow.source.type"] == "JOB"
     commit = tracking.git_commit()
@@ -63,7 +65,7 @@ def test_source_tags_name_the_entry_point_and_commit(monkeypatch):
 
 
 def test_training_run_has_standard_tags_note_inputs_and_system_metrics(tiny_local_dataset, mlflow_server, tmp_path):
-    from pipeline.train import train
+    from pipeline.train.driver import train
 
     job = load_job_config(None, tiny_run_overrides("std-fields", 3, tiny_local_dataset, mlflow_server, tmp_path) + [
         "stage=day", "eval.max_val_samples=4", "tracking.log_model=false", "tracking.system_metrics_interval_s=0.5"])
@@ -98,7 +100,7 @@ def test_registered_model_has_a_signature_and_loads_by_models_uri(tiny_local_dat
     from pipeline.config import EvalConfig
     from pipeline.evaluate import evaluate_checkpoint
     from pipeline.study.run import write_priors_in_process
-    from pipeline.train import train
+    from pipeline.train.driver import train
 
     job = load_job_config(None, tiny_run_overrides("registry", 2, tiny_local_dataset, mlflow_server, tmp_path) + [
         "stage=day", "tracking.system_metrics=false", "tracking.registered_model=dasp-test"])
@@ -112,7 +114,7 @@ def test_registered_model_has_a_signature_and_loads_by_models_uri(tiny_local_dat
     info = mlflow.models.get_model_info(f"models:/dasp-test/{version['version']}")
     assert info.signature is not None and tuple(info.signature.inputs.to_dict()[0]["tensor-spec"]["shape"]) == (-1, 3, 64, 96)
     assert tuple(info.signature.outputs.to_dict()[0]["tensor-spec"]["shape"]) == (-1, 1, 64, 96)
-    from pipeline.final_checkpoint import model_requirements
+    from pipeline.train.finalise import model_requirements
 
     requirements = mlflow.pyfunc.get_model_dependencies(f"models:/dasp-test/{version['version']}")
     assert Path(requirements).read_text().split() == model_requirements()  # listed, not inferred
@@ -192,8 +194,8 @@ def test_run_context_ends_the_run_with_its_outcome(mlflow_store, error, status):
     import mlflow
 
     with pytest.raises(type(error)) if error else contextlib.nullcontext():
-        with tracking.run(mlflow_store, "lifecycle", "r", run_key=f"k-{status}", params={"lr": 1e-4},
-                          description="what this run is") as logger:
+        spec = tracking.RunSpec("r", f"k-{status}", params={"lr": 1e-4}, description="what this run is")
+        with tracking.run(mlflow_store, "lifecycle", spec) as logger:
             logger.metrics({"x": 1.0}, step=1)
             if error:
                 raise error
@@ -207,7 +209,7 @@ def test_run_context_ends_the_run_with_its_outcome(mlflow_store, error, status):
 
 
 def test_disabled_run_logs_nothing(mlflow_store, tmp_path):
-    with tracking.run(mlflow_store, "off", "r", run_key="k", enabled=False) as logger:
+    with tracking.run(mlflow_store, "off", tracking.RunSpec("r", "k"), enabled=False) as logger:
         logger.metrics({"x": 1.0}, step=1)
         logger.flush()
         logger.text("t", "a.txt")
@@ -339,8 +341,9 @@ def test_run_page_renders_in_headless_chromium(tiny_local_dataset, mlflow_server
     """The MLflow UI's run page, rendered by a real browser, names the run, its note and its dataset."""
     import subprocess
 
-    with tracking.run(mlflow_server, "ui-check", "dasp-ui-run", run_key="ui/check", resume=False,
-                      datasets=[(tiny_local_dataset, "training")], description="Stage night_baseline: a UI check.") as logger:
+    spec = tracking.RunSpec("dasp-ui-run", "ui/check", resume=False, datasets=[(tiny_local_dataset, "training")],
+                            description="Stage night_baseline: a UI check.")
+    with tracking.run(mlflow_server, "ui-check", spec) as logger:
         logger.metrics({"train/loss_self": 0.5}, step=1)
     experiment = mlflow.MlflowClient(mlflow_server).get_experiment_by_name("ui-check").experiment_id
     page = f"{mlflow_server}/#/experiments/{experiment}/runs/{logger.run_id}"

@@ -25,8 +25,8 @@ pytestmark = pytest.mark.timeout(900)
 def s3_data(s3_server, ray_local, random_teacher):
     """Tiny windows and their priors (teacher job on Ray Data), both on moto S3."""
     from pipeline.sources.synthetic import generate_dataset
-    from pipeline.teacher import run_teacher
-    from pipeline.teacher_config import TeacherConfig
+    from pipeline.teacher.config import TeacherConfig
+    from pipeline.teacher.job import run_teacher
 
     bucket = "train-tests"
     s3_server.client().create_bucket(Bucket=bucket)
@@ -47,7 +47,7 @@ def _job(name, overrides):
 @pytest.mark.slow  # 2 Ray Train workers
 def test_two_worker_dasp_run_on_s3_logs_everything(s3_data, mlflow_store, s3_server, tmp_path, monkeypatch):
     windows, priors, bucket = s3_data
-    from pipeline.train import train
+    from pipeline.train.driver import train
 
     # The local copies of the final and best checkpoints (the caller's, ~400 MB each) go in
     # this test's folder, removed with it, not in the machine's temp folder.
@@ -115,7 +115,7 @@ def test_killed_worker_restarts_from_checkpoint_in_the_same_run(tiny_local_datas
     Here: the same step count and lr schedule, restored state (each rank's own random state
     and game, saved in rank order), one MLflow run, no step logged twice. That a resume goes on
     bit for bit as the uninterrupted run is test_resume's (in-process, where both runs are cheap)."""
-    from pipeline.train import train
+    from pipeline.train.driver import train
 
     job = _job("faulty", [
         "stage=night_baseline", f"data.windows_url={tiny_local_dataset}", "train.num_workers=2",
@@ -171,7 +171,7 @@ def test_fault_injection_refuses_remote_run_storage():
     """train.fail_at_step's once-only marker is a local file: on s3:// it would be silently
     ignored, so the job refuses before any work."""
     from pipeline.config import ConfigError
-    from pipeline.train import train
+    from pipeline.train.driver import train
 
     job = _job("fault-on-s3", ["stage=night_baseline", "train.fail_at_step=2",
                                "train.storage_path=s3://some-bucket/runs", "tracking.enabled=false"])
@@ -191,7 +191,7 @@ def test_config_errors_name_the_field_before_ray_starts():
 
 
 def test_batch_size_is_global_and_split_across_workers():
-    from pipeline.stages import per_worker_batch
+    from pipeline.train.stages import per_worker_batch
 
     job = load_job_config(None, ["method.optim.batch_size=8", "train.num_workers=4"])
     assert per_worker_batch(job, 4) == 2 and per_worker_batch(job, 1) == 8
@@ -200,7 +200,7 @@ def test_batch_size_is_global_and_split_across_workers():
 
 
 def test_teacher_and_baseline_train_monodepth2_loss_unless_asked_otherwise():
-    from pipeline.stages import method_for_stage
+    from pipeline.train.stages import method_for_stage
 
     for stage in ("day", "night_baseline"):
         method = method_for_stage(load_job_config(None, [f"stage={stage}"]))
@@ -216,7 +216,7 @@ def test_teacher_and_baseline_train_monodepth2_loss_unless_asked_otherwise():
 def test_truncated_latest_checkpoint_falls_back_to_the_previous_one(tiny_local_dataset, tmp_path, capsys):
     """A crash while writing leaves the newest checkpoint truncated: resume says so, continues
     from the previous complete one and ends at the requested step."""
-    from pipeline.train import train
+    from pipeline.train.driver import train
 
     def job(steps):
         return _job("truncated", [
@@ -254,15 +254,15 @@ def test_validation_and_dasp_eval_score_a_checkpoint_the_same(tiny_local_dataset
     than the frames' (64x96 here, the net 96x128: both resize the disparity back bilinearly)."""
     from dasp.config import MethodConfig
     from dasp.step import build_models
-    from pipeline.evaluate import evaluate_checkpoint, evaluate_depth_net
+    from pipeline.evaluate import EvalFrames, evaluate_checkpoint, evaluate_depth_net
 
     job = load_job_config(None, ["stage=day", "method.model.height=96", "method.model.width=128"])
     torch.manual_seed(0)
     net, pose_net, _ = build_models(MethodConfig.model_validate(job.method.model_dump()), with_discriminator=False)
-    checkpoint = str(ckpt_io.save(tmp_path, step=0, job_config=job.model_dump(mode="json"), depth_net=net,
-                                  pose_net=pose_net))
+    checkpoint = str(ckpt_io.save(tmp_path, ckpt_io.Parts(net, pose_net), step=0,
+                                  job_config=job.model_dump(mode="json")))
     net.train()
-    during = evaluate_depth_net(net, tiny_local_dataset, "test", job.method, EvalConfig(), domain="night")
+    during = evaluate_depth_net(net, EvalFrames(tiny_local_dataset, "test", "night"), job.method, EvalConfig())
     assert net.training  # given back in the mode it came in
     after = evaluate_checkpoint(checkpoint, tiny_local_dataset, "test", EvalConfig(), device="cpu")
     assert during.count == after.count > 0 and during.keys == after.keys

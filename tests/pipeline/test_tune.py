@@ -272,7 +272,7 @@ def test_two_seeds_a_trial_report_their_mean_and_each_trains_as_alone(ray_local,
     """One config on seeds 0 and 1, trained in turns in the trial's process: Tune gets their
     mean at each evaluation, the trial's run has one child run per seed, and each seed's
     training equals that seed trained alone, step for step: the turns leave no trace."""
-    from pipeline.train import train
+    from pipeline.train.driver import train
     from pipeline.tune.config import base_job, trial_job
 
     path = write_search(tmp_path, tiny_night, mlflow_store, "seeds", 1, seeds_per_trial=2,

@@ -1,15 +1,9 @@
-"""Distributed training on Ray Train: the three stages share one trainer.
+"""One rank's training loop (or the in-process run's), in named steps.
 
-- ``day``: Monodepth2-style L_self on day windows; its final checkpoint is the teacher.
-- ``dasp``: L_self on night windows + the adversarial branch against the day priors.
-- ``night_baseline``: L_self on night windows only (the paper's "Monodepth2" row).
-
-Read top to bottom: ``train`` (driver) builds a ``TorchTrainer`` that runs
-``train_loop_per_worker`` on every rank, which is ``run_loop`` on Ray Train's session (an
-in-process run calls ``run_loop`` on a local one); the loop builds the nets, restores the
-latest checkpoint if any, streams shards, steps, logs, evaluates and checkpoints. The stage
-policy is in :mod:`pipeline.stages`, the final checkpoint's logging in
-:mod:`pipeline.final_checkpoint`.
+``run_loop`` reads its run from a :class:`pipeline.train.plan.LoopPlan`, builds or restores one
+:class:`pipeline.train.state.TrainState`, streams shards, and per step augments, trains
+(``dasp.step.training_step``), advances the schedules, logs, validates, keeps the best and
+checkpoints. ``train_loop_per_worker`` is the same loop on Ray Train's session.
 """
 
 from __future__ import annotations
@@ -19,7 +13,6 @@ import os
 import signal
 import tempfile
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -30,26 +23,16 @@ from dasp.game import Game
 from dasp.losses import SelfSupervisedLoss
 from dasp.step import apply_optimizer_settings, training_step, unwrap
 from pipeline import checkpoint as ckpt_io
-from pipeline import redact, runtime, storage, tracking
-from pipeline.config import VAL_METRIC, ConfigError, JobConfig, dump_yaml, flatten
-from pipeline.evaluate import evaluate_depth_net
-from pipeline.final_checkpoint import finalise
-from pipeline.loop_plan import LoopPlan
-from pipeline.progress import Progress
-from pipeline.session import LocalSession, RaySession, Session
-from pipeline.shards import manifest_sha256, prior_train_loader, train_loader
+from pipeline import storage, tracking
+from pipeline.cluster import runtime
+from pipeline.config import VAL_METRIC, JobConfig
+from pipeline.evaluate import EvalFrames, evaluate_depth_net
+from pipeline.shards import StreamShape, prior_train_loader, train_loader
 from pipeline.shards.loaders import SEED_PRIME
-from pipeline.stages import (
-    per_worker_batch,
-    stage_settings,
-    steps_per_epoch,
-    total_steps,
-)
-from pipeline.train_state import BEST_STEP, TrainState
-
-# ---------------------------------------------------------------------------------------------
-# The loop that runs on every rank.
-# ---------------------------------------------------------------------------------------------
+from pipeline.train.plan import LoopPlan
+from pipeline.train.progress import Progress
+from pipeline.train.runner import RaySession, Session
+from pipeline.train.state import BEST_STEP, TrainState
 
 
 def _autocast(job: JobConfig, device: torch.device):
@@ -78,15 +61,16 @@ WORKER_STARTED = "worker_started_unix"
 
 
 def train_loop_per_worker(loop_config: dict) -> None:
-    """Entry point of every Ray Train worker: :func:`run_loop` on Ray Train's session."""
+    """Entry point of every Ray Train worker: :func:`run_loop` on Ray Train's session, with the
+    plan its worker group derives from the driver's ``loop_config``."""
     runtime.quiet_ray_train_logs()
-    run_loop(loop_config, RaySession())
+    session = RaySession()
+    run_loop(LoopPlan.from_loop_config(loop_config, session.world_size), session)
 
 
-def run_loop(loop_config: dict, session: Session) -> None:
+def run_loop(plan: LoopPlan, session: Session) -> None:
     """The loop of one rank (or of the in-process run), reporting through ``session``."""
     started_at = time.time()  # wall clock, to compare with the driver's: see train()
-    plan = LoopPlan.from_loop_config(loop_config, session.world_size)
     job, method, rank = plan.job, plan.method, session.rank
     torch.set_num_threads(job.train.torch_threads)
     os.environ.setdefault("MLFLOW_HTTP_REQUEST_MAX_RETRIES", str(job.tracking.request_retries))
@@ -198,14 +182,16 @@ def _data_streams(plan: LoopPlan, start_step: int, rank: int, world: int, exact:
     job, per_epoch, batch_size = plan.job, plan.steps_per_epoch, plan.batch_per_worker
     shuffle_seed = job.seed if exact else job.seed + SEED_PRIME * start_step  # not exact: seeds no start drew
     first_epoch, done = divmod(start_step, per_epoch) if exact else (0, 0)
+
+    def shape(seed: int) -> StreamShape:
+        return StreamShape(batch_size, per_epoch, seed, rank, world, job.data.loader_workers)
+
     windows = _infinite(lambda epoch: train_loader(
-        job.data.windows_url, split=job.data.train_split, domain=plan.domain, batch_size=batch_size,
-        steps_per_epoch=per_epoch, reader_cfg=job.data.reader, seed=shuffle_seed + epoch,
-        num_workers=job.data.loader_workers, rank=rank, world_size=world), first_epoch)
+        job.data.windows_url, job.data.train_split, plan.domain, shape(shuffle_seed + epoch), job.data.reader),
+        first_epoch)
     priors = None if not plan.adversarial else _infinite(lambda epoch: prior_train_loader(
-        job.data.prior_url, batch_size=batch_size, steps_per_epoch=per_epoch,
-        num_frames=plan.method.discriminator.num_frames, reader_cfg=job.data.reader, seed=shuffle_seed + epoch + 1,
-        num_workers=job.data.loader_workers, rank=rank, world_size=world), first_epoch)
+        job.data.prior_url, shape(shuffle_seed + epoch + 1), plan.method.discriminator.num_frames, job.data.reader),
+        first_epoch)
     for _ in range(done):
         next(windows)
         if priors is not None:
@@ -295,12 +281,10 @@ def _validate(plan: LoopPlan, depth_net, session: Session, logger, step: int) ->
     """Validation on every rank (each sample once; the stage's domain unless data.val_domain),
     gathered; pictures from rank 0."""
     job, method = plan.job, plan.method
-    result = evaluate_depth_net(
-        depth_net, job.data.windows_url, job.data.val_split, method, job.eval,
-        rank=session.rank, world_size=session.world_size, device=session.device,
-        max_samples=job.eval.max_val_samples, num_pictures=job.eval.num_pictures if session.rank == 0 else 0,
-        all_reduce=session.all_reduce, domain=job.data.val_domain or plan.domain,
-    )
+    frames = EvalFrames(job.data.windows_url, job.data.val_split, job.data.val_domain or plan.domain,
+                        job.eval.max_val_samples)
+    result = evaluate_depth_net(depth_net, frames, method, job.eval, session, session.device,
+                                num_pictures=job.eval.num_pictures if session.rank == 0 else 0)
     flat = result.flat_metrics(prefix="val_")
     if session.rank == 0:
         logger.metrics({k.replace("val_", "val/", 1): v for k, v in flat.items()}, step=step)
@@ -319,163 +303,3 @@ def _validate(plan: LoopPlan, depth_net, session: Session, logger, step: int) ->
                   f"see docs/learning.md", flush=True)
             logger.tag("dasp.collapse", f"{collapse} at step {step}")
     return flat
-
-
-# ---------------------------------------------------------------------------------------------
-# The driver.
-# ---------------------------------------------------------------------------------------------
-
-
-@dataclass
-class TrainResult:
-    checkpoint_path: str | None  # local path of the final checkpoint.pt (remote storage: the caller's copy)
-    run_id: str | None
-    metrics: dict
-    run_dir: str
-    startup_s: float = 0.0  # Ray's share: from starting Ray and the worker group to rank 0's loop
-    best_checkpoint_path: str | None = None  # the best-on-validation checkpoint.pt, local as checkpoint_path
-
-
-def _manifest_hashes(job: JobConfig) -> dict[str, str]:
-    tags = {"windows_manifest_sha256": manifest_sha256(job.data.windows_url)}
-    if job.stage == "dasp" and job.data.prior_url:
-        tags["prior_manifest_sha256"] = manifest_sha256(job.data.prior_url)
-    return tags
-
-
-def _datasets(job: JobConfig) -> list[tuple[str, str]]:
-    """The run's MLflow inputs: the windows it trains and validates on, and the priors."""
-    inputs = [(job.data.windows_url, "training")]
-    if job.stage == "dasp" and job.data.prior_url:
-        inputs.append((job.data.prior_url, "priors"))
-    return inputs
-
-
-def describe(job: JobConfig, steps: int, metrics: dict | None = None) -> str:
-    """The run's one-paragraph description (MLflow's note): stage, data, budget, result."""
-    domain = stage_settings(job)[0]
-    text = (f"Stage {job.stage}: {domain} windows of {job.data.windows_url}"
-            + (f", day priors of {job.data.prior_url}" if job.stage == "dasp" else "")
-            + f"; {steps} steps at {job.method.model.height}x{job.method.model.width}, "
-            f"global batch {job.method.optim.batch_size}, seed {job.seed}.")
-    if metrics and VAL_METRIC in metrics:
-        const = metrics.get("val_const_abs_rel_60")
-        text += f" Final validation abs_rel@60 {metrics[VAL_METRIC]:.4f}" + (
-            f" (a constant-depth predictor: {const:.4f}, ratio {metrics[VAL_METRIC] / max(const, 1e-9):.2f})."
-            if const else ".")
-    return text
-
-
-def train(job: JobConfig, ray_address: str | None = None, parent_run_id: str | None = None,
-          callbacks: list | None = None, session: Session | None = None) -> TrainResult:
-    """Run one training job on Ray Train (or in-process when ``train.num_workers == 0``).
-
-    ``callbacks`` go into the trainer's ``RunConfig`` (Tune passes ``TuneReportCallback``);
-    ``parent_run_id`` makes the MLflow run a child (one per Tune trial). ``session`` replaces
-    the in-process session of ``num_workers == 0`` (a single-worker Tune trial passes a
-    :class:`pipeline.tune.seeds.SeedSession`).
-    """
-    job = job.resolved()
-    stage_settings(job)  # fail before any start-up cost
-    if job.train.fail_at_step is not None and "://" in job.train.storage_path:
-        raise ConfigError(f"train.fail_at_step needs a local train.storage_path (the injected fault's "
-                          f"once-only marker is a local file); got {job.train.storage_path}")
-    world = max(1, job.train.num_workers)
-    if job.train.min_workers:
-        if job.train.min_workers > world:
-            raise ValueError(f"train.min_workers={job.train.min_workers} exceeds train.num_workers={world}")
-        for size in range(job.train.min_workers, world):  # every world size it may shrink to
-            per_worker_batch(job, size)
-    per_epoch = steps_per_epoch(job, world)
-    steps = total_steps(job, per_epoch)
-    run_dir = f"{job.train.storage_path.rstrip('/')}/{job.name}"
-    storage.check_writable(run_dir)  # checkpoints go there: a refusing destination fails now
-    described = {}
-    if job.tracking.enabled:  # reading the manifests only when there is a run to describe
-        described = {"params": flatten(job.model_dump(mode="json")) | {"batch_per_worker": per_worker_batch(job, world)},
-                     "tags": {"stage": job.stage, **_manifest_hashes(job)}, "datasets": _datasets(job),
-                     "description": describe(job, steps)}
-    with tracking.run(job.tracking.tracking_uri, job.tracking.experiment, job.name,
-                      run_key=f"{job.tracking.experiment}/{run_dir}", resume=job.train.resume,
-                      parent_run_id=parent_run_id, artifact_location=job.tracking.artifact_location,
-                      enabled=job.tracking.enabled, **described) as logger:
-        run_id = logger.run_id
-        logger.text(dump_yaml(job), "config.yaml")
-        print(f"[{job.stage}] {job.name}: {steps} steps ({per_epoch}/epoch) on {world} worker(s), batch "
-              f"{job.method.optim.batch_size} ({per_worker_batch(job, world)} per worker); "
-              f"storage {redact.redact_text(run_dir)}" + (f"; MLflow run {run_id}" if run_id else ""), flush=True)
-        best_url = storage.join(run_dir, "best", ckpt_io.FILENAME)
-        loop_config = {"job": job.model_dump(mode="json"), "run_id": run_id, "steps_per_epoch": per_epoch,
-                       "total_steps": steps, "fault_marker": _fault_marker(job, run_dir), "best_url": best_url}
-        with tracking.system_metrics(job.tracking.tracking_uri, run_id, job.tracking.system_metrics,
-                                     job.tracking.system_metrics_interval_s):
-            ray_started = time.time()
-            if job.train.num_workers == 0:
-                final_dir, metrics = _run_in_process(job, loop_config, run_dir, session)
-            else:
-                final_dir, metrics = _run_on_ray(job, loop_config, ray_address, callbacks)
-            worker_started = metrics.pop(WORKER_STARTED, None)
-        startup = max(0.0, worker_started - ray_started) if worker_started and job.train.num_workers else 0.0
-        logger.note(describe(job, steps, metrics))
-    local_ckpt = finalise(job, run_id, final_dir)
-    best_ckpt = ckpt_io.fetch(best_url) if storage.exists(best_url) else None
-    print(summary_line(job, metrics, time.time() - ray_started, run_id), flush=True)
-    return TrainResult(local_ckpt, run_id, metrics, run_dir, startup, best_ckpt)
-
-
-def summary_line(job: JobConfig, metrics: dict, seconds: float, run_id: str | None) -> str:
-    """The stage's closing line: its best validation (ratio to a constant) and at which step,
-    its wall time, and where its MLflow run is."""
-    best, const = metrics.get("best_" + VAL_METRIC), metrics.get("val_const_abs_rel_60")
-    text = f"[{job.stage}] {job.name} done in {seconds:.0f} s"
-    if best is not None and best != float("inf"):
-        text += f": best validation abs_rel@60 {best:.4f}" + (
-            f" ({best / const:.2f}x a constant)" if const else "") + f" at step {metrics.get(BEST_STEP, '?')}"
-    if run_id:
-        text += f"; MLflow run {tracking.run_url(job.tracking.tracking_uri, job.tracking.experiment, run_id)}"
-    return text
-
-
-def _fault_marker(job: JobConfig, run_dir: str) -> str | None:
-    if job.train.fail_at_step is None:
-        return None
-    Path(run_dir).mkdir(parents=True, exist_ok=True)
-    return str(Path(run_dir) / ".fault_injected")
-
-
-def _run_in_process(job: JobConfig, loop_config: dict, run_dir: str, session: Session | None = None):
-    session = session or LocalSession(run_dir, keep=job.train.num_checkpoints_kept)
-    run_loop(loop_config, session)
-    latest = session.latest_checkpoint()
-    return ((latest, None) if latest else None), session.last_metrics
-
-
-def _run_on_ray(job: JobConfig, loop_config: dict, ray_address: str | None, callbacks=None):
-    from ray.train import CheckpointConfig, FailureConfig, LoggingConfig, RunConfig, ScalingConfig
-    from ray.train.torch import TorchConfig, TorchTrainer
-
-    runtime.start_ray(ray_address)
-    storage_path, storage_fs = runtime.ray_storage(job.train.storage_path)
-    trainer = TorchTrainer(
-        train_loop_per_worker,
-        train_loop_config=loop_config,
-        scaling_config=ScalingConfig(
-            num_workers=(job.train.min_workers, job.train.num_workers) if job.train.min_workers
-            else job.train.num_workers, use_gpu=job.train.use_gpu,
-            resources_per_worker={"CPU": job.train.cpus_per_worker},
-        ),
-        torch_config=TorchConfig(backend="nccl" if job.train.use_gpu else "gloo"),
-        run_config=RunConfig(
-            name=job.name, storage_path=storage_path, storage_filesystem=storage_fs,
-            # A controller failure ends the run instead of retrying forever (docs/DESIGN.md).
-            failure_config=FailureConfig(max_failures=job.train.max_failures, controller_failure_limit=1),
-            checkpoint_config=CheckpointConfig(num_to_keep=job.train.num_checkpoints_kept),
-            logging_config=LoggingConfig(log_level=job.train.ray_log_level),
-            callbacks=callbacks or None,
-        ),
-    )
-    result = trainer.fit()
-    if result.error:
-        raise result.error
-    final = result.checkpoint
-    return ((final.path, final.filesystem) if final else None), dict(result.metrics or {})

@@ -23,13 +23,13 @@ from dasp.metrics import METRIC_NAMES
 from pipeline import storage, tracking
 from pipeline.config import JobConfig, derive_job
 from pipeline.evaluate import evaluate_job
-from pipeline.quickstart_config import QuickstartConfig
+from pipeline.quickstart.config import QuickstartConfig
 from pipeline.sources.synthetic import SyntheticConfig, generate_dataset
-from pipeline.teacher import run_teacher
-from pipeline.teacher_config import TeacherConfig
-from pipeline.train import train
+from pipeline.teacher.config import TeacherConfig
+from pipeline.teacher.job import run_teacher
+from pipeline.train.driver import train
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 def _data_url(qs: QuickstartConfig, root: Path) -> str:

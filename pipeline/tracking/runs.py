@@ -14,6 +14,7 @@ import sys
 import tempfile
 import time
 import warnings
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 from unittest import mock  # patch.dict: os.environ set for a block, then restored
@@ -27,14 +28,14 @@ from mlflow.models import infer_signature
 from mlflow.store.artifact.artifact_repository_registry import get_artifact_repository
 from mlflow.system_metrics.system_metrics_monitor import SystemMetricsMonitor
 
-from pipeline.redact import quiet_credential_urls, redact, redact_text
-from pipeline.shards import manifest_sha256, read_manifest
-from pipeline.tracking_errors import ModelNotFound, TrackingError
+from pipeline.shards import identified_manifest
+from pipeline.tracking.errors import ModelNotFound, TrackingError
+from pipeline.tracking.redact import quiet_credential_urls, redact, redact_text
 
 
 def git_commit() -> str:
     try:
-        root = Path(__file__).resolve().parents[1]
+        root = Path(__file__).resolve().parents[2]
         return subprocess.check_output(
             ["git", "rev-parse", "HEAD"], cwd=root, stderr=subprocess.DEVNULL, text=True
         ).strip()
@@ -46,7 +47,7 @@ def source_tags() -> dict[str, str]:
     """MLflow's standard source tags, so that the UI's Source column and commit link work:
     the entry point (a ``jobs/*.py`` script on a cluster is a JOB, the ``dasp`` CLI LOCAL)."""
     entry = Path(sys.argv[0]) if sys.argv and sys.argv[0] else Path("python")
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     try:
         name = str(entry.resolve().relative_to(root))
     except ValueError:
@@ -65,7 +66,7 @@ def log_datasets(tracking_uri: str, run_id: str, inputs: list[tuple[str, str]]) 
     which windows and which priors a run used."""
     entries = []
     for url, context in inputs:
-        manifest = read_manifest(url)
+        manifest, digest = identified_manifest(url)
         counts: dict[str, int] = {}
         for shard in manifest.shards:
             key = f"{shard.split}/{shard.domain}"
@@ -74,7 +75,7 @@ def log_datasets(tracking_uri: str, run_id: str, inputs: list[tuple[str, str]]) 
             warnings.filterwarnings("ignore", message="The specified dataset source can be interpreted")
             source = resolve_dataset_source(url)
         meta = MetaDataset(source, name=f"{manifest.kind}:{url.rstrip('/').rsplit('/', 1)[-1]}",
-                           digest=manifest_sha256(url)[:16]).to_dict()
+                           digest=digest[:16]).to_dict()
         profile = json.dumps({"kind": manifest.kind, "num_samples": sum(counts.values()), "samples": counts})
         dataset = Dataset(name=redact_text(meta["name"]), digest=meta["digest"], source_type=meta["source_type"],
                           source=redact_text(meta["source"]), profile=redact_text(profile))
@@ -214,57 +215,51 @@ def find_run(tracking_uri: str, experiment_id: str, run_key: str) -> str | None:
     return runs[0].info.run_id if runs else None
 
 
-def start_run(
-    tracking_uri: str,
-    experiment_id: str,
-    run_name: str,
-    run_key: str,
-    params: dict[str, Any],
-    tags: dict[str, str],
-    resume: bool = True,
-    parent_run_id: str | None = None,
-    datasets: list[tuple[str, str]] | None = None,
-    description: str | None = None,
-) -> str:
-    """Create (or, on resume, reuse) the run in the driver and return its id. The run gets
-    MLflow's standard source tags (:func:`source_tags`), ``description`` as its note
-    (``mlflow.note.content``) and ``datasets`` [(URL, context)] as its inputs."""
+@dataclass(frozen=True)
+class RunSpec:
+    """What a run is: its ``name``, the ``key`` a resume finds it by (tag ``dasp.run_key``), its
+    params and tags, whether to ``resume`` the run of that key, its parent (a search's or a
+    study's run), ``datasets`` [(URL, context)] as its inputs, and ``description`` as its note."""
+
+    name: str
+    key: str
+    params: dict[str, Any] = field(default_factory=dict)
+    tags: dict[str, str] = field(default_factory=dict)
+    resume: bool = True
+    parent_run_id: str | None = None
+    datasets: list[tuple[str, str]] | None = None
+    description: str | None = None
+
+
+def start_run(tracking_uri: str, experiment_id: str, spec: RunSpec) -> str:
+    """Create (or, on resume, reuse) the run of ``spec`` in the driver and return its id. The run
+    gets MLflow's standard source tags (:func:`source_tags`), the description as its note
+    (``mlflow.note.content``) and the datasets as its inputs."""
+    run_key, description, parent_run_id = spec.key, spec.description, spec.parent_run_id
     client = mlflow.MlflowClient(tracking_uri)
-    if resume:
+    if spec.resume:
         existing = find_run(tracking_uri, experiment_id, run_key)
         if existing:
             client.set_terminated(existing, status="RUNNING")
             return existing
-    all_tags = {"dasp.run_key": run_key, "git_commit": git_commit(), **source_tags(), **tags}
+    all_tags = {"dasp.run_key": run_key, "git_commit": git_commit(), **source_tags(), **spec.tags}
     if description:
         all_tags["mlflow.note.content"] = description
     if parent_run_id:
         all_tags["mlflow.parentRunId"] = parent_run_id
     all_tags = {k: redact_text(v) for k, v in all_tags.items()}
-    run = client.create_run(experiment_id, run_name=redact_text(run_name), tags=all_tags)
-    log_params(tracking_uri, run.info.run_id, params)
-    if datasets:
-        log_datasets(tracking_uri, run.info.run_id, datasets)
+    run = client.create_run(experiment_id, run_name=redact_text(spec.name), tags=all_tags)
+    log_params(tracking_uri, run.info.run_id, spec.params)
+    if spec.datasets:
+        log_datasets(tracking_uri, run.info.run_id, spec.datasets)
     return run.info.run_id
 
 
 @contextlib.contextmanager
-def run(
-    tracking_uri: str,
-    experiment: str,
-    run_name: str,
-    run_key: str,
-    params: dict[str, Any] | None = None,
-    tags: dict[str, str] | None = None,
-    resume: bool = True,
-    parent_run_id: str | None = None,
-    datasets: list[tuple[str, str]] | None = None,
-    description: str | None = None,
-    artifact_location: str | None = None,
-    enabled: bool = True,
-):
+def run(tracking_uri: str, experiment: str, spec: RunSpec, artifact_location: str | None = None,
+        enabled: bool = True):
     """The one MLflow run lifecycle: create (or resume) the run with the standard tags
-    (:func:`start_run`), yield its :class:`RunLogger`, and end it FINISHED when the block
+    (:func:`start_run` of ``spec``), yield its :class:`RunLogger`, and end it FINISHED when the block
     completes, KILLED on Ctrl-C or SystemExit (stopped from outside, e.g. Tune reclaiming a
     trial), FAILED otherwise, with the error as tag ``dasp.error``. Disabled, it yields a
     logger that logs nothing (``run_id`` None)."""
@@ -276,8 +271,7 @@ def run(
     check_artifact_store(tracking_uri, experiment, exp.artifact_location)
     experiment_id = exp.experiment_id
     with refusals_named(tracking_uri, experiment):
-        run_id = start_run(tracking_uri, experiment_id, run_name, run_key, params or {}, tags or {}, resume=resume,
-                           parent_run_id=parent_run_id, datasets=datasets, description=description)
+        run_id = start_run(tracking_uri, experiment_id, spec)
     logger = RunLogger(tracking_uri, run_id)
     status = "FAILED"
     try:

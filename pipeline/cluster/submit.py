@@ -17,7 +17,7 @@
 3. **Builds the runtime env**: the working dir and its excludes, optionally pip requirements
    (``--pip``) or a container image (``--image``), and env vars for the MLflow URI and the S3
    endpoint *only*.
-4. **Submits** the kind's entry script (:mod:`pipeline.kinds`), ``python jobs/<script>.py
+4. **Submits** the kind's entry script (:mod:`pipeline.cluster.kinds`), ``python jobs/<script>.py
    --config <that path> [overrides]``, and returns the job id; ``follow`` streams the logs until the job ends.
 
 Credentials never travel in the runtime env: the Jobs API stores the runtime env in clear text
@@ -46,7 +46,7 @@ from pathlib import Path
 from typing import IO, Any, Iterable
 from urllib.parse import urlsplit
 
-from pipeline import kinds
+from pipeline.cluster import kinds
 
 LOCATION_OPTIONS = ("--out", "--checkpoint", "--data")
 
@@ -101,7 +101,7 @@ class SubmitError(RuntimeError):
 
 def project_root() -> Path:
     """The project checkout this module belongs to (the folder holding ``jobs/``)."""
-    return Path(__file__).resolve().parents[1]
+    return Path(__file__).resolve().parents[2]
 
 
 # --------------------------------------------------------------------------- validation
@@ -117,7 +117,7 @@ class Validation:
 
 def validate_config(kind: str, config_path: str | os.PathLike, overrides: list[str]) -> Validation:
     """Validate the config file plus overrides with the model the job ``kind`` uses (its
-    loader in :mod:`pipeline.kinds`). Raises ``pipeline.config.ConfigError`` (or
+    loader in :mod:`pipeline.cluster.kinds`). Raises ``pipeline.config.ConfigError`` (or
     ``pipeline.overrides.OverrideError``) with the field's path when the config is wrong."""
     result = Validation()
     result.config = _submittable(kind).load(config_path, overrides)
@@ -370,24 +370,26 @@ class Submission:
     warnings: list[str]
 
 
-def submit(
-    kind: str,
-    address: str | None,
-    config_path: str | os.PathLike,
-    overrides: list[str] | None = None,
-    *,
-    entry_options: dict[str, str | None] | None = None,
-    env: dict[str, str] | None = None,
-    pip: list[str] | None = None,
-    image: str | None = None,
-    submission_id: str | None = None,
-    entrypoint_num_cpus: float | None = None,
-    entrypoint_num_gpus: float | None = None,
-    root: Path | None = None,
-    job_client=None,
-) -> Submission:
+@dataclass(frozen=True)
+class JobOptions:
+    """How a submitted job runs on the cluster: extra environment variables, pip packages (a
+    requirements file or names), a container image, the submission id (default: made from
+    the kind and the time) and the entrypoint's own CPUs and GPUs."""
+
+    env: dict[str, str] | None = None
+    pip: list[str] | None = None
+    image: str | None = None
+    submission_id: str | None = None
+    entrypoint_num_cpus: float | None = None
+    entrypoint_num_gpus: float | None = None
+
+
+def submit(kind: str, address: str | None, config_path: str | os.PathLike, overrides: list[str] | None = None, *,
+           entry_options: dict[str, str | None] | None = None, options: JobOptions = JobOptions(),
+           root: Path | None = None, job_client=None) -> Submission:
     """Validate locally, package, and submit one job; returns its id (nothing is submitted
     when validation or the credential checks fail)."""
+    env, pip = options.env, options.pip
     overrides = list(overrides or [])
     root = Path(root or project_root())
     entry = _submittable(kind).entry
@@ -420,13 +422,13 @@ def submit(
     packages = read_pip_requirements(pip, base=Path.cwd()) if pip else None
 
     job_client = job_client or client(address)
-    submission_id = submission_id or (
+    submission_id = options.submission_id or (
         f"dasp-{kind}-{time.strftime('%Y%m%d-%H%M%S')}-{uuid.uuid4().hex[:6]}"
     )
     entrypoint = build_entrypoint(kind, config_arc, overrides, extra_args)
     with tempfile.TemporaryDirectory(prefix="dasp_submit_") as staging:
         wd = stage_working_dir(root, config_path, config_arc, Path(staging))
-        runtime_env = build_runtime_env(str(wd), env=env, pip=packages, image=image)
+        runtime_env = build_runtime_env(str(wd), env=env, pip=packages, image=options.image)
         # Ray packages and uploads the working dir inside submit_job (nothing is submitted when
         # the upload fails), so the staging folder may go once it returns.
         try:
@@ -435,8 +437,8 @@ def submit(
                 runtime_env=runtime_env,
                 submission_id=submission_id,
                 metadata={"dasp_kind": kind, "dasp_config": Path(config_path).name},
-                entrypoint_num_cpus=entrypoint_num_cpus,
-                entrypoint_num_gpus=entrypoint_num_gpus,
+                entrypoint_num_cpus=options.entrypoint_num_cpus,
+                entrypoint_num_gpus=options.entrypoint_num_gpus,
             )
         except RuntimeError as err:  # Ray's upload refused, when the size check could not run
             if "status code 413" in str(err) or "exceeds the maximum size" in str(err):

@@ -17,71 +17,30 @@ from __future__ import annotations
 import hashlib
 import json
 import time
-from pathlib import Path
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 
 from dasp.inference import DepthPredictor
-from dasp.torch_file import CheckpointError
-from pipeline import runtime, storage
-from pipeline.checkpoint import fetched
-from pipeline.checkpoint import load as load_checkpoint
+from pipeline import storage
+from pipeline.checkpoint import depth_model_files, depth_model_sha256, fetched
+from pipeline.cluster import runtime
 from pipeline.shards.decode import decode_window, iter_tar_samples
 from pipeline.shards.manifest import manifest_sha256, manifest_url, read_manifest
 from pipeline.shards.reader_config import ReaderConfig
 from pipeline.shards.samples import prior_sample
 from pipeline.shards.schema import ShardInfo
 from pipeline.shards.writer import DatasetCommit, write_shard
-from pipeline.teacher_config import TeacherConfig
+from pipeline.teacher.config import TeacherConfig
 from pipeline.viz import colorize_depth, contact_sheet
 
 SIDECAR = ".info.json"
 
 
-def teacher_files(checkpoint: str) -> list[Path]:
-    p = Path(checkpoint)
-    if p.is_dir():
-        if (p / "checkpoint.pt").exists():
-            return [p / "checkpoint.pt"]
-        files = [p / "encoder.pth", p / "depth.pth"]
-        missing = [str(f) for f in files if not f.exists()]
-        if missing:
-            raise CheckpointError(f"teacher folder {p} has neither checkpoint.pt nor {missing}")
-        return files
-    if not p.exists():
-        raise CheckpointError(f"{p}: no such file (expected a day-stage checkpoint or a Monodepth2 folder)")
-    return [p]
-
-
-def teacher_sha256(checkpoint: str) -> str:
-    """The teacher's identity, recorded in every prior and in the manifest: for a dasp
-    checkpoint the sha256 of what its predictions depend on, the model config (sizes, depth
-    range) and the depth net it predicts with (names, dtypes, shapes and bytes), so that the
-    same teacher hashes the same whatever else the file holds (its MLflow run id, optimiser
-    state); for a Monodepth2 release, of its weight files."""
-    h = hashlib.sha256()
-    files = teacher_files(checkpoint)
-    if files[0].name != "encoder.pth":  # a dasp checkpoint, as load_teacher reads it
-        state = load_checkpoint(files[0])
-        model = (state.get("method_config") or {}).get("model")  # sizes and depth range: the priors' too
-        h.update(json.dumps(model, sort_keys=True).encode())
-        for name, tensor in sorted(state["depth_net"].items()):
-            tensor = tensor.detach().cpu().contiguous()  # view(uint8): any dtype, bf16 too
-            h.update(f"{name}:{tensor.dtype}:{tuple(tensor.shape)}".encode())
-            h.update(tensor.reshape(-1).view(torch.uint8).numpy().tobytes())
-        return h.hexdigest()
-    for f in files:
-        h.update(f.name.encode())
-        with open(f, "rb") as fh:
-            for chunk in iter(lambda: fh.read(1 << 20), b""):
-                h.update(chunk)
-    return h.hexdigest()
-
-
 def load_teacher(checkpoint: str, device=None):
     """A DepthPredictor; a wrong architecture raises naming the missing/unexpected keys."""
-    files = teacher_files(checkpoint)
+    files = depth_model_files(checkpoint)
     if files[0].name == "encoder.pth":
         return DepthPredictor.from_monodepth2(str(files[0].parent), device=device)
     return DepthPredictor.from_checkpoint(str(files[0]), device=device)
@@ -156,16 +115,28 @@ def process_shard(cfg: TeacherConfig, predictor, name: str, expected: int, sourc
     return info, frames_done
 
 
-def _summary(cfg: TeacherConfig, teacher_hash: str, source_hash: str, frames: int = 0, seconds: float = 0.0,
-             busy: float = 0.0, parallel: int = 1, on_ray: bool = False, written: int = 0, skipped: int = 0) -> dict:
-    """What ``run_teacher`` returns and logs, the same fields whether it wrote shards or not.
-    ``busy`` is the actors' summed busy time, ``parallel`` how many ran at once."""
+@dataclass(frozen=True)
+class _Work:
+    """What a teacher run did: ``busy`` is the actors' summed busy time, ``parallel`` how many ran at once."""
+
+    frames: int = 0
+    seconds: float = 0.0
+    busy: float = 0.0
+    parallel: int = 1
+    on_ray: bool = False
+    written: int = 0
+    skipped: int = 0
+
+
+def _summary(cfg: TeacherConfig, teacher_hash: str, source_hash: str, work: _Work) -> dict:
+    """What ``run_teacher`` returns and logs, the same fields whether it wrote shards or not."""
+    frames, seconds, busy, parallel = work.frames, work.seconds, work.busy, work.parallel
     return {"frames": frames, "seconds": seconds, "frames_per_s": frames / seconds if seconds else 0.0,
             # throughput once the model is loaded: frames over the busy time per actor (one, in-process)
             "frames_per_s_steady": frames / (busy / parallel) if busy else 0.0,
             # Ray's share: the job's time less the actors' busy time (none in-process)
-            "startup_s": max(0.0, seconds - busy / parallel) if on_ray and busy else 0.0,
-            "shards_written": written, "shards_skipped": skipped,
+            "startup_s": max(0.0, seconds - busy / parallel) if work.on_ray and busy else 0.0,
+            "shards_written": work.written, "shards_skipped": work.skipped,
             "teacher_sha256": teacher_hash, "source_manifest_sha256": source_hash, "out_url": cfg.out_url}
 
 
@@ -196,7 +167,7 @@ def run_teacher(cfg: TeacherConfig, ray_address: str | None = None, executor=Non
     # Everything that can be wrong is checked before any work starts.
     with fetched(cfg.checkpoint, tracking_uri=cfg.tracking.tracking_uri) as local_checkpoint:
         load_teacher(local_checkpoint, device="cpu")  # a bad file is named here, in one line
-        teacher_hash = teacher_sha256(local_checkpoint)
+        teacher_hash = depth_model_sha256(local_checkpoint)
     source = read_manifest(cfg.windows_url)
     source_hash = manifest_sha256(cfg.windows_url)
     shards = source.select(cfg.split, cfg.domain)
@@ -210,7 +181,7 @@ def run_teacher(cfg: TeacherConfig, ray_address: str | None = None, executor=Non
         if (existing.config.get("teacher_sha256") == teacher_hash
                 and existing.config.get("source_manifest_sha256") == source_hash):
             print(f"[teacher] {cfg.out_url} is complete for this teacher and source; nothing to do")
-            return _summary(cfg, teacher_hash, source_hash, skipped=len(existing.shards))
+            return _summary(cfg, teacher_hash, source_hash, _Work(skipped=len(existing.shards)))
         if not cfg.overwrite:
             raise FileExistsError(f"{cfg.out_url} holds priors of another teacher or source; set overwrite=true")
     # Shards of a killed run are kept when their sidecar matches (resume); the manifest is not.
@@ -239,9 +210,9 @@ def run_teacher(cfg: TeacherConfig, ray_address: str | None = None, executor=Non
     seconds = time.perf_counter() - t0
     commit.commit([done[s.name] for s in shards], manifest_config)
     on_ray = executor is run_actors
-    summary = _summary(cfg, teacher_hash, source_hash, frames=frames, seconds=seconds, busy=busy,
-                       parallel=min(cfg.concurrency, max(len(todo), 1)) if on_ray else 1, on_ray=on_ray,
-                       written=len(todo), skipped=len(shards) - len(todo))
+    work = _Work(frames, seconds, busy, min(cfg.concurrency, max(len(todo), 1)) if on_ray else 1, on_ray,
+                 written=len(todo), skipped=len(shards) - len(todo))
+    summary = _summary(cfg, teacher_hash, source_hash, work)
     print(f"[teacher] wrote {len(todo)} shards, {frames} frames in {seconds:.1f}s "
           f"({summary['frames_per_s']:.1f} frames/s with start-up, {summary['frames_per_s_steady']:.1f} "
           f"in the actors); manifest at {cfg.out_url}/manifest.json")
@@ -286,14 +257,15 @@ def _log(cfg: TeacherConfig, summary: dict) -> None:
     # Imported here: the Ray Data actors import this module, and need no MLflow.
     from pipeline import tracking
 
-    with tracking.run(cfg.tracking.tracking_uri, cfg.tracking.experiment, "teacher",
-                      run_key=f"teacher/{cfg.out_url}/{summary['teacher_sha256']}",
-                      params={k: v for k, v in cfg.model_dump().items() if k != "tracking"},
-                      tags={"stage": "teacher", "teacher_sha256": summary["teacher_sha256"]}, resume=False,
-                      datasets=[(cfg.windows_url, "source"), (cfg.out_url, "priors")],
-                      description=f"Teacher priors: {cfg.checkpoint} on the {cfg.split}/{cfg.domain} windows of "
-                                  f"{cfg.windows_url} -> {cfg.out_url}; {summary['frames']} frames in "
-                                  f"{summary['shards_written']} new shards.",
+    spec = tracking.RunSpec(
+        "teacher", f"teacher/{cfg.out_url}/{summary['teacher_sha256']}",
+        params={k: v for k, v in cfg.model_dump().items() if k != "tracking"},
+        tags={"stage": "teacher", "teacher_sha256": summary["teacher_sha256"]}, resume=False,
+        datasets=[(cfg.windows_url, "source"), (cfg.out_url, "priors")],
+        description=f"Teacher priors: {cfg.checkpoint} on the {cfg.split}/{cfg.domain} windows of "
+                    f"{cfg.windows_url} -> {cfg.out_url}; {summary['frames']} frames in "
+                    f"{summary['shards_written']} new shards.")
+    with tracking.run(cfg.tracking.tracking_uri, cfg.tracking.experiment, spec,
                       artifact_location=cfg.tracking.artifact_location) as logger:
         logger.metrics({"teacher/frames": summary["frames"], "teacher/frames_per_s": summary.get("frames_per_s", 0.0),
                         "teacher/shards_written": summary["shards_written"]}, step=0)

@@ -8,7 +8,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import torch
 
@@ -17,24 +16,18 @@ from dasp.game import Game
 from dasp.schedule import make_discriminator_scheduler, make_scheduler
 from dasp.step import build_ema, build_models, build_optimizers, set_memory_format, unwrap
 from pipeline import checkpoint as ckpt_io
-from pipeline import redact
 from pipeline.config import JobConfig
-from pipeline.session import Session
+from pipeline.tracking import redact
+from pipeline.train.runner import Session
 
 BEST_STEP = "best_step"  # the step of the best validation so far (the best checkpoint's)
 
 
 @dataclass
-class TrainState:
-    depth_net: torch.nn.Module
-    pose_net: torch.nn.Module
-    discriminator: torch.nn.Module | None
-    opt_g: torch.optim.Optimizer
-    opt_d: torch.optim.Optimizer | None
-    scheduler: Any
-    scheduler_d: Any
-    game: Game | None
-    ema: Any = None
+class TrainState(ckpt_io.Parts):
+    """The checkpoint's parts (:class:`pipeline.checkpoint.Parts`: nets, optimisers, schedules,
+    game, EMA) and the loop's own state."""
+
     step: int = 0  # the next step to train (steps done)
     best: float = math.inf  # the best validation so far (abs_rel@60)
     best_step: int = 0
@@ -67,8 +60,7 @@ class TrainState:
         self.best = float(state["extra"].get("best", math.inf))
         self.best_step = int(state["extra"].get(BEST_STEP, 0))
         self.resumed_from = [*state["extra"].get("resumed_from", []), int(state["step"])]
-        self.step = ckpt_io.restore(state, self.depth_net, self.pose_net, self.discriminator, self.opt_g,
-                                    self.opt_d, self.scheduler, scheduler_d=self.scheduler_d, game=self.game)
+        self.step = ckpt_io.restore(state, self)
         if session.rank == 0:
             print(f"[{stage}] resumed from step {self.step} on {session.world_size} worker(s) ({restored})", flush=True)
 
@@ -91,8 +83,6 @@ class TrainState:
         """``folder``/checkpoint.pt at :attr:`step`, with the job (credentials redacted), the
         best and resume history, and ``extra`` (the run id, steps per epoch)."""
         return ckpt_io.save(
-            folder, step=self.step, job_config=redact.redact_tree(job.model_dump(mode="json")),
-            depth_net=self.depth_net, pose_net=self.pose_net, discriminator=self.discriminator,
-            opt_g=self.opt_g, opt_d=self.opt_d, scheduler=self.scheduler, scheduler_d=self.scheduler_d,
-            game=self.game, ema=self.ema, resumable=resumable, ranks=ranks,
+            folder, self, step=self.step, job_config=redact.redact_tree(job.model_dump(mode="json")),
+            resumable=resumable, ranks=ranks,
             extra={**extra, "best": self.best, BEST_STEP: self.best_step, "resumed_from": self.resumed_from})
