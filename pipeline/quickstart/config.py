@@ -50,6 +50,9 @@ class QuickstartConfig(StrictModel):
         "ray", description="Who writes the prior shards (the teacher job's executor): a Ray Data actor pool, "
         "or a loop in this process.")
     experiment: str = Field("dasp-quickstart", description="MLflow experiment.")
+    checkpoints_kept: int = Field(
+        1, ge=1, description="Checkpoints each stage keeps in its Ray storage (train.num_checkpoints_kept): the "
+        "demo resumes from its latest only, and each is ~330 MB at the demo's size with Adam's state.")
 
 
 # --tiny checks the chain, not the method: only DASP goes through Ray, as each other stage's Ray

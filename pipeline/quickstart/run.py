@@ -44,13 +44,14 @@ def _tracking_uri(root: Path) -> str:
 def _job(qs: QuickstartConfig, root: Path, name: str, stage: str, workers: int, prior=None,
          steps: int | None = None, overrides: dict | None = None) -> JobConfig:
     """A stage's job: ``qs.base`` (the small-protocol recipe at the demo's sizes and budget) with
-    this run's data, storage and tracking, then ``qs.job``, then ``steps`` (the teacher's budget)
+    this run's data, storage, checkpoints kept and tracking, then ``qs.job``, then ``steps`` (the teacher's budget)
     and ``overrides``."""
     return derive_job(REPO / qs.base, {
         "name": name, "stage": stage, "seed": qs.seed,
         "data": {"windows_url": _data_url(qs, root), "prior_url": prior,
                  "reader": {"num_workers": 0}},
-        "train": {"num_workers": workers, "storage_path": str(root / "ray")},
+        "train": {"num_workers": workers, "storage_path": str(root / "ray"),
+                  "num_checkpoints_kept": qs.checkpoints_kept},
         "tracking": {"tracking_uri": _tracking_uri(root), "experiment": qs.experiment},
     }, qs.job, {"train": {"max_steps": steps}} if steps else {}, overrides or {},
         where=f"quickstart stage {name} ({qs.base})")

@@ -111,7 +111,7 @@ def train(job: JobConfig, ray_address: str | None = None, parent_run_id: str | N
               f"{job.method.optim.batch_size} ({plan.batch_per_worker} per worker); "
               f"storage {redact.redact_text(run_dir)}" + (f"; MLflow run {run_id}" if run_id else ""), flush=True)
         best_url = storage.join(run_dir, "best", ckpt_io.FILENAME)
-        plan = plan.for_run(run_id, _fault_marker(job, run_dir), best_url)
+        plan = plan.for_run(logger, _fault_marker(job, run_dir), best_url)
         with tracking.system_metrics(job.tracking.tracking_uri, run_id, job.tracking.system_metrics,
                                      job.tracking.system_metrics_interval_s):
             ray_started = time.time()
@@ -122,7 +122,7 @@ def train(job: JobConfig, ray_address: str | None = None, parent_run_id: str | N
             worker_started = metrics.pop(WORKER_STARTED, None)
         startup = max(0.0, worker_started - ray_started) if worker_started and job.train.num_workers else 0.0
         logger.note(describe(plan, metrics))
-    local_ckpt = finalise(job, run_id, final_dir)
+    local_ckpt = finalise(job, logger, final_dir)
     best_ckpt = ckpt_io.fetch(best_url) if storage.exists(best_url) else None
     print(summary_line(job, metrics, time.time() - ray_started, run_id), flush=True)
     return TrainResult(local_ckpt, run_id, metrics, run_dir, startup, best_ckpt)

@@ -19,8 +19,8 @@ from pipeline import storage, tracking
 from pipeline.config import VAL_METRIC, JobConfig
 
 
-def finalise(job: JobConfig, run_id: str | None, final) -> str | None:
-    """The final checkpoint as a local file (copied from remote storage), logged to the run
+def finalise(job: JobConfig, logger, final) -> str | None:
+    """The final checkpoint as a local file (copied from remote storage), logged to ``logger``'s run
     with its summary and, with ``tracking.log_model``, as an MLflow model.
 
     ``final``: ``(path, pyarrow filesystem or None)`` of the final checkpoint's folder, or None."""
@@ -36,8 +36,8 @@ def finalise(job: JobConfig, run_id: str | None, final) -> str | None:
                         source_filesystem=fs, destination_filesystem=pafs.LocalFileSystem(),
                         chunk_size=storage.COPY_CHUNK_SIZE)
         local_file = local_dir / ckpt_io.FILENAME
+    run_id = logger.run_id
     if run_id and job.tracking.enabled:
-        logger = tracking.RunLogger(job.tracking.tracking_uri, run_id)
         state = ckpt_io.load(local_file)
         if job.tracking.log_checkpoints:
             # MLflow's copy is for scoring and sharing; a run resumes from its own storage, so

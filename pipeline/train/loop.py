@@ -9,6 +9,7 @@ checkpoints. ``train_loop_per_worker`` is the same loop on Ray Train's session.
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import signal
 import tempfile
@@ -71,26 +72,29 @@ def train_loop_per_worker(loop_config: dict) -> None:
 def run_loop(plan: LoopPlan, session: Session) -> None:
     """The loop of one rank (or of the in-process run), reporting through ``session``."""
     started_at = time.time()  # wall clock, to compare with the driver's: see train()
-    job, method, rank = plan.job, plan.method, session.rank
+    job, method = plan.job, plan.method
     torch.set_num_threads(job.train.torch_threads)
     os.environ.setdefault("MLFLOW_HTTP_REQUEST_MAX_RETRIES", str(job.tracking.request_retries))
 
-    state = TrainState.build(job, method, plan.steps_per_epoch, rank, plan.adversarial)
+    state = TrainState.build(job, method, plan.steps_per_epoch, session.rank, plan.adversarial)
     state.restore_latest(session, job.stage)
     if state.loaded is not None:  # a PBT exploit restores another trial's state under new settings
         apply_optimizer_settings(state.opt_g, state.opt_d, state.scheduler, state.scheduler_d, method)
     else:
-        _seed_rank(job.seed, rank, 0)
+        _seed_rank(job.seed, session.rank, 0)
     state.prepare(session, method)
     autocast, scaler = _autocast(job, session.device)
-    loss_fn = SelfSupervisedLoss(method.loss, method.model.min_depth, method.model.max_depth)
-    logger = tracking.RunLogger(job.tracking.tracking_uri, plan.run_id, enabled=(rank == 0 and bool(plan.run_id)))
+    train_step = functools.partial(  # what every step's training_step shares
+        training_step, cfg=method, autocast=autocast, scaler=scaler, game=state.game,
+        loss_fn=SelfSupervisedLoss(method.loss, method.model.min_depth, method.model.max_depth))
+    logger = plan.logger or tracking.RunLogger(job.tracking.tracking_uri, plan.run_id,
+                                               enabled=(session.rank == 0 and bool(plan.run_id)))
     logger.skip_logged_steps("train/loss_self")  # after a restart, never log a step twice
 
     exact = state.loaded is None or _resumes_exactly(plan, state.loaded, session.world_size)
-    windows, priors = _data_streams(plan, state.step, rank, session.world_size, exact)
+    windows, priors = _data_streams(plan, state.step, session.rank, session.world_size, exact)
     if state.loaded is not None:  # after the streams caught up: their loaders' draws are in the saved state
-        _resume_draws(plan, state, rank, session.world_size, exact)
+        _resume_draws(plan, state, session.rank, session.world_size, exact)
     progress = Progress(plan.total_steps, plan.batch_per_worker, session.world_size, state.step,
                         t_start=time.perf_counter())
     last_val: dict = {}
@@ -99,33 +103,30 @@ def run_loop(plan: LoopPlan, session: Session) -> None:
         t0 = time.perf_counter()
         batch = augment_windows(_to_device(next(windows), session.device), method.augment)
         prior = flip_priors(next(priors).to(session.device), method.augment) if priors is not None else None
-        t_data = time.perf_counter() - t0
+        progress.data_time += time.perf_counter() - t0
 
         state.depth_net.train()
         state.pose_net.train()
-        log_now = plan.logs_at(step + 1)
-        losses = training_step(state.depth_net, state.pose_net, state.discriminator, state.opt_g, state.opt_d,
-                               batch, prior, method, loss_fn=loss_fn, autocast=autocast, scaler=scaler, step=step,
-                               measure_gradients=log_now, game=state.game)
+        losses = train_step(state.depth_net, state.pose_net, state.discriminator, state.opt_g, state.opt_d,
+                            batch, prior, step=step, measure_gradients=plan.logs_at(step + 1))
         if state.ema is not None:
             state.ema.update_parameters(unwrap(state.depth_net))
-        if state.game is not None and state.game.event and rank == 0:
+        if state.game is not None and state.game.event and session.rank == 0:
             _report_guard(job.stage, state.game, step + 1, logger)
-        lr, lr_d = _advance_schedules(state.opt_g, state.opt_d, state.scheduler, state.scheduler_d)
+        lrs = _advance_schedules(state.opt_g, state.opt_d, state.scheduler, state.scheduler_d)
         state.step = step + 1
-        progress.data_time += t_data
         progress.step_time += time.perf_counter() - t0
 
-        _inject_fault(job, step, rank, session.world_size, plan.fault_marker)
-        if log_now:
-            _log_step(job.stage, progress, logger, step, losses, lr, lr_d, rank)
+        _inject_fault(job, step, session.rank, session.world_size, plan.fault_marker)
+        if plan.logs_at(state.step):
+            _log_step(job.stage, progress, logger, step, losses, *lrs, session.rank)
 
         metrics = {"step": state.step, "loss_self": losses["loss_self"], WORKER_STARTED: started_at}
         if plan.validates_at(state.step):
             last_val = _validate(plan, state.scored_net(), session, logger, state.step)
             if last_val.get(VAL_METRIC, float("inf")) < state.best:
                 state.best, state.best_step = last_val[VAL_METRIC], state.step
-                if rank == 0:
+                if session.rank == 0:
                     _keep_best(state, plan, logger)
         metrics.update(last_val)
         metrics["best_" + VAL_METRIC] = state.best

@@ -8,6 +8,7 @@ trains on that plan, and each Ray worker group derives its own once per start fr
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import Any
 
 from dasp.config import MethodConfig
 from pipeline.config import JobConfig
@@ -32,6 +33,7 @@ class LoopPlan:
     total_steps: int
     fault_marker: str | None
     best_url: str | None
+    logger: Any = None  # the run's RunLogger where the driver's process trains (in-process); a Ray worker builds its own
 
     @classmethod
     def derive(cls, job: JobConfig, world: int) -> LoopPlan:
@@ -42,8 +44,9 @@ class LoopPlan:
                    batch_per_worker=per_worker_batch(job, world), steps_per_epoch=per_epoch,
                    total_steps=total_steps(job, per_epoch), fault_marker=None, best_url=None)
 
-    def for_run(self, run_id: str | None, fault_marker: str | None, best_url: str | None) -> LoopPlan:
-        return replace(self, run_id=run_id, fault_marker=fault_marker, best_url=best_url)
+    def for_run(self, logger, fault_marker: str | None, best_url: str | None) -> LoopPlan:
+        """The plan of the run ``logger`` logs (its run id; the logger itself for an in-process loop)."""
+        return replace(self, run_id=logger.run_id, logger=logger, fault_marker=fault_marker, best_url=best_url)
 
     def loop_config(self) -> dict:
         """What a Ray worker group gets (plain data): :meth:`from_loop_config` reads it back."""
