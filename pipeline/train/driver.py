@@ -18,19 +18,18 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from pipeline import checkpoint as ckpt_io
-from pipeline import storage, tracking
+from pipeline import storage
 from pipeline.cluster import runtime
 from pipeline.config import VAL_METRIC, ConfigError, JobConfig, dump_yaml, flatten
 from pipeline.shards import manifest_sha256
-from pipeline.tracking import redact
+from pipeline.tracking import RunSpec, redact, run_url, system_metrics
+from pipeline.tracking import run as mlflow_run  # resolved here, once: the driver always logs
 from pipeline.train.finalise import finalise
-from pipeline.train.loop import WORKER_STARTED, run_loop, train_loop_per_worker
-from pipeline.train.plan import LoopPlan
+from pipeline.train.loop import BEST_STEP, WORKER_STARTED, LoopPlan, run_loop, train_loop_per_worker
 from pipeline.train.runner import LocalSession, Session
 from pipeline.train.stages import (
     per_worker_batch,
 )
-from pipeline.train.state import BEST_STEP
 
 
 @dataclass
@@ -101,10 +100,10 @@ def train(job: JobConfig, ray_address: str | None = None, parent_run_id: str | N
         described = {"params": flatten(job.model_dump(mode="json")) | {"batch_per_worker": plan.batch_per_worker},
                      "tags": {"stage": job.stage, **_manifest_hashes(job)}, "datasets": _datasets(job),
                      "description": describe(plan)}
-    spec = tracking.RunSpec(job.name, f"{job.tracking.experiment}/{run_dir}", resume=job.train.resume,
+    spec = RunSpec(job.name, f"{job.tracking.experiment}/{run_dir}", resume=job.train.resume,
                             parent_run_id=parent_run_id, **described)
-    with tracking.run(job.tracking.tracking_uri, job.tracking.experiment, spec,
-                      artifact_location=job.tracking.artifact_location, enabled=job.tracking.enabled) as logger:
+    with mlflow_run(job.tracking.tracking_uri, job.tracking.experiment, spec,
+                    artifact_location=job.tracking.artifact_location, enabled=job.tracking.enabled) as logger:
         run_id = logger.run_id
         logger.text(dump_yaml(job), "config.yaml")
         print(f"[{job.stage}] {job.name}: {steps} steps ({per_epoch}/epoch) on {world} worker(s), batch "
@@ -112,8 +111,8 @@ def train(job: JobConfig, ray_address: str | None = None, parent_run_id: str | N
               f"storage {redact.redact_text(run_dir)}" + (f"; MLflow run {run_id}" if run_id else ""), flush=True)
         best_url = storage.join(run_dir, "best", ckpt_io.FILENAME)
         plan = plan.for_run(logger, _fault_marker(job, run_dir), best_url)
-        with tracking.system_metrics(job.tracking.tracking_uri, run_id, job.tracking.system_metrics,
-                                     job.tracking.system_metrics_interval_s):
+        with system_metrics(job.tracking.tracking_uri, run_id, job.tracking.system_metrics,
+                            job.tracking.system_metrics_interval_s):
             ray_started = time.time()
             if job.train.num_workers == 0:
                 final_dir, metrics = _run_in_process(plan, run_dir, session)
@@ -137,7 +136,7 @@ def summary_line(job: JobConfig, metrics: dict, seconds: float, run_id: str | No
         text += f": best validation abs_rel@60 {best:.4f}" + (
             f" ({best / const:.2f}x a constant)" if const else "") + f" at step {metrics.get(BEST_STEP, '?')}"
     if run_id:
-        text += f"; MLflow run {tracking.run_url(job.tracking.tracking_uri, job.tracking.experiment, run_id)}"
+        text += f"; MLflow run {run_url(job.tracking.tracking_uri, job.tracking.experiment, run_id)}"
     return text
 
 

@@ -1,7 +1,8 @@
 """One rank's training loop (or the in-process run's), in named steps.
 
-``run_loop`` reads its run from a :class:`pipeline.train.plan.LoopPlan`, builds or restores one
-:class:`pipeline.train.state.TrainState`, streams shards, and per step augments, trains
+Top to bottom: the :class:`LoopPlan` (what a run knows before its first step), the
+:class:`TrainState` (what a rank trains and checkpoints), then ``run_loop``, which reads its run
+from a plan, builds or restores one train state, streams shards, and per step augments, trains
 (``dasp.step.training_step``), advances the schedules, logs, validates, keeps the best and
 checkpoints. ``train_loop_per_worker`` is the same loop on Ray Train's session.
 """
@@ -10,19 +11,32 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import math
 import os
 import signal
 import tempfile
 import time
+from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
 
 from dasp.augment import augment_windows, flip_priors
+from dasp.config import MethodConfig
 from dasp.game import Game
 from dasp.losses import SelfSupervisedLoss
-from dasp.step import apply_optimizer_settings, training_step, unwrap
+from dasp.schedule import make_discriminator_scheduler, make_scheduler
+from dasp.step import (
+    apply_optimizer_settings,
+    build_ema,
+    build_models,
+    build_optimizers,
+    set_memory_format,
+    training_step,
+    unwrap,
+)
 from pipeline import checkpoint as ckpt_io
 from pipeline import storage, tracking
 from pipeline.cluster import runtime
@@ -30,10 +44,166 @@ from pipeline.config import VAL_METRIC, JobConfig
 from pipeline.evaluate import EvalFrames, evaluate_depth_net
 from pipeline.shards import StreamShape, prior_train_loader, train_loader
 from pipeline.shards.loaders import SEED_PRIME
-from pipeline.train.plan import LoopPlan
+from pipeline.tracking import redact
 from pipeline.train.progress import Progress
 from pipeline.train.runner import RaySession, Session
-from pipeline.train.state import BEST_STEP, TrainState
+from pipeline.train.stages import (
+    method_for_stage,
+    per_worker_batch,
+    stage_settings,
+    steps_per_epoch,
+    total_steps,
+)
+
+# ---------------------------------------------------------------------------------------------
+# The plan: what a run knows before its first step.
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class LoopPlan:
+    """What a run knows before its first step: the job and the method its stage trains, the
+    stage's domain and whether the adversarial branch is on, the batch per worker, the step
+    budget, and the cadences (log, validate, checkpoint) as one set of rules. The driver derives
+    it once (:meth:`derive`, which reads the windows' manifest for the epoch size); an in-process
+    run trains on that plan, and each Ray worker group derives its own once per start from the
+    driver's ``loop_config`` (its world may be smaller, on an elastic run)."""
+
+    job: JobConfig
+    method: MethodConfig
+    run_id: str | None
+    domain: str
+    adversarial: bool
+    batch_per_worker: int
+    steps_per_epoch: int
+    total_steps: int
+    fault_marker: str | None
+    best_url: str | None
+    logger: Any = None  # the run's RunLogger where the driver's process trains (in-process); a Ray worker builds its own
+
+    @classmethod
+    def derive(cls, job: JobConfig, world: int) -> LoopPlan:
+        """The driver's plan of ``job`` on ``world`` ranks (no run id or paths yet: :meth:`for_run`)."""
+        domain, adversarial = stage_settings(job)
+        per_epoch = steps_per_epoch(job, world)
+        return cls(job=job, method=method_for_stage(job), run_id=None, domain=domain, adversarial=adversarial,
+                   batch_per_worker=per_worker_batch(job, world), steps_per_epoch=per_epoch,
+                   total_steps=total_steps(job, per_epoch), fault_marker=None, best_url=None)
+
+    def for_run(self, logger, fault_marker: str | None, best_url: str | None) -> LoopPlan:
+        """The plan of the run ``logger`` logs (its run id; the logger itself for an in-process loop)."""
+        return replace(self, run_id=logger.run_id, logger=logger, fault_marker=fault_marker, best_url=best_url)
+
+    def loop_config(self) -> dict:
+        """What a Ray worker group gets (plain data): :meth:`from_loop_config` reads it back."""
+        return {"job": self.job.model_dump(mode="json"), "run_id": self.run_id, "steps_per_epoch": self.steps_per_epoch,
+                "total_steps": self.total_steps, "fault_marker": self.fault_marker, "best_url": self.best_url}
+
+    @classmethod
+    def from_loop_config(cls, loop_config: dict, world: int) -> LoopPlan:
+        job = JobConfig.model_validate(loop_config["job"])
+        domain, adversarial = stage_settings(job)
+        return cls(job=job, method=method_for_stage(job), run_id=loop_config.get("run_id"), domain=domain,
+                   adversarial=adversarial, batch_per_worker=per_worker_batch(job, world),
+                   steps_per_epoch=loop_config["steps_per_epoch"], total_steps=loop_config["total_steps"],
+                   fault_marker=loop_config.get("fault_marker"), best_url=loop_config.get("best_url"))
+
+    def checkpoint_extra(self) -> dict:
+        """What every checkpoint of the run records besides the train state."""
+        return {"mlflow_run_id": self.run_id or "", "steps_per_epoch": self.steps_per_epoch}
+
+    # The cadences, for ``done`` steps finished (1-based); each fires at the last step too.
+    def is_last(self, done: int) -> bool:
+        return done == self.total_steps
+
+    def logs_at(self, done: int) -> bool:
+        return done % self.job.train.log_every == 0 or self.is_last(done)
+
+    def validates_at(self, done: int) -> bool:
+        return done % self.job.train.eval_every == 0 or self.is_last(done)
+
+    def checkpoints_at(self, done: int) -> bool:
+        return done % self.job.train.checkpoint_every == 0 or self.is_last(done)
+
+
+# ---------------------------------------------------------------------------------------------
+# The train state: what one rank trains and checkpoints.
+# ---------------------------------------------------------------------------------------------
+
+
+BEST_STEP = "best_step"  # the step of the best validation so far (the best checkpoint's)
+
+
+@dataclass
+class TrainState(ckpt_io.Parts):
+    """What one rank trains and checkpoints, as one object (torchtitan's ``TrainState``): the
+    checkpoint's parts (:class:`pipeline.checkpoint.Parts`: nets, optimisers, schedules, game,
+    EMA) and the step, best validation and resume history. :meth:`build` makes it,
+    :meth:`restore_latest` loads a run's newest checkpoint into it, :meth:`save` writes one."""
+
+    step: int = 0  # the next step to train (steps done)
+    best: float = math.inf  # the best validation so far (abs_rel@60)
+    best_step: int = 0
+    resumed_from: list[int] = field(default_factory=list)  # the steps of the checkpoints resumed, oldest first
+    loaded: dict | None = None  # the checkpoint restored (None: a fresh start)
+
+    @classmethod
+    def build(cls, job: JobConfig, method: MethodConfig, per_epoch: int, rank: int, adversarial: bool) -> TrainState:
+        """The nets (the same initial weights on every rank), their optimisers and schedules,
+        and for DASP the game (its noise drawn per rank)."""
+        if method.model.imagenet_weights and "://" in method.model.imagenet_weights:
+            method.model.imagenet_weights = ckpt_io.fetch(method.model.imagenet_weights)  # s3:// ImageNet file
+        torch.manual_seed(job.seed)
+        depth_net, pose_net, discriminator = build_models(method)
+        if method.model.init_from:
+            ckpt_io.load_nets(method.model.init_from, depth_net, pose_net, job.tracking.tracking_uri)
+        set_memory_format((depth_net, pose_net, discriminator), job.train.memory_format)
+        opt_g, opt_d = build_optimizers(depth_net, pose_net, discriminator, method)
+        game = Game(method.game, torch.Generator().manual_seed(job.seed * 1000 + rank)) if adversarial else None
+        return cls(depth_net, pose_net, discriminator, opt_g, opt_d, make_scheduler(opt_g, per_epoch, method.optim),
+                   make_discriminator_scheduler(opt_d, per_epoch, method.optim), game)
+
+    def restore_latest(self, session: Session, stage: str) -> None:
+        """The run's newest checkpoint that loads (if any) into the nets, optimisers, schedules
+        and game; the step, best and resume history with them."""
+        state, restored = ckpt_io.load_latest(session.checkpoints())
+        if state is None:
+            return
+        self.loaded = state
+        self.best = float(state["extra"].get("best", math.inf))
+        self.best_step = int(state["extra"].get(BEST_STEP, 0))
+        self.resumed_from = [*state["extra"].get("resumed_from", []), int(state["step"])]
+        self.step = ckpt_io.restore(state, self)
+        if session.rank == 0:
+            print(f"[{stage}] resumed from step {self.step} on {session.world_size} worker(s) ({restored})", flush=True)
+
+    def prepare(self, session: Session, method: MethodConfig) -> None:
+        """The nets as the runner trains them (DDP on Ray Train), and the EMA of the depth net
+        on its device (a restored one goes on from the checkpoint's average)."""
+        self.depth_net, self.pose_net, self.discriminator = (
+            session.prepare(net) if net is not None else None
+            for net in (self.depth_net, self.pose_net, self.discriminator))
+        self.ema = build_ema(self.depth_net, method)
+        if self.ema is not None and self.loaded is not None:
+            ckpt_io.restore_ema(self.loaded, self.ema)
+
+    def scored_net(self) -> torch.nn.Module:
+        """What validation scores and checkpoints predict with: the EMA's net, or the trained one."""
+        return self.ema.module if self.ema is not None else unwrap(self.depth_net)
+
+    def save(self, folder: str, job: JobConfig, extra: dict, resumable: bool = True,
+             ranks: list[dict] | None = None) -> Path:
+        """``folder``/checkpoint.pt at :attr:`step`, with the job (credentials redacted), the
+        best and resume history, and ``extra`` (the run id, steps per epoch)."""
+        return ckpt_io.save(
+            folder, self, step=self.step, job_config=redact.redact_tree(job.model_dump(mode="json")),
+            resumable=resumable, ranks=ranks,
+            extra={**extra, "best": self.best, BEST_STEP: self.best_step, "resumed_from": self.resumed_from})
+
+
+# ---------------------------------------------------------------------------------------------
+# The loop.
+# ---------------------------------------------------------------------------------------------
 
 
 def _autocast(job: JobConfig, device: torch.device):

@@ -1,7 +1,7 @@
 """The loop's plan: the stage's settings derived once, and one set of cadence rules."""
 
 from pipeline.config import load_job_config
-from pipeline.train.plan import LoopPlan
+from pipeline.train.loop import LoopPlan
 
 
 def _plan(stage, world=2, **train):
