@@ -31,7 +31,8 @@ def test_the_demo_trains_both_students_and_the_priors_on_ray_and_tiny_only_dasp(
 def test_quickstart_tiny_end_to_end(tmp_path):
     root = tmp_path / "qs"
     env = {k: v for k, v in os.environ.items() if not k.startswith(("AWS_", "MLFLOW_"))}
-    cmd = [sys.executable, "-m", "pipeline.cli", "quickstart", "--tiny", f"root={root}"]
+    # log_checkpoints=true: MLflow's copies are checked below (make demo leaves them out: its disk)
+    cmd = [sys.executable, "-m", "pipeline.cli", "quickstart", "--tiny", f"root={root}", "log_checkpoints=true"]
     # bytes, decoded here: text=True's universal newlines would hide a progress bar's \r
     out = subprocess.run(cmd, capture_output=True, env=env, timeout=850, stdin=subprocess.DEVNULL)
     out.stdout, out.stderr = out.stdout.decode(), out.stderr.decode()

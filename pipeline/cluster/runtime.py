@@ -56,7 +56,7 @@ def quiet_ray_train_logs() -> None:
             logging.getLogger(spec.origin).setLevel(logging.WARNING)
 
 
-def _starts_a_local_ray() -> bool:
+def starts_a_local_ray() -> bool:
     """Whether ``ray.init()`` without an address starts a Ray here, rather than joining one
     named by RAY_ADDRESS or left by `ray start` (Ray's own resolution; private, so any error
     reads as "it joins one", which leaves Ray's defaults in place)."""
@@ -68,6 +68,19 @@ def _starts_a_local_ray() -> bool:
         return canonicalize_bootstrap_address(None) is None
     except Exception:  # noqa: BLE001 - e.g. several `ray start` clusters: ray.init decides
         return False
+
+
+_STARTED_LOCAL = False  # whether start_ray started this process's Ray as a local one
+
+
+def on_a_local_ray(address: str | None = None) -> bool:
+    """Whether this process runs (or, with ``address`` None, would start) a Ray of its own rather
+    than one joined on a cluster."""
+    import ray
+
+    if ray.is_initialized():
+        return _STARTED_LOCAL
+    return not address and starts_a_local_ray()
 
 
 def free_port() -> int:
@@ -122,7 +135,7 @@ def start_ray(address: str | None = None, *, num_cpus: int | None = None, dashbo
         sys.modules["ray.data"].DataContext.get_current().enable_progress_bars = False
     env = worker_env()
     kwargs: dict = {"runtime_env": {"env_vars": env}}
-    local = not address and _starts_a_local_ray()
+    local = not address and starts_a_local_ray()
     if local:
         env.update({k: os.environ.get(k, v) for k, v in LOCAL_RAY_ENV.items()})
     if not address:
@@ -142,6 +155,8 @@ def start_ray(address: str | None = None, *, num_cpus: int | None = None, dashbo
     # Ray's own start-up line carries ANSI colour whatever the output is; dasp prints its own.
     logging.getLogger(RAY_STARTUP_LOGGER).setLevel(logging.WARNING)
     context = ray.init(address=address, **kwargs)
+    global _STARTED_LOCAL
+    _STARTED_LOCAL = local
     joined = address or os.environ.get("RAY_ADDRESS") or "auto"  # a `ray job submit` driver joins its cluster
     where = "started a local Ray" if local else f"connected to the Ray cluster at {joined}"
     dashboard = f"; dashboard http://{context.dashboard_url}" if getattr(context, "dashboard_url", None) else ""

@@ -53,6 +53,13 @@ class QuickstartConfig(StrictModel):
     checkpoints_kept: int = Field(
         1, ge=1, description="Checkpoints each stage keeps in its Ray storage (train.num_checkpoints_kept): the "
         "demo resumes from its latest only, and each is ~330 MB at the demo's size with Adam's state.")
+    log_checkpoints: bool = Field(
+        False, description="Copy each stage's best and final checkpoints into MLflow too (tracking.log_checkpoints; "
+        "110-180 MB each): the demo keeps them in <root>/ray/<stage>/ and <root>/<stage>/checkpoint.pt, and "
+        "MLflow gets the depth model of the stages in models_logged.")
+    models_logged: list[Literal["day", "dasp", "night_baseline"]] = Field(
+        default_factory=lambda: ["dasp"], description="Stages whose depth net MLflow logs as a model (tracking.log_model; "
+        "~120 MB each, the pt2 graph and its checkpoint): DASP's, the demo's product, by default.")
 
 
 # --tiny checks the chain, not the method: only DASP goes through Ray, as each other stage's Ray

@@ -52,7 +52,8 @@ def _job(qs: QuickstartConfig, root: Path, name: str, stage: str, workers: int, 
                  "reader": {"num_workers": 0}},
         "train": {"num_workers": workers, "storage_path": str(root / "ray"),
                   "num_checkpoints_kept": qs.checkpoints_kept},
-        "tracking": {"tracking_uri": _tracking_uri(root), "experiment": qs.experiment},
+        "tracking": {"tracking_uri": _tracking_uri(root), "experiment": qs.experiment,
+                     "log_checkpoints": qs.log_checkpoints, "log_model": stage in qs.models_logged},
     }, qs.job, {"train": {"max_steps": steps}} if steps else {}, overrides or {},
         where=f"quickstart stage {name} ({qs.base})")
 

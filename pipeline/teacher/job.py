@@ -17,6 +17,7 @@ from __future__ import annotations
 import hashlib
 import json
 import time
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -224,18 +225,26 @@ def run_teacher(cfg: TeacherConfig, ray_address: str | None = None, executor=Non
 def run_actors(cfg: TeacherConfig, todo: list[ShardInfo], teacher_hash: str, ray_address: str | None) -> list[dict]:
     import ray
 
+    # On a Ray of its own (one machine), a lost actor is not restarted: a restart there repeats
+    # what killed it (memory), and Ray Data's default (restart forever) makes Ray's core worker
+    # print a 420-character error line on every run (ray-project/ray#53727). The job then fails,
+    # and a rerun writes only the missing shards. On a cluster, Ray Data's default stays.
+    restarts = {"max_restarts": 0} if runtime.on_a_local_ray(ray_address) else {}
     started = runtime.start_ray(ray_address)
     try:
         items = [{"name": s.name, "num_samples": s.num_samples, "source_sha256": s.sha256} for s in todo]
         ds = ray.data.from_items(items, override_num_blocks=len(items))
-        ds = ds.map_batches(
-            PriorShardActor,
-            fn_constructor_kwargs={"cfg": cfg.model_dump(), "teacher_hash": teacher_hash},
-            batch_size=1,
-            compute=ray.data.ActorPoolStrategy(size=min(cfg.concurrency, len(items))),  # Ray's `concurrency=` is deprecated
-            num_gpus=cfg.num_gpus_per_actor or None,
-            num_cpus=cfg.num_cpus_per_actor,
-        )
+        with warnings.catch_warnings():  # Ray 2.61 (pinned) has no named parameter for max_restarts yet
+            warnings.filterwarnings("ignore", message="`ray_remote_args` is deprecated")
+            ds = ds.map_batches(
+                PriorShardActor,
+                fn_constructor_kwargs={"cfg": cfg.model_dump(), "teacher_hash": teacher_hash},
+                batch_size=1,
+                compute=ray.data.ActorPoolStrategy(size=min(cfg.concurrency, len(items))),  # `concurrency=` is deprecated
+                num_gpus=cfg.num_gpus_per_actor or None,
+                num_cpus=cfg.num_cpus_per_actor,
+                **restarts,
+            )
         return [{k: (v.item() if hasattr(v, "item") else v) for k, v in row.items()} for row in ds.take_all()]
     finally:
         # A Ray this job started is shut down by it. Left to the interpreter's exit, a Ray Data
