@@ -85,8 +85,8 @@ method:
     guard_release: 0.2
     guard_window: 20
 data:
-  windows_url: /work/main/benchmarks/results/study/small/prep/synthetic
-  prior_url: /work/main/benchmarks/results/study/small/prep/priors
+  windows_url: /tmp/search-wt/benchmarks/results/study/small/prep/synthetic
+  prior_url: /tmp/search-wt/benchmarks/results/study/small/prep/priors
   train_split: train
   val_split: val
   test_split: test
@@ -129,7 +129,7 @@ eval:
   max_val_samples: 32
   num_pictures: 0
 tracking:
-  tracking_uri: sqlite:////work/main/demo_runs/search.db
+  tracking_uri: sqlite:////tmp/search-wt/demo_runs/search.db
   experiment: dasp-demo
   artifact_location: null
   log_model: false
