@@ -73,14 +73,10 @@ def starts_a_local_ray() -> bool:
 _STARTED_LOCAL = False  # whether start_ray started this process's Ray as a local one
 
 
-def on_a_local_ray(address: str | None = None) -> bool:
-    """Whether this process runs (or, with ``address`` None, would start) a Ray of its own rather
-    than one joined on a cluster."""
-    import ray
-
-    if ray.is_initialized():
-        return _STARTED_LOCAL
-    return not address and starts_a_local_ray()
+def on_a_local_ray() -> bool:
+    """Whether this process's Ray is a local one that :func:`start_ray` started (not a cluster
+    joined, nor a Ray someone else started)."""
+    return _STARTED_LOCAL
 
 
 def free_port() -> int:

@@ -36,20 +36,28 @@ def manifest_url(dataset_url: str) -> str:
 def read_manifest(dataset_url: str) -> Manifest:
     """The dataset's manifest. Raises ManifestNotFound ("no manifest.json at <url>: the
     dataset is incomplete or not a dataset") or DatasetError naming the URL."""
-    return identified_manifest(dataset_url)[0]
+    return _parse_manifest(*_manifest_bytes(dataset_url))
 
 
 def identified_manifest(dataset_url: str) -> tuple[Manifest, str]:
     """The dataset's manifest and its identity (:func:`manifest_sha256`), from one read."""
+    url, data = _manifest_bytes(dataset_url)
+    return _parse_manifest(url, data), hashlib.sha256(data).hexdigest()
+
+
+def _manifest_bytes(dataset_url: str) -> tuple[str, bytes]:
     url = manifest_url(dataset_url)
     try:
-        data = storage.read_bytes(url)
+        return url, storage.read_bytes(url)
     except FileNotFoundError as err:
         raise ManifestNotFound(
             f"no manifest.json at {dataset_url}: the dataset is incomplete or not a dataset"
         ) from err
     except Exception as err:  # noqa: BLE001
         raise DatasetError(f"cannot read {url}: {err}") from err
+
+
+def _parse_manifest(url: str, data: bytes) -> Manifest:
     try:
         raw = json.loads(data)
     except ValueError as err:
@@ -58,12 +66,11 @@ def identified_manifest(dataset_url: str) -> tuple[Manifest, str]:
         raise DatasetError(f"{url} is not a JSON object")
     try:
         check_schema_version(raw.get("schema_version"), url, None)
-        manifest = Manifest.model_validate(raw)
+        return Manifest.model_validate(raw)
     except ShardError as err:
         raise DatasetError(f"{url}: {err.reason}") from err
     except Exception as err:  # noqa: BLE001 - pydantic names the field
         raise DatasetError(f"{url} is not a valid manifest: {err}") from err
-    return manifest, hashlib.sha256(data).hexdigest()
 
 
 def shard_url(dataset_url: str, shard: ShardInfo) -> str:

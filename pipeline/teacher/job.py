@@ -229,8 +229,8 @@ def run_actors(cfg: TeacherConfig, todo: list[ShardInfo], teacher_hash: str, ray
     # what killed it (memory), and Ray Data's default (restart forever) makes Ray's core worker
     # print a 420-character error line on every run (ray-project/ray#53727). The job then fails,
     # and a rerun writes only the missing shards. On a cluster, Ray Data's default stays.
-    restarts = {"max_restarts": 0} if runtime.on_a_local_ray(ray_address) else {}
     started = runtime.start_ray(ray_address)
+    restarts = {"max_restarts": 0} if runtime.on_a_local_ray() else {}
     try:
         items = [{"name": s.name, "num_samples": s.num_samples, "source_sha256": s.sha256} for s in todo]
         ds = ray.data.from_items(items, override_num_blocks=len(items))

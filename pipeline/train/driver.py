@@ -27,9 +27,7 @@ from pipeline.tracking import run as mlflow_run  # resolved here, once: the driv
 from pipeline.train.finalise import finalise
 from pipeline.train.loop import BEST_STEP, WORKER_STARTED, LoopPlan, run_loop, train_loop_per_worker
 from pipeline.train.runner import LocalSession, Session
-from pipeline.train.stages import (
-    per_worker_batch,
-)
+from pipeline.train.stages import per_worker_batch
 
 
 @dataclass
@@ -101,7 +99,7 @@ def train(job: JobConfig, ray_address: str | None = None, parent_run_id: str | N
                      "tags": {"stage": job.stage, **_manifest_hashes(job)}, "datasets": _datasets(job),
                      "description": describe(plan)}
     spec = RunSpec(job.name, f"{job.tracking.experiment}/{run_dir}", resume=job.train.resume,
-                            parent_run_id=parent_run_id, **described)
+                   parent_run_id=parent_run_id, **described)
     with mlflow_run(job.tracking.tracking_uri, job.tracking.experiment, spec,
                     artifact_location=job.tracking.artifact_location, enabled=job.tracking.enabled) as logger:
         run_id = logger.run_id

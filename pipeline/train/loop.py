@@ -84,11 +84,17 @@ class LoopPlan:
     @classmethod
     def derive(cls, job: JobConfig, world: int) -> LoopPlan:
         """The driver's plan of ``job`` on ``world`` ranks (no run id or paths yet: :meth:`for_run`)."""
-        domain, adversarial = stage_settings(job)
         per_epoch = steps_per_epoch(job, world)
-        return cls(job=job, method=method_for_stage(job), run_id=None, domain=domain, adversarial=adversarial,
-                   batch_per_worker=per_worker_batch(job, world), steps_per_epoch=per_epoch,
-                   total_steps=total_steps(job, per_epoch), fault_marker=None, best_url=None)
+        return cls._of(job, world, per_epoch, total_steps(job, per_epoch))
+
+    @classmethod
+    def _of(cls, job: JobConfig, world: int, per_epoch: int, steps: int, *, run_id: str | None = None,
+            fault_marker: str | None = None, best_url: str | None = None) -> LoopPlan:
+        """The stage's method, domain, adversarial switch and batch per worker, derived from ``job``."""
+        domain, adversarial = stage_settings(job)
+        return cls(job=job, method=method_for_stage(job), run_id=run_id, domain=domain, adversarial=adversarial,
+                   batch_per_worker=per_worker_batch(job, world), steps_per_epoch=per_epoch, total_steps=steps,
+                   fault_marker=fault_marker, best_url=best_url)
 
     def for_run(self, logger, fault_marker: str | None, best_url: str | None) -> LoopPlan:
         """The plan of the run ``logger`` logs (its run id; the logger itself for an in-process loop)."""
@@ -101,12 +107,10 @@ class LoopPlan:
 
     @classmethod
     def from_loop_config(cls, loop_config: dict, world: int) -> LoopPlan:
-        job = JobConfig.model_validate(loop_config["job"])
-        domain, adversarial = stage_settings(job)
-        return cls(job=job, method=method_for_stage(job), run_id=loop_config.get("run_id"), domain=domain,
-                   adversarial=adversarial, batch_per_worker=per_worker_batch(job, world),
-                   steps_per_epoch=loop_config["steps_per_epoch"], total_steps=loop_config["total_steps"],
-                   fault_marker=loop_config.get("fault_marker"), best_url=loop_config.get("best_url"))
+        """A Ray worker group's plan: the driver's numbers, the batch per worker of its own ``world``."""
+        return cls._of(JobConfig.model_validate(loop_config["job"]), world, loop_config["steps_per_epoch"],
+                       loop_config["total_steps"], run_id=loop_config.get("run_id"),
+                       fault_marker=loop_config.get("fault_marker"), best_url=loop_config.get("best_url"))
 
     def checkpoint_extra(self) -> dict:
         """What every checkpoint of the run records besides the train state."""
