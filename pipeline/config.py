@@ -72,6 +72,10 @@ class TrainConfig(StrictModel):
         "default stays until the learning benchmark judges it.")
     checkpoint_every: int = Field(200, ge=1, description="Steps between checkpoints.")
     num_checkpoints_kept: int = Field(2, ge=1, description="Checkpoints kept in storage.")
+    keep_best: bool = Field(
+        True, description="Keep the best checkpoint on validation (abs_rel@60) too, as <run>/best/checkpoint.pt "
+        "(and MLflow's checkpoints/best where tracking.log_checkpoints): the one a student is reported at. "
+        "false where only the final one is read: the quickstart's day teacher (112 MB less on disk).")
     eval_every: int = Field(200, ge=1, description="Steps between validation evaluations.")
     log_every: int = Field(10, ge=1, description="Steps between progress lines and metric points.")
     storage_path: str = Field("demo_runs/ray", description="Ray RunConfig storage: local path or s3://.")

@@ -59,6 +59,8 @@ def test_quickstart_tiny_end_to_end(tmp_path):
         best = torch.load(root / name / "best.pt", weights_only=True)
         final = torch.load(root / name / "checkpoint.pt", weights_only=True)
         assert best["step"] <= final["step"] and best["extra"]["best"] == final["extra"]["best"]
+    assert not (root / "ray" / "teacher-day" / "best").exists()  # train.keep_best off: read at its final one
+    assert (root / "ray" / "dasp" / "best" / "checkpoint.pt").is_file()
     assert "their final ones on the test split: DASP " in out.stdout
     startup = results["ray_startup_s"]  # DASP trains on 2 Ray workers: a start-up, shorter than the stage
     assert 0 < startup["dasp"] < results["timings_s"]["dasp"]

@@ -47,8 +47,8 @@ TEACHER = "teacher"  # a row's method.model.init_from naming the study's own day
 # Job keys added after rows were committed; at None (their default) they leave a row's
 # fingerprint as it was, so that adding a knob re-runs no finished row.
 ADDED_SINCE_ROWS = [("method", "model", "init_from")]
-# Keys that change what a run prints, not what it learns: never part of a row's identity.
-CONSOLE_ONLY = [("train", "ray_log_level")]
+# Keys that change what a run prints or keeps, not what it learns: never part of a row's identity.
+PRINTED_OR_KEPT_ONLY = [("train", "ray_log_level"), ("train", "keep_best")]
 
 
 def _subtree(tree: dict, path: list[str]) -> dict:
@@ -261,7 +261,7 @@ class Study:
                 node = _subtree(payload, parents)
                 if leaf in node and node[leaf] is None:
                     del node[leaf]
-            for *parents, leaf in CONSOLE_ONLY:
+            for *parents, leaf in PRINTED_OR_KEPT_ONLY:
                 _subtree(payload, parents).pop(leaf, None)
             if STAGES[job.stage].adversarial:
                 payload["teacher_sha256"] = self.prior_teacher()

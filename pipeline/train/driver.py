@@ -107,7 +107,7 @@ def train(job: JobConfig, ray_address: str | None = None, parent_run_id: str | N
         print(f"[{job.stage}] {job.name}: {steps} steps ({per_epoch}/epoch) on {world} worker(s), batch "
               f"{job.method.optim.batch_size} ({plan.batch_per_worker} per worker); "
               f"storage {redact.redact_text(run_dir)}" + (f"; MLflow run {run_id}" if run_id else ""), flush=True)
-        best_url = storage.join(run_dir, "best", ckpt_io.FILENAME)
+        best_url = storage.join(run_dir, "best", ckpt_io.FILENAME) if job.train.keep_best else None
         plan = plan.for_run(logger, _fault_marker(job, run_dir), best_url)
         with system_metrics(job.tracking.tracking_uri, run_id, job.tracking.system_metrics,
                             job.tracking.system_metrics_interval_s):
@@ -120,7 +120,7 @@ def train(job: JobConfig, ray_address: str | None = None, parent_run_id: str | N
         startup = max(0.0, worker_started - ray_started) if worker_started and job.train.num_workers else 0.0
         logger.note(describe(plan, metrics))
     local_ckpt = finalise(job, logger, final_dir)
-    best_ckpt = ckpt_io.fetch(best_url) if storage.exists(best_url) else None
+    best_ckpt = ckpt_io.fetch(best_url) if best_url and storage.exists(best_url) else None
     print(summary_line(job, metrics, time.time() - ray_started, run_id), flush=True)
     return TrainResult(local_ckpt, run_id, metrics, run_dir, startup, best_ckpt)
 

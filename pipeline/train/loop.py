@@ -78,7 +78,7 @@ class LoopPlan:
     steps_per_epoch: int
     total_steps: int
     fault_marker: str | None
-    best_url: str | None
+    best_url: str | None  # None: train.keep_best is off
     logger: Any = None  # the run's RunLogger where the driver's process trains (in-process); a Ray worker builds its own
 
     @classmethod
@@ -300,7 +300,7 @@ def run_loop(plan: LoopPlan, session: Session) -> None:
             last_val = _validate(plan, state.scored_net(), session, logger, state.step)
             if last_val.get(VAL_METRIC, float("inf")) < state.best:
                 state.best, state.best_step = last_val[VAL_METRIC], state.step
-                if session.rank == 0:
+                if session.rank == 0 and plan.best_url:
                     _keep_best(state, plan, logger)
         metrics.update(last_val)
         metrics["best_" + VAL_METRIC] = state.best
@@ -446,8 +446,7 @@ def _keep_best(state: TrainState, plan: LoopPlan, logger) -> None:
     state: a third of the bytes (Adam keeps two tensors per weight), written at every gain."""
     with tempfile.TemporaryDirectory() as tmp:
         path = state.save(tmp, plan.job, plan.checkpoint_extra(), resumable=False)
-        if plan.best_url:
-            storage.atomic_write_bytes(plan.best_url, path.read_bytes())
+        storage.atomic_write_bytes(plan.best_url, path.read_bytes())
         if plan.job.tracking.log_checkpoints:
             logger.artifact(str(path), "checkpoints/best")
 

@@ -54,6 +54,18 @@ def test_a_retrained_teacher_redoes_the_rows_it_feeds_and_a_moved_study_keeps_it
     assert changed == {"teacher", "full"}
 
 
+def test_what_a_run_prints_or_keeps_is_not_its_identity_and_what_it_learns_is(tmp_path):
+    def baseline_print(train: dict) -> str:
+        study = _study(tmp_path)
+        study.cfg.rows[1].overrides["train"] = train
+        return study.fingerprint(study.cfg.rows[1], 0)
+
+    plain = baseline_print({})
+    assert baseline_print({"keep_best": False}) == plain  # no best/checkpoint.pt: the same training
+    assert baseline_print({"ray_log_level": "INFO"}) == plain
+    assert baseline_print({"max_steps": 6}) != plain
+
+
 def test_the_small_studies_keep_their_committed_rows_whatever_demo_yaml_becomes(tmp_path):
     """The small studies read the frozen recipe (benchmarks/studies/recipe_small.yaml), not the
     demo's: their rows without priors still match the committed 2026-12-22 row files, and a
