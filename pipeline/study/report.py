@@ -101,6 +101,9 @@ def per_seed(study: Study, results: dict[str, list[dict]]) -> dict:
         return {}
     ratios = {name: {r["seed"]: r["test"]["60"]["abs_rel"] / const for r in rs
                      if r["test"].get("60", {}).get("abs_rel") is not None} for name, rs in results.items()}
+    finals = {name: {r["seed"]: r["test_final"]["60"]["abs_rel"] / const for r in rs
+                     if (r.get("test_final") or {}).get("60", {}).get("abs_rel") is not None}
+              for name, rs in results.items()}
     base = study.baseline_row()
     base_ratios = ratios.get(base, {}) if base else {}
     rows = {}
@@ -108,7 +111,10 @@ def per_seed(study: Study, results: dict[str, list[dict]]) -> dict:
         paired = sorted(set(by_seed) & set(base_ratios)) if name != base else []
         rows[name] = {"ratio": {str(s): v for s, v in by_seed.items()}, **mean_std(list(by_seed.values())),
                       "over_baseline": {str(s): by_seed[s] / base_ratios[s] for s in paired},
-                      "minus_baseline": {str(s): by_seed[s] - base_ratios[s] for s in paired}}
+                      "minus_baseline": {str(s): by_seed[s] - base_ratios[s] for s in paired},
+                      # the final checkpoint beside the reported (best on validation) one
+                      "final_ratio": {str(s): v for s, v in finals[name].items()},
+                      "final_over_best": {str(s): v / by_seed[s] for s, v in finals[name].items() if s in by_seed}}
     return {"constant_abs_rel_60": const, "baseline": base, "rows": rows}
 
 
@@ -127,9 +133,20 @@ def per_seed_markdown(study: Study, seeds: dict, summary: dict) -> list[str]:
                       ", ".join(by_seed(paired, ".2f")) if paired else "",
                       ", ".join(by_seed(r["minus_baseline"], "+.3f")) if paired else ""])
     base = summary[seeds["baseline"]]["label"] if seeds.get("baseline") in summary else "the baseline"
-    return [f"## Per seed (night test, abs_rel@60 over a constant's {seeds['constant_abs_rel_60']:.4f})", "",
-            f"Against {base} of the same seed: the ratio of the two, and the paired difference.", ""] + markdown_table(
+    out = [f"## Per seed (night test, abs_rel@60 over a constant's {seeds['constant_abs_rel_60']:.4f})", "",
+           f"Against {base} of the same seed: the ratio of the two, and the paired difference.", ""] + markdown_table(
         ["Row", *(f"seed {s}" for s in cols), "mean ± std", "/ baseline, per seed", "− baseline, per seed"], lines)
+    finals = [[summary[name]["label"], *by_seed(r["final_ratio"], ".3f"), format_mean_std(mean_std(
+        list(r["final_ratio"].values()))), ", ".join(by_seed(r["final_over_best"], ".2f")),
+        f"{max(r['final_over_best'].values()):.2f}"] for name, r in seeds["rows"].items() if r.get("final_over_best")]
+    if finals:
+        out += ["## Final against best checkpoint (night test, ratio to a constant)", "",
+                "Each run's final checkpoint, beside the one reported (its best on validation): the final "
+                "checkpoint's ratio, and final / best per seed (1.00: the rule saved nothing; above: the run "
+                "drifted after its best).", ""] + markdown_table(
+            ["Row", *(f"seed {s}" for s in cols), "mean ± std", "final / best, per seed", "worst final / best"],
+            finals)
+    return out
 
 
 def compute(study: Study, results: dict[str, list[dict]]) -> dict:

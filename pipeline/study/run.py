@@ -182,8 +182,34 @@ def run_unit(study: Study, row: RowConfig, seed: int, rerun: bool = False) -> di
         "final_train_metrics": {k: v for k, v in (train_metrics or {}).items() if isinstance(v, (int, float))},
         "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
     }
+    if row.kind != "teacher":  # the final checkpoint beside the reported best: what the rule saves
+        res["test_final"] = res["test"] if final_checkpoint == checkpoint else _night_test(study, final_checkpoint)
     storage.atomic_write_bytes(str(study.result_path(row.name, seed)), json.dumps(res, indent=2).encode())
     return res
+
+
+def _night_test(study: Study, checkpoint: str) -> dict:
+    """A checkpoint's night test metrics per cap, as a row file stores them."""
+    ev = study.eval_job()
+    test = evaluate_checkpoint(checkpoint, study.windows_url, ev.data.test_split,
+                               ev.eval.model_copy(update={"num_pictures": 0}))
+    return {f"{c:g}": m for c, m in test.metrics.items()}
+
+
+def score_final_checkpoints(study: Study) -> int:
+    """Give the finished row files that lack it (written before the study scored final
+    checkpoints) their final checkpoint's night test metrics, where that checkpoint is still on
+    disk; each file rewritten whole. Returns how many."""
+    todo = [(row, seed, res) for row in study.cfg.rows if row.kind != "teacher" for seed in study.seeds_for(row)
+            if (res := study.load_result(row, seed)) is not None and "test_final" not in res
+            and Path(res.get("final_checkpoint") or "").is_file()]
+    if todo:
+        print(f"[study] scoring the final checkpoints of {len(todo)} finished row x seeds on night test", flush=True)
+    for row, seed, res in todo:
+        res["test_final"] = (res["test"] if res["final_checkpoint"] == res["checkpoint"]
+                             else _night_test(study, res["final_checkpoint"]))
+        storage.atomic_write_bytes(str(study.result_path(row.name, seed)), json.dumps(res, indent=2).encode())
+    return len(todo)
 
 
 def _evaluate_val(checkpoint: str, url: str, ev: JobConfig):
@@ -319,4 +345,5 @@ def run_study(cfg: StudyConfig, config_dir: str | os.PathLike | None = None, rer
                 run_local(study, todo, rerun)
             else:
                 run_submit(study, todo)
+        score_final_checkpoints(study)
     return write_report(study)

@@ -5,7 +5,7 @@ import json
 import pytest
 import yaml
 
-pytestmark = [pytest.mark.timeout(240), pytest.mark.slow]  # trains rows and a teacher
+pytestmark = [pytest.mark.timeout(420), pytest.mark.slow]  # trains rows and a teacher
 
 
 def _study(tmp_path, data_url, teacher):
@@ -90,6 +90,15 @@ def test_study_runs_reports_and_reuses(tmp_path, tiny_local_dataset, random_teac
     assert seeds["rows"]["full"]["over_baseline"] == {"0": pytest.approx(ratio["full"] / ratio["baseline"])}
     assert seeds["rows"]["full"]["minus_baseline"] == {"0": pytest.approx(ratio["full"] - ratio["baseline"])}
     assert seeds["rows"]["baseline"]["over_baseline"] == {}  # not paired with itself
+    # The final checkpoint beside the reported one: its own test metrics, over the same constant.
+    for name in ("baseline", "full"):
+        res = json.loads(st.result_path(name, 0).read_text())
+        final = res["test_final"]["60"]["abs_rel"] / const
+        assert seeds["rows"][name]["final_ratio"] == {"0": pytest.approx(final)}
+        assert seeds["rows"][name]["final_over_best"] == {"0": pytest.approx(final / seeds["rows"][name]["ratio"]["0"])}
+        if res["final_checkpoint"] == res["checkpoint"]:
+            assert res["test_final"] == res["test"]
+    assert "## Final against best checkpoint" in md
     assert "## Per seed" in md
     # The verdict table: one seed here, so the claim's line has its ratios but no interval.
     (line,) = out["verdicts"]
@@ -127,6 +136,13 @@ def test_study_runs_reports_and_reuses(tmp_path, tiny_local_dataset, random_teac
     assert {n: st.result_path(n, 0).stat().st_mtime_ns for n in ("baseline", "full")} == mtimes
     assert len(_runs(st)) == n_runs
     assert again["table1"][0]["abs_rel"]["mean"] == t1[0]["abs_rel"]["mean"]
+
+    # A row file from before final checkpoints were scored gets the same figures, once.
+    path = st.result_path("full", 0)
+    written = json.loads(path.read_text())
+    path.write_text(json.dumps({k: v for k, v in written.items() if k != "test_final"}))
+    assert study_mod.score_final_checkpoints(st) == 1 and study_mod.score_final_checkpoints(st) == 0
+    assert json.loads(path.read_text())["test_final"] == written["test_final"]
 
     # `dasp study --prepare-only` on the same study: the data, teacher and priors are there;
     # it says where and trains nothing (train is still the refusing stand-in).
