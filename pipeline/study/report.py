@@ -99,11 +99,11 @@ def per_seed(study: Study, results: dict[str, list[dict]]) -> dict:
                   if (r.get("test_health") or {}).get("const_abs_rel_60")), None)
     if not const:
         return {}
-    ratios = {name: {r["seed"]: r["test"]["60"]["abs_rel"] / const for r in rs
-                     if r["test"].get("60", {}).get("abs_rel") is not None} for name, rs in results.items()}
-    finals = {name: {r["seed"]: r["test_final"]["60"]["abs_rel"] / const for r in rs
-                     if (r.get("test_final") or {}).get("60", {}).get("abs_rel") is not None}
-              for name, rs in results.items()}
+    def over_const(key: str) -> dict[str, dict[int, float]]:  # key: a row file's test metrics ("test", "test_final")
+        return {name: {r["seed"]: r[key]["60"]["abs_rel"] / const for r in rs
+                       if (r.get(key) or {}).get("60", {}).get("abs_rel") is not None} for name, rs in results.items()}
+
+    ratios, finals = over_const("test"), over_const("test_final")
     base = study.baseline_row()
     base_ratios = ratios.get(base, {}) if base else {}
     rows = {}

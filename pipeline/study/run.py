@@ -183,15 +183,18 @@ def run_unit(study: Study, row: RowConfig, seed: int, rerun: bool = False) -> di
         "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
     }
     if row.kind != "teacher":  # the final checkpoint beside the reported best: what the rule saves
-        res["test_final"] = res["test"] if final_checkpoint == checkpoint else _night_test(study, final_checkpoint)
+        res["test_final"] = _final_test(study, res)
     storage.atomic_write_bytes(str(study.result_path(row.name, seed)), json.dumps(res, indent=2).encode())
     return res
 
 
-def _night_test(study: Study, checkpoint: str) -> dict:
-    """A checkpoint's night test metrics per cap, as a row file stores them."""
+def _final_test(study: Study, res: dict) -> dict:
+    """A row file's final checkpoint's night test metrics per cap, as the file stores its
+    reported one's (the same where the final checkpoint is the reported one)."""
+    if res["final_checkpoint"] == res["checkpoint"]:
+        return res["test"]
     ev = study.eval_job()
-    test = evaluate_checkpoint(checkpoint, study.windows_url, ev.data.test_split,
+    test = evaluate_checkpoint(res["final_checkpoint"], study.windows_url, ev.data.test_split,
                                ev.eval.model_copy(update={"num_pictures": 0}))
     return {f"{c:g}": m for c, m in test.metrics.items()}
 
@@ -206,8 +209,7 @@ def score_final_checkpoints(study: Study) -> int:
     if todo:
         print(f"[study] scoring the final checkpoints of {len(todo)} finished row x seeds on night test", flush=True)
     for row, seed, res in todo:
-        res["test_final"] = (res["test"] if res["final_checkpoint"] == res["checkpoint"]
-                             else _night_test(study, res["final_checkpoint"]))
+        res["test_final"] = _final_test(study, res)
         storage.atomic_write_bytes(str(study.result_path(row.name, seed)), json.dumps(res, indent=2).encode())
     return len(todo)
 
