@@ -71,6 +71,12 @@ rows:
       method:
         loss: {lambda_photo: 0.7, lambda_smooth: 0.1, lambda_geom: 0.2714278772369752, lambda_proj: 0.9237681009837079, use_geom: false, use_proj: false, proj_trains_pose: false, weight_g: 0.048619702176111536, proj_normalize: false}
         optim: {lr_peak: 0.00018803075202807097, lr_d: 3.283288510965958e-05, beta1_d: 0.4696841775458458, warmup_steps: 7, decay_epochs: [4], decay_factor: 0.23848849780927062, ema_decay: 0.9657848513401519}
+  - name: demo_dasp_proj
+    # the one-recipe candidate: make demo's tree with the study's #8 switch (the raw, depth-only L_proj)
+    label: "make demo's DASP with #8's raw L_proj on (weight_g 0.03)"
+    overrides:
+      stage: dasp
+      method: {loss: {use_proj: true, proj_normalize: false, proj_trains_pose: false, weight_g: 0.03}, discriminator: {use_stlm: true, use_aslm: true, num_frames: 3}}
 # The search's questions as row pairs (tables.md's verdict table, on the seeds both rows ran).
 claims:
   - {claim: "The search's winner beats make demo's DASP", better: search_winner, worse: demo_dasp, source: "issue: the search finds the recipe"}
@@ -81,3 +87,4 @@ claims:
   - {claim: "L_geom and L_proj on (the search's best so) cost the winner", better: search_winner, worse: search_best_geom, source: "the paper's L_self, Eq. 8"}
   - {claim: "L_proj training the pose costs the winner", better: search_winner, worse: search_best_pose, source: "the paper's L_self, Eq. 8"}
   - {claim: "The paper's lambda_1/lambda_2 cost the winner", better: search_winner, worse: winner_paper_l12, source: "the paper's L_self, Eq. 8"}
+  - {claim: "The raw L_proj helps make demo's DASP (Proj with SPLB, on the demo's tree)", better: demo_dasp_proj, worse: demo_dasp, source: "Table III, #8 against #5"}
