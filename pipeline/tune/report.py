@@ -36,7 +36,7 @@ class TrialRow:
     score: float  # the objective at the trial's last report (what ranks the trials)
     params: dict
     per_seed: dict = field(default_factory=dict)  # seed -> {score, best_ratio, last_ratio} at the last report
-    history: list = field(default_factory=list)  # every report: {step, objective, seed<N>/score ...}
+    history: list = field(default_factory=list)  # every report: {step, objective, timestamp, seed<N>/score ...}
     seconds: float = 0.0  # the trial's training time (Tune's time_total_s)
     run_id: str | None = None  # the trial's MLflow run (its seeds' trainings are its children)
 
@@ -92,7 +92,7 @@ def trial_rows(cfg: TuneConfig, grid, steps: int, seeds: list[int], folder: str,
         history = []
         frame = result.metrics_dataframe
         if frame is not None and OBJECTIVE in frame:
-            keep = ["step", OBJECTIVE] + [c for c in frame.columns if c.startswith("seed") and
+            keep = ["step", OBJECTIVE] + (["timestamp"] if "timestamp" in frame else []) + [c for c in frame.columns if c.startswith("seed") and
                                           c.rsplit("/", 1)[-1] in ("score", "val_spread")]
             history = [{k: _finite(v) for k, v in rec.items()} for rec in frame[keep].to_dict("records")]
         run_id = tracking.find_run(tracking_uri, exp_id, trial_run_key(experiment, folder, trial_id)) \
@@ -102,6 +102,53 @@ def trial_rows(cfg: TuneConfig, grid, steps: int, seeds: list[int], folder: str,
                              float(metrics.get("time_total_s", 0.0)), run_id))
     rows.sort(key=lambda r: (math.isnan(r.score), r.score))
     return rows
+
+
+def progress(rows: list[TrialRow], eval_every: int, num_seeds: int) -> list[dict]:
+    """The search's best objective against the training steps it had spent: every report in
+    the order Tune received it (its ``timestamp``), each counting ``eval_every`` steps on each
+    of ``num_seeds`` seeds (also right for a PBT member that restarted from another's
+    checkpoint), and after it the best of the trials' latest objectives (what the final
+    ranking uses). Reports without a timestamp (a report written before it was kept) are left out."""
+    reports = sorted((h["timestamp"], r.trial_id, h[OBJECTIVE]) for r in rows for h in r.history
+                     if math.isfinite(h.get("timestamp", float("nan"))))
+    latest: dict[str, float] = {}
+    curve = []
+    for n, (_, trial, value) in enumerate(reports, start=1):
+        if math.isfinite(value):
+            latest[trial] = value
+        best = min(latest.items(), key=lambda kv: kv[1]) if latest else (None, float("nan"))
+        curve.append({"training_steps": n * eval_every * num_seeds, "best": best[1], "best_trial": best[0]})
+    return curve
+
+
+def best_at(curve: list[dict], training_steps: int) -> dict | None:
+    """The last point of ``curve`` at or under ``training_steps`` (a search compared at equal steps)."""
+    within = [p for p in curve if p["training_steps"] <= training_steps]
+    return within[-1] if within else None
+
+
+def plot_progress(curves: dict[str, list[dict]], steps: int, path: str) -> None:
+    """The best objective so far against training steps (in full runs of ``steps`` steps), one
+    line per search: two searches compared at equal steps share the figure."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.6), dpi=110)
+    for name, curve in curves.items():
+        if curve:
+            ax.step([p["training_steps"] / steps for p in curve], [p["best"] for p in curve], where="post",
+                    label=f"{name} (best {curve[-1]['best']:.3f} at {curve[-1]['training_steps']} steps)")
+    ax.set_xlabel(f"training steps spent, in full runs ({steps} steps, every seed counted)")
+    ax.set_ylabel(f"best trial's {OBJECTIVE}\n(its latest report)")
+    ax.set_title("The search's best against its cost (validation; lower is better)", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
 
 
 def tag_children(rows: list[TrialRow], uri: str, name: str) -> None:
@@ -273,7 +320,9 @@ def report_markdown(cfg: TuneConfig, rows: list[TrialRow], seeds: list[int], ste
                      + " | ".join(_value(r.params.get(k)) for k in keys) + " |")
     lines += ["", f"Key importance ({imp_note}):", ""]
     lines += [f"- `{k}`: {v:.2f}" for k, v in imp.items()] or ["- none"]
-    lines += ["", "![trials](trials.png)", ""] + (["![importance](importance.png)", ""] if imp else [])
+    timed = any("timestamp" in h for r in rows for h in r.history)
+    lines += ["", "![trials](trials.png)", ""] + (["![the best so far against the steps spent](progress.png)", ""]
+                                                   if timed else []) + (["![importance](importance.png)", ""] if imp else [])
     return "\n".join(lines) + "\n"
 
 
@@ -292,11 +341,13 @@ def summarise(cfg, grid, job, steps: int, folder: str, parent_run_id: str | None
     print(f"\n[tune] {cfg.name}: {len(rows)} trials, best first\n" + table, flush=True)
     outcome = TuneOutcome(folder, None, None, None, parent_run_id, rows)
     spent = cost(rows, seeds, steps)
+    curve = progress(rows, job.train.eval_every, len(seeds))
     imp, imp_note = importance(rows, cfg)
     scored = [r for r in rows if not math.isnan(r.score)]
     files: dict[str, bytes] = {
         "trials.json": json.dumps({"search": cfg.name, "seeds": seeds, "steps": steps, "cost": spent,
-                                   "importance": imp, "trials": [asdict(r) for r in rows]}, indent=1).encode(),
+                                   "importance": imp, "progress": curve,
+                                   "trials": [asdict(r) for r in rows]}, indent=1).encode(),
         "report.md": report_markdown(cfg, rows, seeds, steps, spent, imp, imp_note, session_seconds).encode(),
     }
     text = None
@@ -314,9 +365,11 @@ def summarise(cfg, grid, job, steps: int, folder: str, parent_run_id: str | None
         print("[tune] no trial reported a validation score: no best.yaml", file=sys.stderr)
     with tempfile.TemporaryDirectory() as tmp:
         plot_trials(rows, cfg, os.path.join(tmp, "trials.png"))
+        if curve:
+            plot_progress({f"{cfg.name} ({cfg.scheduler}, {cfg.search})": curve}, steps, os.path.join(tmp, "progress.png"))
         if imp:
             plot_importance(imp, os.path.join(tmp, "importance.png"))
-        for name in ("trials.png", "importance.png"):
+        for name in ("trials.png", "progress.png", "importance.png"):
             if os.path.exists(os.path.join(tmp, name)):
                 files[name] = Path(tmp, name).read_bytes()
         for root in [folder] + ([cfg.report_dir] if cfg.report_dir else []):

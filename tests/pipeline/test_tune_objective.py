@@ -143,3 +143,34 @@ def test_restored_optimisers_take_the_configs_rates_and_betas():
     sg3.step()
     sd3.step()
     assert g3.param_groups[0]["lr"] == pytest.approx(3e-4) and d3.param_groups[0]["lr"] == pytest.approx(5e-5)
+
+
+def test_progress_counts_every_report_and_tracks_the_best_latest_objective(tmp_path):
+    """The cost curve: reports in timestamp order, eval_every x seeds steps each; the incumbent is
+    the best of the trials' latest objectives (a trial that got worse is no longer the best), as
+    the final ranking uses; a report without a timestamp is left out."""
+    from pipeline.tune.report import TrialRow, best_at, plot_progress, progress
+
+    def row(tid, reports):
+        return TrialRow(tid, "completed", len(reports), 0, reports[-1][1], {},
+                        history=[{"step": 50.0 * (i + 1), "objective": v, **({"timestamp": t} if t else {})}
+                                 for i, (t, v) in enumerate(reports)])
+
+    rows = [row("a", [(10, 0.9), (30, 0.5), (50, 0.7)]),
+            row("b", [(20, 0.8), (40, float("nan")), (60, 0.6)]),
+            row("c", [(None, 0.1)])]
+    curve = progress(rows, eval_every=50, num_seeds=2)
+    assert [p["training_steps"] for p in curve] == [100, 200, 300, 400, 500, 600]
+    assert [(p["best_trial"], p["best"]) for p in curve] == [
+        ("a", 0.9), ("b", 0.8), ("a", 0.5), ("a", 0.5), ("a", 0.7), ("b", 0.6)]
+    assert best_at(curve, 450)["best"] == 0.5 and best_at(curve, 99) is None
+    plot_progress({"asha": curve, "pbt": curve[:3]}, 300, str(tmp_path / "p.png"))
+    assert (tmp_path / "p.png").stat().st_size > 1000
+    from benchmarks.compare_searches import compare
+
+    both = compare({"asha": {"progress": curve}, "pbt": {"progress": curve[:3]}})
+    assert both["equal_training_steps"] == 300
+    assert both["searches"]["asha"]["at_equal_steps"]["best"] == 0.5
+    assert both["searches"]["asha"]["at_end"]["best"] == 0.6
+    with pytest.raises(SystemExit, match="old: its trials.json has no progress"):
+        compare({"old": {"progress": []}, "pbt": {"progress": curve}})
