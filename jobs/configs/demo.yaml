@@ -21,14 +21,21 @@ method:
   loss:
     # Small protocol: DASP's L_self uses Monodepth2's terms and weights. With the paper's
     # (0.7 / 0.1 / 0.5 / 0.5, L_geom and L_proj on) night depth went flat from random weights
-    # for both seeds, with or without the velocity term (docs/learning.md).
+    # for both seeds, with or without the velocity term (docs/learning.md). Checked again on
+    # unseen seeds 3-5 (docs/search/README.md, 2026-12-25): the paper's lambda_1/lambda_2 on the
+    # search's best were not separable from its own (-0.030 [-0.079, +0.019] a constant); L_geom
+    # with a small raw L_proj (lambda_3 0.41, lambda_4 0.116) scored 0.390 a constant on test at
+    # its best checkpoint but drifted after it, and on validation it did not beat this tree
+    # (0.534 against 0.498 by the search's objective, 0.479 against 0.491 by the best checkpoint).
     lambda_photo: 1.0      # lambda_1 (Eq. 8); the paper: 0.7
     lambda_smooth: 0.001   # lambda_2; the paper: 0.1
     lambda_geom: 0.5       # lambda_3 (off below)
     lambda_proj: 0.5       # lambda_4 (off below)
     use_geom: false        # L_geom and M_s; the paper: on
     use_proj: false        # Table III "Proj"; the paper: on. Turned on with the velocity term, also set
-                           # proj_normalize: false and proj_trains_pose: false (benchmarks/studies/small.yaml)
+                           # proj_normalize: false and proj_trains_pose: false (benchmarks/studies/small.yaml).
+                           # On this tree (lambda_4 0.5, weight_g 0.03) it went flat on seed 4 of 3-5 and was
+                           # worse on all three (0.752 a constant against 0.463; docs/search/README.md)
     baseline_loss: monodepth2  # the teacher and the night baseline train Monodepth2's own loss (the paper's)
     lambda_velocity: 0.1   # small protocol: weak scale supervision from GT ego-motion (packnet-sfm's weight)
     velocity_target: vector  # small protocol: the translation vector; its length alone left seed 0 in a bad basin
