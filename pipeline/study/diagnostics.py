@@ -132,7 +132,7 @@ def save_figure(fig, path: Path) -> bool:
 
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
+    fig.savefig(path, bbox_inches="tight")  # keeps a legend placed outside the axes
     plt.close(fig)
     return True
 
@@ -197,7 +197,9 @@ def plot_adversarial(curves: dict, path: Path, title: str = "") -> bool:
     for ax in axes:
         ax.set_xlabel("training step")
         ax.grid(alpha=0.3)
-    axes[1].legend(fontsize=7)
+    # One legend under the three panels: inside one it hides the curves once there are many rows.
+    handles, labels = axes[1].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=2, fontsize=7, frameon=False)
     if title:
         fig.suptitle(title, fontsize=9)
     return save_figure(fig, path)
