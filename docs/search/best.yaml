@@ -85,8 +85,8 @@ method:
     guard_release: 0.2
     guard_window: 20
 data:
-  windows_url: /tmp/search-wt/benchmarks/results/study/small/prep/synthetic
-  prior_url: /tmp/search-wt/benchmarks/results/study/small/prep/priors
+  windows_url: /work/main/benchmarks/results/study/small/prep/synthetic
+  prior_url: /work/main/benchmarks/results/study/small/prep/priors
   train_split: train
   val_split: val
   test_split: test
@@ -113,9 +113,10 @@ train:
   memory_format: contiguous
   checkpoint_every: 300
   num_checkpoints_kept: 1
+  keep_best: true
   eval_every: 50
   log_every: 10
-  storage_path: /work/main/demo_runs/ray
+  storage_path: /tmp/wt2/demo_runs/ray
   max_failures: 0
   resume: true
   fail_at_step: null
@@ -129,7 +130,7 @@ eval:
   max_val_samples: 32
   num_pictures: 0
 tracking:
-  tracking_uri: sqlite:////tmp/search-wt/demo_runs/search.db
+  tracking_uri: sqlite:////work/main/demo_runs/search.db
   experiment: dasp-demo
   artifact_location: null
   log_model: false
