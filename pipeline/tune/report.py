@@ -299,7 +299,7 @@ def cost(rows: list[TrialRow], seeds: list[int], steps: int) -> dict:
 
 
 def report_markdown(cfg: TuneConfig, rows: list[TrialRow], seeds: list[int], steps: int, spent: dict,
-                    imp: dict[str, float], imp_note: str, session_seconds: float) -> str:
+                    imp: dict[str, float], imp_note: str, session_seconds: float, curve: list[dict]) -> str:
     keys = list(cfg.space)
     lines = [f"# Search `{cfg.name}`", "",
              f"Written {dt.datetime.now(dt.timezone.utc):%Y-%m-%d %H:%M} UTC on {_machine()} by `dasp tune`.", "",
@@ -320,9 +320,8 @@ def report_markdown(cfg: TuneConfig, rows: list[TrialRow], seeds: list[int], ste
                      + " | ".join(_value(r.params.get(k)) for k in keys) + " |")
     lines += ["", f"Key importance ({imp_note}):", ""]
     lines += [f"- `{k}`: {v:.2f}" for k, v in imp.items()] or ["- none"]
-    timed = any("timestamp" in h for r in rows for h in r.history)
     lines += ["", "![trials](trials.png)", ""] + (["![the best so far against the steps spent](progress.png)", ""]
-                                                   if timed else []) + (["![importance](importance.png)", ""] if imp else [])
+                                                   if curve else []) + (["![importance](importance.png)", ""] if imp else [])
     return "\n".join(lines) + "\n"
 
 
@@ -348,7 +347,8 @@ def summarise(cfg, grid, job, steps: int, folder: str, parent_run_id: str | None
         "trials.json": json.dumps({"search": cfg.name, "seeds": seeds, "steps": steps, "cost": spent,
                                    "importance": imp, "progress": curve,
                                    "trials": [asdict(r) for r in rows]}, indent=1).encode(),
-        "report.md": report_markdown(cfg, rows, seeds, steps, spent, imp, imp_note, session_seconds).encode(),
+        "report.md": report_markdown(cfg, rows, seeds, steps, spent, imp, imp_note, session_seconds,
+                                     curve).encode(),
     }
     text = None
     if scored:
