@@ -299,8 +299,10 @@ def cost(rows: list[TrialRow], seeds: list[int], steps: int) -> dict:
 
 
 def report_markdown(cfg: TuneConfig, rows: list[TrialRow], seeds: list[int], steps: int, spent: dict,
-                    imp: dict[str, float], imp_note: str, session_seconds: float, curve: list[dict]) -> str:
+                    ranked: tuple[dict[str, float], str], session_seconds: float, curve: list[dict]) -> str:
+    """The search's report.md; ``ranked``: each key's importance and how it was computed."""
     keys = list(cfg.space)
+    imp, imp_note = ranked
     lines = [f"# Search `{cfg.name}`", "",
              f"Written {dt.datetime.now(dt.timezone.utc):%Y-%m-%d %H:%M} UTC on {_machine()} by `dasp tune`.", "",
              f"- {cfg.scheduler} with {cfg.search} search, {cfg.num_samples} configs, {steps} steps a full trial; "
@@ -341,14 +343,14 @@ def summarise(cfg, grid, job, steps: int, folder: str, parent_run_id: str | None
     outcome = TuneOutcome(folder, None, None, None, parent_run_id, rows)
     spent = cost(rows, seeds, steps)
     curve = progress(rows, job.train.eval_every, len(seeds))
-    imp, imp_note = importance(rows, cfg)
+    ranked = importance(rows, cfg)
+    imp = ranked[0]
     scored = [r for r in rows if not math.isnan(r.score)]
     files: dict[str, bytes] = {
         "trials.json": json.dumps({"search": cfg.name, "seeds": seeds, "steps": steps, "cost": spent,
                                    "importance": imp, "progress": curve,
                                    "trials": [asdict(r) for r in rows]}, indent=1).encode(),
-        "report.md": report_markdown(cfg, rows, seeds, steps, spent, imp, imp_note, session_seconds,
-                                     curve).encode(),
+        "report.md": report_markdown(cfg, rows, seeds, steps, spent, ranked, session_seconds, curve).encode(),
     }
     text = None
     if scored:
