@@ -1,4 +1,4 @@
-"""`dasp study --config benchmarks/studies/X.yaml [--rerun] [--report-only | --prepare-only] [key=value ...]`:
+"""`dasp study --config benchmarks/studies/X.yaml [--rerun] [--rows A,B] [--report-only | --prepare-only] [key=value ...]`:
 the quality study (rows x seeds of training + evaluation, then Tables I-III, the validation
 curve and the picture grid). See pipeline/study/run.py."""
 
@@ -14,6 +14,8 @@ def register(sub) -> None:
     only.add_argument("--prepare-only", action="store_true",
                    help="Only make (or check) the data, the day teacher and its priors, then stop: what a search "
                         "on the study's data reads (jobs/configs/tune.yaml's job.data.*).")
+    p.add_argument("--rows", type=lambda text: [name for name in text.split(",") if name], metavar="ROW[,ROW]",
+                   help="Train only these rows now (every seed of each); the report still reads every finished row.")
     p.add_argument("overrides", nargs="*", metavar="key=value", help="StudyConfig overrides, e.g. base_overrides.train.max_steps=50 seeds=[0].")
     p.set_defaults(func=run)
 
@@ -34,5 +36,5 @@ def run(args) -> int:
         priors = f", priors {study.prior_url}" if Path(study.prior_url, "manifest.json").exists() else ""
         print(f"[study] prepared: windows {study.windows_url}, teacher {study.teacher_ckpt}{priors}")
         return 0
-    run_study(cfg, config_dir, rerun=args.rerun, report_only=args.report_only)
+    run_study(cfg, config_dir, rerun=args.rerun, report_only=args.report_only, only_rows=args.rows)
     return 0

@@ -319,9 +319,14 @@ def collect_from_mlflow(study: Study, row: RowConfig, seed: int) -> dict:
 
 
 def run_study(cfg: StudyConfig, config_dir: str | os.PathLike | None = None, rerun: bool = False,
-              report_only: bool = False) -> dict:
-    """Run (or complete) the study, then write the report. Returns the tables dict."""
+              report_only: bool = False, only_rows: list[str] | None = None) -> dict:
+    """Run (or complete) the study, then write the report from every finished row file.
+    ``only_rows``: train only these rows now (the others stay as they are). Returns the tables dict."""
     study = Study(cfg, config_dir)
+    unknown = sorted(set(only_rows or []) - {r.name for r in cfg.rows})
+    if unknown:
+        raise ConfigError(f"--rows names rows that are not in study {cfg.name}: {', '.join(unknown)} "
+                          f"(rows: {', '.join(r.name for r in cfg.rows)})")
     study.out.mkdir(parents=True, exist_ok=True)
     storage.atomic_write_bytes(str(study.out / "study.yaml"),
                                yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False).encode())
@@ -333,7 +338,7 @@ def run_study(cfg: StudyConfig, config_dir: str | os.PathLike | None = None, rer
         todo, reused = [], []
         for seed in study.all_seeds():  # seed-major: a cut-short study has every row for the first seeds
             for row in cfg.rows:
-                if seed not in study.seeds_for(row):
+                if seed not in study.seeds_for(row) or (only_rows and row.name not in only_rows):
                     continue
                 if not rerun and study.load_result(row, seed) is not None:
                     reused.append(f"{row.name}/s{seed}")

@@ -154,6 +154,15 @@ def test_study_runs_reports_and_reuses(tmp_path, tiny_local_dataset, random_teac
     said = capsys.readouterr().out
     assert f"priors {st.prior_url}" in said and "is complete for this teacher" in said  # nothing rewritten
 
+    # --rows: only the named rows train now (full's missing file stays missing, nothing trains),
+    # the report reads what is there; a row the study lacks is refused before anything starts.
+    path.unlink()
+    partial = study_mod.run_study(cfg, only_rows=["baseline"])
+    assert not path.exists() and [r["method"] for r in partial["table1"]][:1] == ["Monodepth2 (night-only)"]
+    assert "0 row x seeds to run" in capsys.readouterr().out
+    assert main(["study", "--config", str(tmp_path / "study.yaml"), "--rows", "baseline,nope"]) == 2
+    assert "--rows names rows that are not in study t: nope (rows: baseline, full)" in capsys.readouterr().err
+
 
 def test_study_config_errors_name_the_field(tmp_path):
     from pipeline.config import ConfigError
