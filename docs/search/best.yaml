@@ -116,7 +116,7 @@ train:
   keep_best: true
   eval_every: 50
   log_every: 10
-  storage_path: /tmp/wt2/demo_runs/ray
+  storage_path: /tmp/wt/demo_runs/ray
   max_failures: 0
   resume: true
   fail_at_step: null
