@@ -38,15 +38,28 @@ def mean_std(values: list[float]) -> dict:
             "values": [float(v) for v in a]}
 
 
+def _run_metrics(client, run_id: str) -> dict[str, float]:
+    """A run's latest metrics; {} for a run this store does not hold (as a missing history reads)."""
+    from mlflow.exceptions import MlflowException
+
+    try:
+        return client.get_run(run_id).data.metrics
+    except MlflowException as err:
+        if err.error_code != "RESOURCE_DOES_NOT_EXIST":
+            raise
+        return {}
+
+
 def domain_gap(client, rows: dict[str, dict]) -> list[dict]:
     """Per row and domain: the net's abs_rel@60, the constant predictor's, and their ratio.
 
     ``rows``: row name -> {"label": str, "run_ids": [...]}. A run without a domain's metrics
-    (an older result) is left out of that domain's figures.
+    (an older result), or not in this store (a row file restored from another study's store),
+    is left out of that domain's figures.
     """
     out = []
     for name, row in rows.items():
-        runs = [client.get_run(r).data.metrics for r in row["run_ids"] if r]
+        runs = [_run_metrics(client, r) for r in row["run_ids"] if r]
         for domain, prefix in DOMAIN_PREFIXES.items():
             pairs = [(m[f"{prefix}/{GAP_METRIC}"], m[f"{prefix}/const_{GAP_METRIC}"]) for m in runs
                      if f"{prefix}/{GAP_METRIC}" in m and f"{prefix}/const_{GAP_METRIC}" in m]

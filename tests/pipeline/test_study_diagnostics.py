@@ -40,7 +40,7 @@ def store(tmp_path):
     ]
     teacher = run({"test/abs_rel_60": 0.45, "test/const_abs_rel_60": 0.5})  # no day metrics logged
     rows = {"teacher": {"label": "day teacher", "run_ids": [teacher]},
-            "dasp": {"label": "DASP", "run_ids": dasp_runs + [None]}}
+            "dasp": {"label": "DASP", "run_ids": dasp_runs + [None, "0" * 32]}}  # the last: not in this store
     return client, rows
 
 
