@@ -5,6 +5,16 @@ curve and the picture grid). See pipeline/study/run.py."""
 from __future__ import annotations
 
 
+def _row_names(text: str) -> list[str]:
+    """``--rows A,B``: the row names; none at all would train every row, so it is refused."""
+    import argparse
+
+    names = [name for name in text.split(",") if name]
+    if not names:
+        raise argparse.ArgumentTypeError(f"names no row: {text!r} (e.g. --rows p3_stlm_only,p4_aslm_only)")
+    return names
+
+
 def register(sub) -> None:
     p = sub.add_parser("study", help="Quality study: rows x seeds, then the paper's Tables I-III, curve, grid.")
     p.add_argument("--config", required=True, help="Study YAML (benchmarks/studies/*.yaml).")
@@ -14,7 +24,7 @@ def register(sub) -> None:
     only.add_argument("--prepare-only", action="store_true",
                    help="Only make (or check) the data, the day teacher and its priors, then stop: what a search "
                         "on the study's data reads (jobs/configs/tune.yaml's job.data.*).")
-    p.add_argument("--rows", type=lambda text: [name for name in text.split(",") if name], metavar="ROW[,ROW]",
+    p.add_argument("--rows", type=_row_names, metavar="ROW[,ROW]",
                    help="Train only these rows now (every seed of each); the report still reads every finished row.")
     p.add_argument("overrides", nargs="*", metavar="key=value", help="StudyConfig overrides, e.g. base_overrides.train.max_steps=50 seeds=[0].")
     p.set_defaults(func=run)

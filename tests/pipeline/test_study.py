@@ -162,6 +162,9 @@ def test_study_runs_reports_and_reuses(tmp_path, tiny_local_dataset, random_teac
     assert "0 row x seeds to run" in capsys.readouterr().out
     assert main(["study", "--config", str(tmp_path / "study.yaml"), "--rows", "baseline,nope"]) == 2
     assert "--rows names rows that are not in study t: nope (rows: baseline, full)" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # an empty list would train every row
+        main(["study", "--config", str(tmp_path / "study.yaml"), "--rows", ","])
+    assert "--rows: names no row: ','" in capsys.readouterr().err
 
 
 def test_study_config_errors_name_the_field(tmp_path):
