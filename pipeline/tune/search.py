@@ -13,7 +13,6 @@ training YAML, ``best.yaml``, in the search folder.
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import json
 import math
@@ -34,7 +33,7 @@ from pipeline.tune.config import (
 )
 from pipeline.tune.objective import OBJECTIVE, trial_metrics
 from pipeline.tune.report import TuneOutcome, summarise
-from pipeline.tune.seeds import TRIAL_FILE, SeedGroup
+from pipeline.tune.seeds import TRIAL_FILE, SeedGroup, restored_copy
 
 
 class _TrainDriver:
@@ -80,7 +79,7 @@ def _trial(config: dict, spec: dict) -> None:
         params=sample, tags={"dasp.tune_search": cfg.name, "dasp.tune_trial": trial_id},
         parent_run_id=spec["parent_run_id"],
         description=f"Trial {trial_id} of search {cfg.name}: seeds {seeds}; each seed's training is a child run.")
-    with (checkpoint.as_directory() if checkpoint else contextlib.nullcontext()) as restored, \
+    with restored_copy(checkpoint) as restored, \
             tracking.run(tracking_cfg.tracking_uri, tracking_cfg.experiment, run_spec, enabled=tracking_cfg.enabled,
                          artifact_location=tracking_cfg.artifact_location) as trial_run:
         if cfg.trains_in_trial:
@@ -281,8 +280,10 @@ def run_tune(cfg: TuneConfig, resume: bool = False, ray_address: str | None = No
                     # A trial that reported its last step is done: no exploit restarts it (PBT).
                     stop={"step": steps},
                     failure_config=tune.FailureConfig(max_failures=cfg.max_trial_failures),
-                    # PBT copies a member's latest checkpoint while it may write the next: keep two.
-                    checkpoint_config=tune.CheckpointConfig(num_to_keep=2 if cfg.scheduler == "pbt" else 1),
+                    # PBT: keep every member checkpoint (one per perturbation interval): Ray warns
+                    # that num_to_keep <= 2 lets a checkpoint be deleted while another member clones
+                    # it, and on 2026-12-25 one was (a FileNotFoundError in Tune's bookkeeping).
+                    checkpoint_config=tune.CheckpointConfig(num_to_keep=None if cfg.scheduler == "pbt" else 1),
                     callbacks=callbacks, verbose=1),
             )
         grid = tuner.fit()

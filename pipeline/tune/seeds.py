@@ -12,6 +12,7 @@ PBT-cloned trial resumes every seed.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -77,6 +78,20 @@ class SeedSession(Session):
 STAGING_PREFIX = "dasp-seeds-"
 
 
+@contextlib.contextmanager
+def restored_copy(checkpoint) -> Iterator[str | None]:
+    """A private copy of the trial checkpoint Tune hands the trial (``None``: none), for the
+    seeds to restore from. ``as_directory`` of a local checkpoint is the member's own folder,
+    and under PBT Ray may prune a cloned member's checkpoint while this trial's seeds are still
+    reading it one turn after another: in the 2026-12-25 PBT search one seed of an exploited
+    trial resumed at step 100 while the other found its folder gone and started from step 0."""
+    if checkpoint is None:
+        yield None
+        return
+    with tempfile.TemporaryDirectory(prefix=f"{STAGING_PREFIX}{os.getpid()}-restored-") as folder:
+        yield checkpoint.to_directory(folder)
+
+
 def remove_orphaned_staging(root: str | None = None) -> list[str]:
     """Remove the staging folders of trial processes that are gone: a trial that ASHA or a
     stopped search killed never reaches its ``finally``, and its folder held a seed's
@@ -111,6 +126,12 @@ class SeedGroup:
         self.restored = restored
         self.keep_checkpoints = keep_checkpoints
         self._back = threading.Event()
+        if restored is not None:
+            missing = [seed_folder(seat.job.seed) for seat in self.seats
+                       if not (Path(restored) / seed_folder(seat.job.seed)).is_dir()]
+            if missing:  # a seed would silently start again from step 0 beside the others
+                raise RuntimeError(f"trial checkpoint {restored} lacks {', '.join(missing)}: "
+                                   "every seed of the trial must resume from it")
         remove_orphaned_staging()
         self._staging = Path(tempfile.mkdtemp(prefix=f"{STAGING_PREFIX}{os.getpid()}-"))
 
