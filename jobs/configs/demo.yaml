@@ -1,5 +1,6 @@
-# The synthetic demo on a CPU laptop, and the small protocol's recipe: `dasp quickstart`
-# (`make demo`) and the study's small protocol train every stage with this method tree.
+# The synthetic demo on a CPU laptop: `dasp quickstart` (`make demo`) trains every stage with this
+# method tree. Its DASP is the small study's full model (#8, benchmarks/studies/small.yaml on the
+# frozen recipe_small.yaml): the same tree but for the budget (tests/pipeline/test_study_fingerprint.py).
 # Every key is optional: omitted keys take the defaults documented in pipeline/config.py
 # and dasp/config.py. Override any key on the command line: `dasp train --config demo.yaml train.max_steps=50`.
 # The recipe's deviations from the paper (marked "small protocol") were each measured by
@@ -19,30 +20,30 @@ method:
     init_depth: 10.0       # small protocol: a fresh net predicts ~10 m, the metric scale the velocity term asks for
     pose_translation_scale: 1.0  # small protocol: metric translation reachable in tens of steps (Monodepth2: 0.01)
   loss:
-    # Small protocol: DASP's L_self uses Monodepth2's terms and weights. With the paper's
-    # (0.7 / 0.1 / 0.5 / 0.5, L_geom and L_proj on) night depth went flat from random weights
-    # for both seeds, with or without the velocity term (docs/learning.md). Checked again on
-    # unseen seeds 3-5 (docs/search/README.md, 2026-12-25): the paper's lambda_1/lambda_2 on the
-    # search's best were not separable from its own (-0.030 [-0.079, +0.019] a constant); L_geom
-    # with a small raw L_proj (lambda_3 0.41, lambda_4 0.116) scored 0.390 a constant on test at
-    # its best checkpoint but drifted after it, and on validation it did not beat this tree
-    # (0.534 against 0.498 by the search's objective, 0.479 against 0.491 by the best checkpoint).
+    # Small protocol: DASP's L_self uses Monodepth2's terms and weights, plus the raw, depth-only
+    # L_proj. With the paper's (0.7 / 0.1 / 0.5 / 0.5, L_geom and L_proj normalised) night depth
+    # went flat from random weights for both seeds, with or without the velocity term
+    # (docs/learning.md). Checked again on unseen seeds 3-5 (docs/search/README.md, 2026-12-25):
+    # the paper's lambda_1/lambda_2 on the search's best were not separable from its own
+    # (-0.030 [-0.079, +0.019] a constant), and no searched config beat the hand-picked trees.
     lambda_photo: 1.0      # lambda_1 (Eq. 8); the paper: 0.7
     lambda_smooth: 0.001   # lambda_2; the paper: 0.1
     lambda_geom: 0.5       # lambda_3 (off below)
-    lambda_proj: 0.5       # lambda_4 (off below)
+    lambda_proj: 0.5       # lambda_4, the paper's
     use_geom: false        # L_geom and M_s; the paper: on
-    use_proj: false        # Table III "Proj"; the paper: on. Turned on with the velocity term, also set
-                           # proj_normalize: false and proj_trains_pose: false (benchmarks/studies/small.yaml).
-                           # On this tree (lambda_4 0.5, weight_g 0.03) it went flat on seed 4 of 3-5 and was
-                           # worse on all three (0.752 a constant against 0.463; docs/search/README.md)
+    use_proj: true         # Table III "Proj", the paper's; off, this tree is Table III #5 (docs/search/README.md)
+    proj_normalize: false  # small protocol: the raw 3D distance. With the velocity term the pose is metric,
+                           # and the paper's mean-normalised form drove depth to infinity (docs/study/results.md)
+    proj_trains_pose: false  # small protocol: L_proj trains depth only; through the pose the raw form fell
+                           # fastest by t -> 0 with depth -> 0 (docs/study/results.md)
     baseline_loss: monodepth2  # the teacher and the night baseline train Monodepth2's own loss (the paper's)
     lambda_velocity: 0.1   # small protocol: weak scale supervision from GT ego-motion (packnet-sfm's weight)
     velocity_target: vector  # small protocol: the translation vector; its length alone left seed 0 in a bad basin
-    weight_g: 0.03         # small protocol: L_G weight in the G step (the paper: 1). At 1 night depth went
-                           # flat; at 0.1 make demo's game left seed 0 at 1.10x a constant by step 160 and,
-                           # with beta1_d 0.5, seed 1 at min_depth; at 0.03 no seed of 3 went flat
-                           # (docs/learning.md, "The make-demo screen")
+    weight_g: 0.1          # small protocol: L_G weight in the G step (the paper: 1). At 1 night depth went
+                           # flat. With L_proj on, 0.1 holds depth off the collapse L_proj alone drives: at
+                           # 0.03 the study's #8 went flat (0.90, 0.94, 0.73 a constant) and make demo's DASP on
+                           # seeds 3-5 too (0.752); without L_proj, 0.1 broke make demo on one seed of 3
+                           # (docs/learning.md, "The make-demo screen"; docs/results.md)
     weight_d: 1.0          # L_D weight in the D step
     source_frame_ids: null # frames L_self warps from; null: every frame_id but 0
   discriminator:

@@ -71,6 +71,7 @@ def test_the_small_studies_keep_their_committed_rows_whatever_demo_yaml_becomes(
     demo's: their rows without priors still match the committed 2026-12-22 row files, and a
     changed demo.yaml moves no row of any of them."""
     import json
+    import re
     import shutil
 
     from pipeline.study.config import load_study_config
@@ -95,7 +96,9 @@ def test_the_small_studies_keep_their_committed_rows_whatever_demo_yaml_becomes(
     shutil.copytree(Path(REPO_ROOT, "benchmarks/studies"), tmp_path / "benchmarks/studies")
     shutil.copytree(Path(REPO_ROOT, "jobs/configs"), tmp_path / "jobs/configs")
     demo = tmp_path / "jobs/configs/demo.yaml"
-    demo.write_text(demo.read_text().replace("weight_g: 0.03", "weight_g: 0.5").replace("seed: 0", "seed: 7"))
+    changed = re.sub(r"weight_g: [0-9.]+", "weight_g: 0.5", demo.read_text()).replace("seed: 0", "seed: 7")
+    assert changed.count("weight_g: 0.5") == 1 and "seed: 7" in changed  # the change is real
+    demo.write_text(changed)
     for path in sorted(Path(REPO_ROOT, "benchmarks/studies").glob("small*.yaml")):
         jobs = []
         for root in (Path(REPO_ROOT), tmp_path):
@@ -145,3 +148,23 @@ def test_init_from_teacher_starts_the_nets_from_the_studys_teacher_and_its_hash_
     torch.save({**state, "depth_net": {"no": torch.zeros(1)}}, bad)
     with pytest.raises(CheckpointError, match="init_from .*bad.pt: its nets do not fit"):
         ckpt_io.load_nets(str(bad), depth_net, pose_net)
+
+
+def test_make_demos_dasp_is_the_studys_full_model():
+    """One DASP recipe: the method tree `make demo` trains for its DASP row is the small study's
+    #8 (full DASP) row's, but for the budget (the global batch: 8 on 2 DDP workers against 4 in
+    one process). Issue: the row called DASP in the demo is the study's full model."""
+    from pipeline.config import load_job_config
+    from pipeline.study.config import load_study_config
+    from tests.conftest import REPO_ROOT
+
+    cfg, folder = load_study_config(Path(REPO_ROOT, "benchmarks/studies/small.yaml"))
+    study = Study(cfg, folder)
+    (full,) = [r for r in cfg.rows if r.name == "p8_full"]
+    study_method = study.job(full, 0).method.model_dump(mode="json")
+    demo_method = load_job_config(Path(REPO_ROOT, "jobs/configs/demo.yaml")).method.model_dump(mode="json")
+    assert (demo_method["optim"].pop("batch_size"), study_method["optim"].pop("batch_size")) == (8, 4)
+    differing = {f"{section}.{key}": (demo_method[section].get(key), study_method[section].get(key))
+                 for section in study_method for key in set(study_method[section]) | set(demo_method[section])
+                 if demo_method[section].get(key) != study_method[section].get(key)}
+    assert differing == {}
