@@ -139,8 +139,7 @@ class SeedGroup:
     def restored_folder(self, index: int) -> str | None:
         if self.restored is None:
             return None
-        folder = Path(self.restored) / seed_folder(self.seats[index].job.seed)
-        return str(folder) if folder.is_dir() else None
+        return str(Path(self.restored) / seed_folder(self.seats[index].job.seed))  # checked in __init__
 
     def stage(self, index: int, checkpoint_dir: str | None) -> str | None:
         """Move a reported checkpoint out of the caller's temporary folder (it goes when report returns)."""
