@@ -1,4 +1,4 @@
-"""`dasp study --config benchmarks/studies/X.yaml [--rerun] [--rows A,B] [--report-only | --prepare-only] [key=value ...]`:
+"""`dasp study --config benchmarks/studies/X.yaml [--rerun] [--rows A,B | --report-only | --prepare-only] [key=value ...]`:
 the quality study (rows x seeds of training + evaluation, then Tables I-III, the validation
 curve and the picture grid). See pipeline/study/run.py."""
 
@@ -24,8 +24,8 @@ def register(sub) -> None:
     only.add_argument("--prepare-only", action="store_true",
                    help="Only make (or check) the data, the day teacher and its priors, then stop: what a search "
                         "on the study's data reads (jobs/configs/tune.yaml's job.data.*).")
-    p.add_argument("--rows", type=_row_names, metavar="ROW[,ROW]",
-                   help="Train only these rows now (every seed of each); the report still reads every finished row.")
+    only.add_argument("--rows", type=_row_names, metavar="ROW[,ROW]",  # with --report-only it would train nothing
+                      help="Train only these rows now (every seed of each); the report still reads every finished row.")
     p.add_argument("overrides", nargs="*", metavar="key=value", help="StudyConfig overrides, e.g. base_overrides.train.max_steps=50 seeds=[0].")
     p.set_defaults(func=run)
 

@@ -12,8 +12,8 @@ from pipeline.config import load_config
 
 
 class QuickstartConfig(StrictModel):
-    """The demo chain for a 2-core laptop: 16.4 minutes measured on a Xeon on 2026-12-18 and
-    18.8 on an AMD EPYC on 2026-12-22, quiet. ``--tiny`` (:data:`TINY`) checks the chain in under 2
+    """The demo chain for a 2-core laptop: 23-24 minutes a seed on a quiet 2-core AMD EPYC on
+    2026-12-25 (1393 s and 1422 s, seeds 1 and 2, with L_proj on). ``--tiny`` (:data:`TINY`) checks the chain in under 2
     minutes: its test, a run and a rerun that reuses it, took 105 s on the EPYC on 2026-12-23."""
 
     root: str = Field("demo_runs", description="Local folder for runs, checkpoints and the MLflow store.")

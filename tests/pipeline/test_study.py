@@ -165,6 +165,9 @@ def test_study_runs_reports_and_reuses(tmp_path, tiny_local_dataset, random_teac
     with pytest.raises(SystemExit):  # an empty list would train every row
         main(["study", "--config", str(tmp_path / "study.yaml"), "--rows", ","])
     assert "--rows: names no row: ','" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # --report-only trains nothing, so --rows beside it is refused
+        main(["study", "--config", str(tmp_path / "study.yaml"), "--report-only", "--rows", "baseline"])
+    assert "argument --rows: not allowed with argument --report-only" in capsys.readouterr().err
 
 
 def test_study_config_errors_name_the_field(tmp_path):
